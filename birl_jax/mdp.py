@@ -1,0 +1,312 @@
+"""Finite MDPs in successor-list form and their batched solvers.
+
+A task's dynamics are ``next_state[S, A, K]`` with ``next_prob[S, A, K]``: at
+most K successors per (state, action). Rewards are ``R[..., S, A]`` with any
+number of leading batch axes (particles, runs).
+
+Layout. Internally the solvers flatten the batch axes into one axis B and keep
+it innermost, ``[A, S, B]``: a backup is then, per action, a row gather of the
+values ``V[S, B]`` (contiguous rows of B floats) times a per-state probability,
+which XLA fuses into one streaming pass over ``R``. Measured on the object
+task (``benchmarks/bench_vi.py``), this is several times faster than a
+``vmap`` of single-particle code, whose gathers stride across particles.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = [
+    "FiniteMDP",
+    "boltzmann_policy",
+    "greedy_policy",
+    "optimal_action_mask",
+    "policy_evaluation",
+    "value_iteration",
+]
+
+DEFAULT_TIE_TOL = 1e-4
+
+
+@jax.tree_util.register_pytree_node_class
+class FiniteMDP:
+    """A finite MDP with at most K successors per (state, action).
+
+    Attributes:
+      next_state: ``[S, A, K]`` int32, successor state indices.
+      next_prob: ``[S, A, K]`` float32, their probabilities (rows sum to 1).
+      gamma: scalar float32 discount, ``0 <= gamma < 1``.
+
+    Built from concrete arrays it is validated eagerly; rebuilt by JAX from
+    traced leaves (inside ``jit``/``vmap``) it is not.
+    """
+
+    def __init__(self, next_state, next_prob, gamma):
+        next_state = np.asarray(next_state)
+        next_prob = np.asarray(next_prob)
+        gamma_value = np.asarray(gamma)
+        if next_state.ndim != 3:
+            raise ValueError(
+                f"FiniteMDP.next_state must have shape [S, A, K], got shape {next_state.shape}"
+            )
+        if next_prob.shape != next_state.shape:
+            raise ValueError(
+                "FiniteMDP.next_prob must have the shape of next_state "
+                f"{next_state.shape}, got {next_prob.shape}"
+            )
+        if not np.issubdtype(next_state.dtype, np.integer):
+            raise ValueError(
+                f"FiniteMDP.next_state must hold integers, got dtype {next_state.dtype}"
+            )
+        num_states = next_state.shape[0]
+        if num_states == 0 or next_state.shape[1] == 0 or next_state.shape[2] == 0:
+            raise ValueError(
+                f"FiniteMDP needs S, A, K >= 1, got next_state shape {next_state.shape}"
+            )
+        if next_state.min() < 0 or next_state.max() >= num_states:
+            bad = np.argwhere((next_state < 0) | (next_state >= num_states))[0]
+            raise ValueError(
+                f"FiniteMDP.next_state{tuple(int(i) for i in bad)} = "
+                f"{int(next_state[tuple(bad)])} is out of range [0, {num_states})"
+            )
+        if not np.all(np.isfinite(next_prob)) or next_prob.min() < 0:
+            raise ValueError("FiniteMDP.next_prob must be finite and non-negative")
+        row_sums = next_prob.sum(axis=-1)
+        worst = np.unravel_index(np.argmax(np.abs(row_sums - 1.0)), row_sums.shape)
+        if abs(row_sums[worst] - 1.0) > 1e-5:
+            raise ValueError(
+                f"FiniteMDP.next_prob rows must sum to 1 within 1e-5; row (state={worst[0]}, "
+                f"action={worst[1]}) sums to {row_sums[worst]:.8g}"
+            )
+        if gamma_value.shape != () or not (0.0 <= float(gamma_value) < 1.0):
+            raise ValueError(f"FiniteMDP.gamma must be a scalar in [0, 1), got {gamma!r}")
+        self.next_state = jnp.asarray(next_state, jnp.int32)
+        self.next_prob = jnp.asarray(next_prob, jnp.float32)
+        self.gamma = jnp.asarray(gamma_value, jnp.float32)
+
+    @property
+    def num_states(self) -> int:
+        return self.next_state.shape[0]
+
+    @property
+    def num_actions(self) -> int:
+        return self.next_state.shape[1]
+
+    @property
+    def num_successors(self) -> int:
+        return self.next_state.shape[2]
+
+    def tree_flatten(self):
+        return (self.next_state, self.next_prob, self.gamma), None
+
+    @classmethod
+    def tree_unflatten(cls, aux, leaves):
+        del aux
+        mdp = object.__new__(cls)
+        mdp.next_state, mdp.next_prob, mdp.gamma = leaves
+        return mdp
+
+    def dense_transitions(self) -> np.ndarray:
+        """The transition tensor ``P[S, A, S]`` as NumPy float64 (for tests and small tasks)."""
+        next_state = np.asarray(self.next_state)
+        next_prob = np.asarray(self.next_prob, np.float64)
+        num_states, num_actions, _ = next_state.shape
+        dense = np.zeros((num_states, num_actions, num_states))
+        s_idx, a_idx = np.meshgrid(np.arange(num_states), np.arange(num_actions), indexing="ij")
+        for k in range(next_state.shape[2]):
+            np.add.at(dense, (s_idx, a_idx, next_state[:, :, k]), next_prob[:, :, k])
+        return dense
+
+
+def _to_asb(R: jax.Array) -> tuple[jax.Array, tuple]:
+    """``R[..., S, A]`` -> ``[A, S, B]`` with B the flattened batch axes."""
+    batch_shape = R.shape[:-2]
+    num_states, num_actions = R.shape[-2:]
+    flat = R.reshape((-1, num_states, num_actions))
+    return jnp.transpose(flat, (2, 1, 0)), batch_shape
+
+
+def _expected_next(mdp: FiniteMDP, values: jax.Array, action: int) -> jax.Array:
+    """``E[V(next(s, a))]`` for every s: ``values[S, B]`` -> ``[S, B]``."""
+    total = None
+    for k in range(mdp.num_successors):
+        term = mdp.next_prob[:, action, k, None] * values[mdp.next_state[:, action, k]]
+        total = term if total is None else total + term
+    return total
+
+
+def _q_values(mdp: FiniteMDP, rewards_asb: jax.Array, values: jax.Array) -> list[jax.Array]:
+    """One Bellman backup: a list over actions of ``Q_a[S, B]``."""
+    return [
+        rewards_asb[a] + mdp.gamma * _expected_next(mdp, values, a)
+        for a in range(mdp.num_actions)
+    ]
+
+
+def _state_values(q_list: list[jax.Array], temperature) -> jax.Array:
+    """Hard max (temperature None) or soft ``tau * logsumexp(Q / tau)`` over actions."""
+    best = q_list[0]
+    for q in q_list[1:]:
+        best = jnp.maximum(best, q)
+    if temperature is None:
+        return best
+    best = jax.lax.stop_gradient(best)
+    total = sum(jnp.exp((q - best) / temperature) for q in q_list)
+    return best + temperature * jnp.log(total)
+
+
+@partial(jax.jit, static_argnames=("max_iters", "soft", "use_tol"))
+def _value_iteration_flat(mdp, rewards_asb, init_values, tol, temperature, *, max_iters, soft, use_tol):
+    temperature = temperature if soft else None
+
+    def bellman(values):
+        new_values = _state_values(_q_values(mdp, rewards_asb, values), temperature)
+        return new_values, jnp.max(jnp.abs(new_values - values), axis=0)
+
+    if use_tol:
+
+        def cond(carry):
+            i, _, residual = carry
+            return (i < max_iters - 1) & (jnp.max(residual) > tol)
+
+        def body(carry):
+            i, values, _ = carry
+            values, residual = bellman(values)
+            return i + 1, values, residual
+
+        inf = jnp.full(rewards_asb.shape[2], jnp.inf, rewards_asb.dtype)
+        _, values, _ = jax.lax.while_loop(cond, body, (0, init_values, inf))
+    else:
+        values = jax.lax.fori_loop(0, max_iters - 1, lambda _, v: bellman(v)[0], init_values)
+    q_list = _q_values(mdp, rewards_asb, values)
+    residual = jnp.max(jnp.abs(_state_values(q_list, temperature) - values), axis=0)
+    return jnp.stack(q_list, axis=0), residual
+
+
+def value_iteration(
+    mdp: FiniteMDP,
+    R: jax.Array,
+    *,
+    max_iters: int,
+    tol: float | None = None,
+    temperature: float | None = None,
+    init_values: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """Batched value iteration, hard or soft, fixed-count or to a tolerance.
+
+    ``Q = R + gamma * sum_k p_k V[next_k]``; ``V = max_a Q`` (hard) or
+    ``V = tau * logsumexp(Q / tau)`` (soft, differentiable with ``jax.grad``
+    when ``tol`` is None). ``max_iters`` backups are applied in all (the last
+    one gives the returned Q), fewer when the residual drops to ``tol``.
+
+    Args:
+      mdp: the dynamics.
+      R: ``[..., S, A]`` rewards; leading axes are batch axes.
+      max_iters: number of backups (static), the cap when ``tol`` is given.
+      tol: stop once ``max |V_new - V| <= tol`` over the whole batch. In
+        float32, values of order 10 carry rounding of about 1e-6: use >= 1e-4.
+      temperature: None for the hard max, else the soft temperature tau > 0.
+      init_values: ``[..., S]`` warm start (broadcast to R's batch), default 0.
+
+    Returns:
+      ``(Q[..., S, A], residual[...])``: residual is the max-norm Bellman
+      residual ``max_s |V'(s) - V(s)|`` of the values Q was backed up from.
+    """
+    if not isinstance(max_iters, int) or max_iters < 1:
+        raise ValueError(f"value_iteration: max_iters must be an int >= 1, got {max_iters!r}")
+    if tol is not None and not (isinstance(tol, jax.Array) or float(tol) >= 0):
+        raise ValueError(f"value_iteration: tol must be None or >= 0, got {tol!r}")
+    if temperature is not None and not isinstance(temperature, jax.Array) and not float(temperature) > 0:
+        raise ValueError(
+            f"value_iteration: temperature must be None (hard max) or > 0, got {temperature!r}"
+        )
+    R = jnp.asarray(R, jnp.float32)
+    expected = (mdp.num_states, mdp.num_actions)
+    if R.ndim < 2 or R.shape[-2:] != expected:
+        raise ValueError(f"value_iteration: R must have shape [..., S, A] = [..., {expected[0]}, "
+                         f"{expected[1]}], got {R.shape}")
+    rewards_asb, batch_shape = _to_asb(R)
+    num_batch = rewards_asb.shape[2]
+    if init_values is None:
+        values = jnp.zeros((mdp.num_states, num_batch), jnp.float32)
+    else:
+        init_values = jnp.asarray(init_values, jnp.float32)
+        if init_values.shape[-1:] != (mdp.num_states,):
+            raise ValueError(f"value_iteration: init_values must have shape [..., S] with S = "
+                             f"{mdp.num_states}, got {init_values.shape}")
+        values = jnp.broadcast_to(init_values, batch_shape + (mdp.num_states,))
+        values = values.reshape((num_batch, mdp.num_states)).T
+    Q_asb, residual = _value_iteration_flat(
+        mdp,
+        rewards_asb,
+        values,
+        jnp.float32(0.0 if tol is None else tol),
+        jnp.float32(1.0 if temperature is None else temperature),
+        max_iters=max_iters,
+        soft=temperature is not None,
+        use_tol=tol is not None,
+    )
+    Q = jnp.transpose(Q_asb, (2, 1, 0)).reshape(batch_shape + expected)
+    return Q, residual.reshape(batch_shape)
+
+
+def optimal_action_mask(Q: jax.Array, tie_tol: float = DEFAULT_TIE_TOL) -> jax.Array:
+    """``A*(s) = {a : Q(s, a) >= max_b Q(s, b) - tie_tol}``: ``Q[..., A]`` -> bool ``[..., A]``."""
+    return Q >= jnp.max(Q, axis=-1, keepdims=True) - tie_tol
+
+
+def boltzmann_policy(Q: jax.Array, eta) -> jax.Array:
+    """``softmax(eta * Q)`` over the last axis: ``Q[..., A]`` -> ``[..., A]``."""
+    return jax.nn.softmax(eta * Q, axis=-1)
+
+
+def greedy_policy(Q: jax.Array, tie_tol: float = DEFAULT_TIE_TOL) -> jax.Array:
+    """Uniform over the optimal-action set: ``Q[..., A]`` -> ``[..., A]``."""
+    mask = optimal_action_mask(Q, tie_tol).astype(Q.dtype)
+    return mask / jnp.sum(mask, axis=-1, keepdims=True)
+
+
+@partial(jax.jit, static_argnames=("max_iters",))
+def _evaluate_flat(mdp, rewards_asb, policy_asb, *, max_iters):
+    reward_pi = jnp.sum(rewards_asb * policy_asb, axis=0)  # [S, B]
+
+    def backup(_, values):
+        expected = sum(
+            policy_asb[a] * _expected_next(mdp, values, a) for a in range(mdp.num_actions)
+        )
+        return reward_pi + mdp.gamma * expected
+
+    return jax.lax.fori_loop(0, max_iters, backup, jnp.zeros_like(reward_pi))
+
+
+def policy_evaluation(mdp: FiniteMDP, R: jax.Array, policy: jax.Array, *, max_iters: int = 1000):
+    """Values of a given (stochastic) policy, by ``max_iters`` fixed-point sweeps.
+
+    ``V = sum_a pi(a|s) (R(s, a) + gamma * sum_k p_k V[next_k])``. The error
+    after n sweeps is at most ``gamma**n * max|R| / (1 - gamma)``: the default
+    1000 sweeps leave about 1e-21 at gamma = 0.95.
+
+    Args:
+      R: ``[..., S, A]`` rewards.
+      policy: ``[..., S, A]`` action probabilities (broadcast against R).
+
+    Returns:
+      ``V[..., S]``.
+    """
+    if not isinstance(max_iters, int) or max_iters < 1:
+        raise ValueError(f"policy_evaluation: max_iters must be an int >= 1, got {max_iters!r}")
+    R = jnp.asarray(R, jnp.float32)
+    policy = jnp.asarray(policy, jnp.float32)
+    expected = (mdp.num_states, mdp.num_actions)
+    if R.shape[-2:] != expected or policy.shape[-2:] != expected:
+        raise ValueError(f"policy_evaluation: R and policy must have shape [..., {expected[0]}, "
+                         f"{expected[1]}], got {R.shape} and {policy.shape}")
+    shape = jnp.broadcast_shapes(R.shape, policy.shape)
+    rewards_asb, batch_shape = _to_asb(jnp.broadcast_to(R, shape))
+    policy_asb, _ = _to_asb(jnp.broadcast_to(policy, shape))
+    values = _evaluate_flat(mdp, rewards_asb, policy_asb, max_iters=max_iters)
+    return values.T.reshape(batch_shape + (mdp.num_states,))

@@ -1,0 +1,63 @@
+"""Shared fixtures and independent NumPy oracles for the tests."""
+
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, settings
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+settings.register_profile(
+    "default", deadline=None, max_examples=25,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+settings.load_profile("default")
+
+
+def numpy_value_iteration(dense_P, R, gamma, temperature=None, tol=1e-12, max_iters=100_000):
+    """Brute-force float64 value iteration on dense ``P[S, A, S]``, ``R[S, A]`` -> ``Q[S, A]``."""
+    R = np.asarray(R, np.float64)
+    V = np.zeros(R.shape[0])
+    for _ in range(max_iters):
+        Q = R + gamma * dense_P @ V
+        if temperature is None:
+            V_new = Q.max(axis=1)
+        else:
+            m = Q.max(axis=1)
+            V_new = m + temperature * np.log(np.exp((Q - m[:, None]) / temperature).sum(axis=1))
+        if np.max(np.abs(V_new - V)) < tol:
+            V = V_new
+            break
+        V = V_new
+    return R + gamma * dense_P @ V
+
+
+def numpy_successor_value_iteration(next_state, next_prob, R, gamma, tol=1e-12, max_iters=100_000):
+    """Hard float64 value iteration on successor lists, with NumPy fancy indexing."""
+    next_state, next_prob = np.asarray(next_state), np.asarray(next_prob, np.float64)
+    R = np.asarray(R, np.float64)
+    V = np.zeros(R.shape[0])
+    for _ in range(max_iters):
+        V_new = (R + gamma * np.sum(next_prob * V[next_state], axis=-1)).max(axis=1)
+        done = np.max(np.abs(V_new - V)) < tol
+        V = V_new
+        if done:
+            break
+    return R + gamma * np.sum(next_prob * V[next_state], axis=-1)
+
+
+def random_mdp_arrays(rng, num_states, num_actions, num_succ):
+    """Random successor lists with probabilities (some zero) summing to one."""
+    next_state = rng.integers(0, num_states, size=(num_states, num_actions, num_succ))
+    weights = rng.random((num_states, num_actions, num_succ))
+    weights[rng.random(weights.shape) < 0.3] = 0.0
+    weights[..., 0] += 1e-3
+    return next_state, weights / weights.sum(axis=-1, keepdims=True)
+
+
+@pytest.fixture(scope="session")
+def object_task():
+    from birl_jax.tasks import object_collecting
+
+    return object_collecting()
