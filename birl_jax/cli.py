@@ -13,6 +13,7 @@ status 2 and a message naming the option and what is allowed.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 __all__ = ["main"]
@@ -73,6 +74,94 @@ def _cmd_solve(args) -> int:
     return 0
 
 
+def _parse_mixture(text: str):
+    import numpy as np
+
+    try:
+        weights = np.asarray([float(w) for w in text.split(",")])
+    except ValueError:
+        raise UsageError(f"--mixture: expected 8 comma-separated weights, got {text!r}") from None
+    if weights.shape != (8,) or np.any(weights < 0) or weights.sum() <= 0:
+        raise UsageError(f"--mixture: expected 8 non-negative comma-separated weights, got {text!r}")
+    return weights / weights.sum()
+
+
+def _cmd_simulate(args) -> int:
+    import jax
+
+    from birl_jax.language import default_vocabulary
+    from birl_jax.session import simulate_session, write_session
+    from birl_jax.teacher import pure_mixture
+
+    task = _task_from_args(args)
+    if args.mixture is not None and args.profile is not None:
+        raise UsageError("--profile and --mixture are exclusive: give one")
+    if args.mixture is not None:
+        mixture = _parse_mixture(args.mixture)
+    else:
+        mixture = pure_mixture(3 if args.profile is None else args.profile)
+    if not 0.0 <= args.epsilon <= 1.0:
+        raise UsageError(f"--epsilon: must be in [0, 1], got {args.epsilon}")
+    if args.eta is not None and not args.eta > 0:
+        raise UsageError(f"--eta: must be > 0 (omit it for the hard model), got {args.eta}")
+    hypothesis = None
+    if args.hypothesis is not None:
+        try:
+            hypothesis = task.parse_label(args.hypothesis)
+        except ValueError as err:
+            raise UsageError(f"--hypothesis: {err}") from None
+    vocabulary, true_table = default_vocabulary(task.action_names, args.unknown)
+    session = simulate_session(
+        task, vocabulary, true_table, mixture, steps=args.steps, rng_key=jax.random.key(args.seed),
+        epsilon=args.epsilon, eta=args.eta, hypothesis=hypothesis,
+    )
+    write_session(args.out, session)
+    print(f"wrote {args.out}: {session.num_steps} steps on {task!r}, truth {session.truth}")
+    return 0
+
+
+def _print_posterior(result: dict, session) -> None:
+    truth = session.truth or {}
+    ranked = sorted(result["task"].items(), key=lambda kv: -kv[1])
+    print(f"log evidence: {result['log_evidence']:.4f}  ({session.num_steps} steps)")
+    print("task (top 5):" + (f"  truth {truth['hypothesis']}" if "hypothesis" in truth else ""))
+    for label, p in ranked[:5]:
+        print(f"  {label:>30s}  {p:.4f}")
+    true_profile = truth.get("profile")
+    print("profiles:" + (f"  truth {true_profile}" if true_profile else ""))
+    print("  " + "  ".join(f"{k + 1}:{p:.3f}" for k, p in enumerate(result["profiles"])))
+    print("meanings:")
+    for word, dist in result["meanings"].items():
+        best = max(dist, key=dist.get)
+        true = truth.get("meanings", {}).get(word)
+        print(f"  {word!r:>8s} -> {best} ({dist[best]:.3f})" + (f"  truth {true}" if true else ""))
+
+
+def _cmd_replay(args) -> int:
+    from birl_jax.exact import exact_posterior
+    from birl_jax.session import SessionLogError, read_session
+
+    if args.method != "exact":
+        raise UsageError(f"--method: unknown method {args.method!r}; allowed: exact")
+    try:
+        session = read_session(args.log)
+    except SessionLogError as err:
+        raise UsageError(str(err)) from None
+    try:
+        posterior = exact_posterior(
+            session.task, session.vocabulary, session.states, session.actions, session.utterances,
+            session.epsilon, session.eta,
+        )
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    result = posterior.as_dict(session.vocabulary)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        _print_posterior(result, session)
+    return 0
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -102,6 +191,30 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--tol", type=float, default=1e-4)
     solve.add_argument("--top", type=_non_negative_int, default=5)
     solve.set_defaults(handler=_cmd_solve)
+
+    simulate = sub.add_parser("simulate", help="write a simulated session log with its truth")
+    simulate.add_argument("--task", default="chain")
+    simulate.add_argument("--size", type=_positive_int, default=None, help="grid side (grid, object task)")
+    simulate.add_argument("--n", type=_positive_int, default=None, help="chain length")
+    simulate.add_argument("--n-classes", dest="n_classes", type=_positive_int, default=None)
+    simulate.add_argument("--profile", type=int, choices=range(1, 9), default=None,
+                          help="a pure teacher of this Table I profile (default 3)")
+    simulate.add_argument("--mixture", default=None, help="8 comma-separated profile weights")
+    simulate.add_argument("--unknown", type=_non_negative_int, default=2, help="number of unknown words")
+    simulate.add_argument("--steps", type=_non_negative_int, default=40)
+    simulate.add_argument("--epsilon", type=float, default=0.1, help="perceptual noise in [0, 1]")
+    simulate.add_argument("--eta", type=float, default=None,
+                          help="the learner's Boltzmann rationality written in the header (default: hard model)")
+    simulate.add_argument("--hypothesis", default=None, help="the true hypothesis label (default: drawn)")
+    simulate.add_argument("--seed", type=_non_negative_int, default=0)
+    simulate.add_argument("--out", required=True, help="the session log to write (JSON Lines)")
+    simulate.set_defaults(handler=_cmd_simulate)
+
+    replay = sub.add_parser("replay", help="the posterior after a logged session")
+    replay.add_argument("log", help="a session log (JSON Lines)")
+    replay.add_argument("--method", default="exact", help="exact (enumeration)")
+    replay.add_argument("--json", action="store_true", help="print one JSON object")
+    replay.set_defaults(handler=_cmd_replay)
     return parser
 
 

@@ -1,0 +1,80 @@
+"""A simulated teacher: a true task, a profile mixture, true word meanings, noise.
+
+The teacher always answers with the hard model (MODEL.md section 3): draw a
+profile from M; the robot's action is correct when it is in ``A*(x, R_true)``;
+"A" names an optimal action uniformly; the meaning is then said with a
+uniformly chosen utterance of that meaning, and with probability epsilon the
+learner hears a uniformly random utterance instead.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from birl_jax.feedback import NAME_ACTION, PROFILE_TABLE, SAY_CORRECT, SAY_WRONG
+from birl_jax.language import Vocabulary
+from birl_jax.mdp import DEFAULT_TIE_TOL, optimal_action_mask, value_iteration
+
+__all__ = ["Teacher", "make_teacher", "pure_mixture"]
+
+
+def pure_mixture(profile: int) -> np.ndarray:
+    """The one-hot mixture of profile ``1..8`` (Table I numbering)."""
+    if isinstance(profile, bool) or not isinstance(profile, (int, np.integer)) or not 1 <= profile <= 8:
+        raise ValueError(f"profile must be an integer in 1..8, got {profile!r}")
+    return np.eye(8, dtype=np.float32)[profile - 1]
+
+
+class Teacher(NamedTuple):
+    """The teacher's parameters: a pytree, vmappable over runs."""
+
+    optimal_mask: jax.Array  # [S, A] bool, A*(s, R_true)
+    mixture: jax.Array  # [8] float32, profile weights
+    utterance_meanings: jax.Array  # [U] int32, the true meaning of every utterance
+    epsilon: jax.Array  # [] float32, perceptual noise
+
+    def respond(self, rng_key, state, action) -> jax.Array:
+        """The utterance index the learner hears after ``action`` in ``state`` (int32 ``[]``)."""
+        profile_key, name_key, word_key, noise_key, random_key = jax.random.split(rng_key, 5)
+        mask = self.optimal_mask[state]
+        num_actions = mask.shape[0]
+        profile = jax.random.categorical(profile_key, jnp.log(self.mixture))
+        response = jnp.asarray(PROFILE_TABLE)[profile, jnp.where(mask[action], 0, 1)]
+        named = jax.random.categorical(name_key, jnp.where(mask, 0.0, -jnp.inf))
+        meaning = jnp.select(
+            [response == NAME_ACTION, response == SAY_CORRECT, response == SAY_WRONG],
+            [named, num_actions, num_actions + 1],
+            num_actions + 2,
+        )
+        said = jax.random.categorical(word_key, jnp.where(self.utterance_meanings == meaning, 0.0, -jnp.inf))
+        heard = jax.random.randint(random_key, (), 0, self.utterance_meanings.shape[0])
+        return jnp.where(jax.random.bernoulli(noise_key, self.epsilon), heard, said).astype(jnp.int32)
+
+
+def make_teacher(
+    task, hypothesis, mixture, vocabulary: Vocabulary, true_table, epsilon: float = 0.1,
+    *, max_iters: int = 5000, tol: float = 1e-5, tie_tol: float = DEFAULT_TIE_TOL,
+) -> Teacher:
+    """A teacher for one true hypothesis (solves its task once).
+
+    Args:
+      hypothesis: one (unbatched) task hypothesis.
+      mixture: ``[8]`` profile weights (see ``pure_mixture``).
+      true_table: ``[n_unknown]`` the true meanings of the unknown words.
+    """
+    mixture = np.asarray(mixture, np.float32)
+    if mixture.shape != (8,) or np.any(mixture < 0) or abs(mixture.sum() - 1) > 1e-5:
+        raise ValueError(f"teacher: mixture must be 8 non-negative weights summing to 1, got {mixture}")
+    if not 0.0 <= float(epsilon) <= 1.0:
+        raise ValueError(f"teacher: epsilon must be in [0, 1], got {epsilon!r}")
+    Q, _ = value_iteration(task.mdp, task.reward(hypothesis), max_iters=max_iters, tol=tol)
+    return Teacher(
+        optimal_mask=optimal_action_mask(Q, tie_tol),
+        mixture=jnp.asarray(mixture),
+        utterance_meanings=vocabulary.full_meanings(jnp.asarray(true_table)),
+        epsilon=jnp.float32(epsilon),
+    )
