@@ -1,0 +1,73 @@
+"""The birl-jax command line, run in-process."""
+
+import json
+
+import numpy as np
+import pytest
+
+from birl_jax.cli import main
+from birl_jax.exact import exact_posterior
+from birl_jax.session import read_session
+
+
+def test_simulate_then_replay_json(tmp_path, capsys):
+    log = tmp_path / "s.jsonl"
+    assert main(["simulate", "--task", "chain", "--profile", "3", "--unknown", "2", "--steps", "40",
+                 "--seed", "0", "--out", str(log)]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(log), "--method", "exact", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result) == {"task", "profiles", "meanings", "log_evidence"}
+    assert set(result["task"]) == {"0", "1", "2", "3", "4"}
+    assert len(result["profiles"]) == 8
+    assert set(result["meanings"]) == {"ba", "ko"}
+    assert set(result["meanings"]["ba"]) == {"left", "right", "stay", "CORRECT", "WRONG", "NONE"}
+    np.testing.assert_allclose(sum(result["task"].values()), 1.0)
+    np.testing.assert_allclose(sum(result["profiles"]), 1.0)
+    session = read_session(log)
+    post = exact_posterior(session.task, session.vocabulary, session.states, session.actions,
+                           session.utterances, session.epsilon, session.eta)
+    assert result["log_evidence"] == pytest.approx(post.log_evidence, rel=1e-12)
+    assert result["profiles"][2] > 0.9  # the truth is profile 3
+
+
+def test_replay_text_and_simulate_options(tmp_path, capsys):
+    log = tmp_path / "g.jsonl"
+    assert main(["simulate", "--task", "grid", "--size", "3", "--mixture", "1,0,1,0,0,0,0,2", "--unknown", "1",
+                 "--steps", "10", "--eta", "3", "--out", str(log)]) == 0
+    session = read_session(log)
+    assert session.eta == 3.0 and session.truth["mixture"] == [0.25, 0, 0.25, 0, 0, 0, 0, 0.5]
+    assert main(["replay", str(log)]) == 0
+    out = capsys.readouterr().out
+    assert "log evidence" in out and "profiles:" in out
+
+
+def test_solve(capsys):
+    assert main(["solve", "--task", "chain", "--hypothesis", "2", "--top", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "hypothesis: 2" in out and "state     2" in out
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["solve", "--task", "maze"], "--task: unknown task 'maze'; allowed: chain, grid, object_collecting"),
+        (["solve", "--task", "chain", "--hypothesis", "9"], "--hypothesis"),
+        (["simulate", "--mixture", "1,2", "--out", "x"], "--mixture"),
+        (["simulate", "--profile", "1", "--mixture", "1,0,0,0,0,0,0,0", "--out", "x"], "exclusive"),
+        (["simulate", "--epsilon", "2", "--out", "x"], "--epsilon"),
+        (["simulate", "--eta", "0", "--out", "x"], "--eta"),
+        (["replay", "missing.jsonl"], "missing.jsonl:0: file"),
+        (["replay", "missing.jsonl", "--method", "magic"], "--method: unknown method 'magic'"),
+    ],
+)
+def test_bad_values_exit_2_with_a_message(argv, message, capsys):
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_argparse_errors_exit_2(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["simulate", "--profile", "9", "--out", "x"])
+    assert info.value.code == 2
+    assert "--profile" in capsys.readouterr().err
