@@ -65,7 +65,7 @@ def choose_query(rng_key, strategy: str, query_states, q_values, slot_weights, *
     return query_states[jax.random.categorical(rng_key, jnp.where(best, 0.0, -jnp.inf))]
 
 
-def choose_action(rng_key, choice: str, q_at_x, slot_weights, *, temperature: float = 100.0,
+def choose_action(rng_key, choice: str, q_at_x, slot_weights, *, temperature: float = 10.0,
                   epsilon: float = 0.1):
     """The robot's action at the query state (int32 ``[]``).
 

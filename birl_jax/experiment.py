@@ -47,7 +47,7 @@ class RunConfig:
     strategy: str = "active"
     criterion: str = "mi"
     action_choice: str = "boltzmann"
-    action_temperature: float = 100.0
+    action_temperature: float = 10.0
     action_epsilon: float = 0.1
     teacher_epsilon: float = 0.1
     metric_every: int = 1

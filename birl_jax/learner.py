@@ -120,7 +120,7 @@ class LearnerConfig:
     max_steps: int = 200
     scheme: str = "history"
     coupling: str = "auto"
-    mixture_prior: str = "dirichlet"
+    mixture_prior: str = "pure"
     vocabulary: Vocabulary | None = None
     n_unknown: int = 10
     reward_moves: int = 100
@@ -205,6 +205,7 @@ class LearnerState(NamedTuple):
     mixtures: MixtureFilter
     tables: TableFilter
     history: History
+    profile_emission: jax.Array  # [8, F, U] float32, the p(g | f) each profile's scoring plugs in
     log_evidence: jax.Array  # [] float32, running sum of log predictive probabilities
 
 
@@ -285,6 +286,35 @@ def _profile_likelihoods(features: _Features, emission_at_g: jax.Array) -> jax.A
     return p * responses[..., PROFILE_TABLE[:, 0]] + (1 - p) * responses[..., PROFILE_TABLE[:, 1]]
 
 
+def _profile_likelihoods_each(features: _Features, emission_at_g: jax.Array) -> jax.Array:
+    """Like ``_profile_likelihoods`` with one emission per profile: ``[8, T, F]`` -> ``[N, T, 8]``."""
+    responses = jax.vmap(lambda e: _responses(features, e))(emission_at_g)  # [8, N, T, 4]
+    profiles = jnp.arange(8)
+    on_correct = responses[profiles, ..., PROFILE_TABLE[:, 0]]  # [8, N, T]
+    on_wrong = responses[profiles, ..., PROFILE_TABLE[:, 1]]
+    p = features.p_correct[None]
+    return jnp.moveaxis(p * on_correct + (1 - p) * on_wrong, 0, -1)
+
+
+def _profile_meaning_average(features: _Features, slot_weights: jax.Array) -> jax.Array:
+    """``pbar[t, k, f] = sum_s w_s p_k(f | x_t, a_t, R_s)``: ``[T, 8, F]``."""
+    p = features.p_correct  # [N, T]
+    named_correct = jnp.einsum("n,nt,nta->ta", slot_weights, p, features.named)
+    named_wrong = jnp.einsum("n,nt,nta->ta", slot_weights, 1 - p, features.named)
+    p_bar = slot_weights @ p  # [T]
+    num_t, num_actions = named_correct.shape
+
+    def answer(response, named, prob):  # [T, F]
+        fixed = jnp.zeros((num_t, 3))
+        if response == NAME_ACTION:
+            return jnp.concatenate([named, fixed], axis=-1)
+        column = {SAY_CORRECT: 0, SAY_WRONG: 1, SAY_NONE: 2}[response]
+        return jnp.concatenate([jnp.zeros((num_t, num_actions)), fixed.at[:, column].set(prob)], axis=-1)
+
+    rows = [answer(int(c), named_correct, p_bar) + answer(int(w), named_wrong, 1 - p_bar) for c, w in PROFILE_TABLE]
+    return jnp.stack(rows, axis=1)
+
+
 def _valid(history: History) -> jax.Array:
     return jnp.arange(history.states.shape[0]) < history.count  # [T]
 
@@ -299,29 +329,21 @@ def _emission_at_steps(emission: jax.Array, history: History) -> jax.Array:
     return jnp.swapaxes(jnp.take(emission, history.utterances, axis=-1), -1, -2)
 
 
-def _predictive_meanings(features: _Features, slot_weights, mixture) -> jax.Array:
-    """``q_t(f) = sum_s w_s sum_k M_k p_k(f | x_t, a_t, R_s)``: ``[T, F]``."""
-    alpha_c, alpha_w = _profile_alphas(mixture)
-    p = features.p_correct  # [N, T]
-    name_weight = alpha_c[NAME_ACTION] * p + alpha_w[NAME_ACTION] * (1 - p)
-    actions = jnp.einsum("n,nt,nta->ta", slot_weights, name_weight, features.named)
-    p_bar = slot_weights @ p  # [T]
-    fixed = [alpha_c[r] * p_bar + alpha_w[r] * (1 - p_bar) for r in (SAY_CORRECT, SAY_WRONG, SAY_NONE)]
-    return jnp.concatenate([actions, jnp.stack(fixed, axis=-1)], axis=-1)
-
-
 def _table_log_lik(vocabulary: Vocabulary, tables, history: History, meanings_q, epsilon) -> jax.Array:
-    """Whole-history log-likelihood of each table: ``[P_g]``.
+    """Whole-history log-likelihood of each table: ``[P_g, ...]``.
 
-    ``p(g_t | m) = (1 - e) q_t(m(g_t)) / |{g : m(g) = m(g_t)}| + e / U``.
+    ``p(g_t | m) = (1 - e) q_t(m(g_t)) / |{g : m(g) = m(g_t)}| + e / U`` with
+    ``meanings_q[T, ..., F]`` the predictive meaning distribution at each step
+    (extra axes, e.g. one per profile, carry through).
     """
     full = vocabulary.full_meanings(tables)  # [P_g, U]
     counts = jnp.sum(jax.nn.one_hot(full, vocabulary.num_meanings), axis=1)  # [P_g, F]
     meaning_of_g = full[:, history.utterances]  # [P_g, T]
-    q = meanings_q[jnp.arange(meaning_of_g.shape[1])[None, :], meaning_of_g]  # [P_g, T]
+    q = jnp.moveaxis(meanings_q, -1, 0)[meaning_of_g, jnp.arange(meaning_of_g.shape[1])[None, :]]  # [P_g, T, ...]
     c = jnp.take_along_axis(counts, meaning_of_g, axis=1)
+    c = c.reshape(c.shape + (1,) * (q.ndim - 2))
     lik = (1 - epsilon) * q / c + epsilon / vocabulary.num_utterances
-    return _masked_log_sum(lik, _valid(history))
+    return _masked_log_sum(jnp.moveaxis(lik, 1, -1), _valid(history))
 
 
 def _dirichlet_log_pdf(x, alpha):
@@ -425,12 +447,22 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
         lik = jax.vmap(_profile_likelihoods, in_axes=(None, 0), out_axes=-1)(features, emission)  # [N,T,8,P_g]
         return _masked_log_sum(jnp.moveaxis(lik, 1, -1), _valid(history))
 
-    def reward_scores(features: _Features, history: History, mixture, emission) -> jax.Array:
-        """Whole-history score of each slot under the coupling: ``[N]``."""
+    def reward_scores(features: _Features, history: History, mixture, profile_emission) -> jax.Array:
+        """Whole-history score of each slot under the coupling: ``[N]``.
+
+        ``log prod_t sum_k M_k sum_f p_k(f | x_t, a_t, R_s) E_k(f, g_t)`` with
+        the mixture and per-profile emission plug-ins; exact marginal under ``joint``.
+        """
         if coupling == "joint":
             return jax.nn.logsumexp(joint_log_lik(features, history), axis=(1, 2)) - math.log(8 * num_tables)
-        lik = _profile_likelihoods(features, _emission_at_steps(emission, history)) @ mixture  # [N, T]
+        lik = _profile_likelihoods_each(features, _emission_at_steps(profile_emission, history)) @ mixture
         return _masked_log_sum(lik, _valid(history))
+
+    pair_mode = config.mixture_prior == "pure" and coupling == "mean"
+
+    def profile_table_log_lik(tables, history: History, pbar) -> jax.Array:
+        """``log p(D | table j, profile k)`` given the reward posterior: ``[P_g, 8]``."""
+        return _table_log_lik(vocabulary, tables, history, pbar, epsilon)
 
     def init(rng_key) -> LearnerState:
         reward_key, mixture_key, table_key = jax.random.split(rng_key, 3)
@@ -456,6 +488,8 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
             mixtures=MixtureFilter(mixtures, jnp.zeros(num_mixtures), jnp.full(num_mixtures, -math.log(num_mixtures))),
             tables=TableFilter(tables, jnp.zeros(num_tables), jnp.full(num_tables, -math.log(num_tables))),
             history=history,
+            profile_emission=jnp.broadcast_to(
+                vocabulary.emission_probs(tables, epsilon).mean(0), (8, num_f, vocabulary.num_utterances)),
             log_evidence=jnp.float32(0.0),
         )
 
@@ -491,66 +525,99 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
     def step_history(rng_key, state: LearnerState, x, a, g):
         keys = jax.random.split(rng_key, 6)
         history = record(state.history, x, a, g)
-        emission = emission_matrix(state.tables)
         mixture = mixture_plugin(state.mixtures)
-
-        # Predictive of the new utterance under the current posterior (for the evidence).
+        profile_emission = state.profile_emission
         rewards = state.rewards
         features = _history_features(rewards.q_values, history, eta, tie_tol)
 
-        # 1. Reward particles: re-score, reweight, resample, move.
-        scores = reward_scores(features, history, mixture, emission)
+        # 1. Reward particles: re-score on the whole history, reweight, resample, move.
+        scores = reward_scores(features, history, mixture, profile_emission)
         increment = scores[rewards.slot] - rewards.log_lik[rewards.slot]
         log_w = rewards.log_weights + increment
         if coupling == "joint":
             predictive = jax.nn.logsumexp(normalize(rewards.log_weights) + increment)
-        else:
-            now = History(history.states[None, history.count - 1], history.actions[None, history.count - 1],
-                          history.utterances[None, history.count - 1], jnp.int32(1))
+        else:  # the one-step predictive of g under the factorised posterior
+            now = History(*(b[None, history.count - 1] for b in history[:3]), jnp.int32(1))
             feats_now = _history_features(rewards.q_values, now, eta, tie_tol)
-            lik_now = _profile_likelihoods(feats_now, _emission_at_steps(emission, now))[:, 0] @ mixture
+            lik_now = _profile_likelihoods_each(feats_now, _emission_at_steps(profile_emission, now))[:, 0] @ mixture
             predictive = jnp.log(reward_plugin(rewards) @ lik_now)
         ess_reward = effective_sample_size(log_w)
         ancestors, log_w, resampled_r = resample_if_needed(keys[0], log_w, config.ess_threshold, config.resampling)
         rewards = rewards._replace(slot=rewards.slot[ancestors], log_weights=log_w, log_lik=scores)
 
         def score_proposals(q_new):
-            return reward_scores(_history_features(q_new, history, eta, tie_tol), history, mixture, emission)
+            return reward_scores(_history_features(q_new, history, eta, tie_tol), history, mixture, profile_emission)
 
         rewards, accept_r = move_rewards(keys[1], rewards, score_proposals, accept_all=False)
         features = _history_features(rewards.q_values, history, eta, tie_tol)
         slot_w = reward_plugin(rewards)
+        valid = _valid(history)
+        mixtures, tables = state.mixtures, state.tables
+        accept_m = accept_g = jnp.float32(0.0)
+
+        def move_tables(tables, key, score_fn):
+            """Reweight, resample and MH-move the table particles under ``score_fn``."""
+            s = score_fn(tables.tables)
+            log_w = tables.log_weights + s - tables.log_lik
+            ess = effective_sample_size(log_w)
+            resample_key, move_key = jax.random.split(key)
+            anc, log_w, _ = resample_if_needed(resample_key, log_w, config.ess_threshold, config.resampling)
+            tables = TableFilter(tables.tables[anc], s[anc], log_w)
+            rate = jnp.float32(0.0)
+            for k in jax.random.split(move_key, max(config.table_moves, 1))[: config.table_moves]:
+                prop_key, acc_key = jax.random.split(k)
+                proposal = _propose_tables(prop_key, tables.tables, num_f)
+                s_new = score_fn(proposal)
+                accept = _metropolis(acc_key, s_new, tables.log_lik)
+                tables = tables._replace(tables=jnp.where(accept[:, None], proposal, tables.tables),
+                                         log_lik=jnp.where(accept, s_new, tables.log_lik))
+                rate = rate + jnp.mean(accept) / config.table_moves
+            return tables, ess, rate
 
         if coupling == "joint":
-            # 2-3. Exact conditionals of (profile, table) given each slot, averaged over the slots.
+            # Exact conditionals of (profile, table) given each slot, averaged over the slots.
             joint = joint_log_lik(features, history)  # [N, 8, P_g]
             conditional = jnp.nan_to_num(jnp.exp(joint - jax.nn.logsumexp(joint, axis=(1, 2), keepdims=True)))
             posterior = jnp.einsum("n,nkj->kj", slot_w, conditional)
-            mixtures = state.mixtures._replace(log_weights=jnp.log(posterior.sum(1)))
-            tables = state.tables._replace(log_weights=jnp.log(posterior.sum(0)))
-            accept_m = accept_g = jnp.float32(0.0)
+            mixtures = mixtures._replace(log_weights=jnp.log(posterior.sum(1)))
+            tables = tables._replace(log_weights=jnp.log(posterior.sum(0)))
             ess_m, ess_g = effective_sample_size(mixtures.log_weights), effective_sample_size(tables.log_weights)
+            emissions = vocabulary.emission_probs(tables.tables, epsilon)  # [P_g, F, U]
+            by_profile = posterior / jnp.maximum(posterior.sum(1, keepdims=True), 1e-30)
+            profile_emission = jnp.einsum("kj,jfu->kfu", by_profile, emissions)
+        elif pair_mode:
+            # Profiles and tables together: each table carries the exact posterior over the 8 profiles.
+            pbar = _profile_meaning_average(features, slot_w)  # [T, 8, F]
+
+            def table_scores(t):
+                return jax.nn.logsumexp(profile_table_log_lik(t, history, pbar), axis=1) - math.log(8)
+
+            tables, ess_g, accept_g = move_tables(tables, keys[4], table_scores)
+            pair = profile_table_log_lik(tables.tables, history, pbar)  # [P_g, 8]
+            conditional = jnp.exp(pair - jax.nn.logsumexp(pair, axis=1, keepdims=True))
+            posterior = jnp.exp(normalize(tables.log_weights))[:, None] * conditional  # [P_g, 8]
+            mixtures = mixtures._replace(log_weights=jnp.log(posterior.sum(0)), log_lik=jnp.log(posterior.sum(0)))
+            ess_m = effective_sample_size(mixtures.log_weights)
+            by_profile = posterior / jnp.maximum(posterior.sum(0, keepdims=True), 1e-30)
+            profile_emission = jnp.einsum("jk,jfu->kfu", by_profile, vocabulary.emission_probs(tables.tables, epsilon))
         else:
-            # 2. Mixtures, scored with the updated reward posterior.
-            profile_lik = jnp.einsum("n,ntk->tk", slot_w, _profile_likelihoods(
-                features, _emission_at_steps(emission, history)))  # [T, 8]
-            valid = _valid(history)
+            # Separate filters, each under the plug-in (mean or MAP) of the others.
+            pbar = _profile_meaning_average(features, slot_w)  # [T, 8, F]
+            emission = profile_emission[0]
+            profile_lik = jnp.einsum("tkf,tf->tk", pbar, _emission_at_steps(emission, history))
 
             def mixture_scores(m):
-                return _masked_log_sum((m @ profile_lik.T), valid)
+                return _masked_log_sum(m @ profile_lik.T, valid)
 
-            mixtures = state.mixtures
+            s = mixture_scores(mixtures.mixtures)
             if config.mixture_prior == "pure":
-                s = mixture_scores(mixtures.mixtures)
                 mixtures = mixtures._replace(log_weights=normalize(s), log_lik=s)
-                ess_m, accept_m = effective_sample_size(s), jnp.float32(0.0)
+                ess_m = effective_sample_size(s)
             else:
-                s = mixture_scores(mixtures.mixtures)
                 log_w = mixtures.log_weights + s - mixtures.log_lik
                 ess_m = effective_sample_size(log_w)
                 anc, log_w, _ = resample_if_needed(keys[2], log_w, config.ess_threshold, config.resampling)
                 mixtures = MixtureFilter(mixtures.mixtures[anc], s[anc], log_w)
-                accept_m = jnp.float32(0.0)
                 for key in jax.random.split(keys[3], max(config.mixture_moves, 1))[: config.mixture_moves]:
                     prop_key, acc_key = jax.random.split(key)
                     proposal, log_ratio = _propose_mixtures(prop_key, mixtures.mixtures, config.mixture_concentration)
@@ -560,28 +627,10 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
                         mixtures=jnp.where(accept[:, None], proposal, mixtures.mixtures),
                         log_lik=jnp.where(accept, s_new, mixtures.log_lik))
                     accept_m = accept_m + jnp.mean(accept) / config.mixture_moves
-
-            # 3. Meaning tables, scored with the updated reward and mixture posteriors.
-            meanings_q = _predictive_meanings(features, slot_w, mixture_plugin(mixtures))
-
-            def table_scores(t):
-                return _table_log_lik(vocabulary, t, history, meanings_q, epsilon)
-
-            tables = state.tables
-            s = table_scores(tables.tables)
-            log_w = tables.log_weights + s - tables.log_lik
-            ess_g = effective_sample_size(log_w)
-            anc, log_w, _ = resample_if_needed(keys[4], log_w, config.ess_threshold, config.resampling)
-            tables = TableFilter(tables.tables[anc], s[anc], log_w)
-            accept_g = jnp.float32(0.0)
-            for key in jax.random.split(keys[5], max(config.table_moves, 1))[: config.table_moves]:
-                prop_key, acc_key = jax.random.split(key)
-                proposal = _propose_tables(prop_key, tables.tables, num_f)
-                s_new = table_scores(proposal)
-                accept = _metropolis(acc_key, s_new, tables.log_lik)
-                tables = tables._replace(tables=jnp.where(accept[:, None], proposal, tables.tables),
-                                         log_lik=jnp.where(accept, s_new, tables.log_lik))
-                accept_g = accept_g + jnp.mean(accept) / config.table_moves
+            meanings_q = jnp.einsum("tkf,k->tf", pbar, mixture_plugin(mixtures))
+            tables, ess_g, accept_g = move_tables(
+                tables, keys[4], lambda t: _table_log_lik(vocabulary, t, history, meanings_q, epsilon))
+            profile_emission = jnp.broadcast_to(emission_matrix(tables), profile_emission.shape)
 
         info = {
             "log_predictive": predictive,
@@ -593,7 +642,8 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
             "accept_mixture": accept_m,
             "accept_tables": accept_g,
         }
-        new_state = LearnerState(rewards, mixtures, tables, history, state.log_evidence + predictive)
+        new_state = LearnerState(rewards, mixtures, tables, history, profile_emission,
+                                 state.log_evidence + predictive)
         return new_state, info
 
     def step_table2(rng_key, state: LearnerState, x, a, g):
@@ -646,7 +696,8 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
             "accept_mixture": jnp.float32(0.0),
             "accept_tables": jnp.float32(0.0),
         }
-        return LearnerState(rewards, mixtures, tables, history, state.log_evidence + predictive), info
+        new_emission = jnp.broadcast_to(emission_matrix(tables), state.profile_emission.shape)
+        return LearnerState(rewards, mixtures, tables, history, new_emission, state.log_evidence + predictive), info
 
     step = step_history if config.scheme == "history" else step_table2
     return Learner(init=init, step=step, config=config, vocabulary=vocabulary, coupling=coupling,
