@@ -4,7 +4,9 @@ Subcommands:
 
 - ``solve``: solve a task for one hypothesis and print its optimal values.
 - ``simulate``: write a simulated session log (with its truth).
-- ``replay``: the posterior after a logged session (``--method exact``).
+- ``replay``: the posterior after a logged session (``--method exact`` or ``particles``).
+- ``run``: one learning run on a task, printing its metrics every 20 steps.
+- ``sweep``: many runs of several conditions, written to ``DIR/metrics.npz``.
 
 Every option is validated before any JAX work starts; a bad value exits with
 status 2 and a message naming the option and what is allowed.
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 
 __all__ = ["main"]
@@ -141,25 +144,260 @@ def _cmd_replay(args) -> int:
     from birl_jax.exact import exact_posterior
     from birl_jax.session import SessionLogError, read_session
 
-    if args.method != "exact":
-        raise UsageError(f"--method: unknown method {args.method!r}; allowed: exact")
+    if args.method not in ("exact", "particles"):
+        raise UsageError(f"--method: unknown method {args.method!r}; allowed: exact, particles")
+    if args.method == "particles":
+        config = _run_config(_resolve(args, {}), 1, mixture_prior=args.mixture_prior or "pure")
     try:
         session = read_session(args.log)
     except SessionLogError as err:
         raise UsageError(str(err)) from None
-    try:
-        posterior = exact_posterior(
-            session.task, session.vocabulary, session.states, session.actions, session.utterances,
-            session.epsilon, session.eta,
-        )
-    except ValueError as err:
-        raise UsageError(str(err)) from None
-    result = posterior.as_dict(session.vocabulary)
+    if args.method == "exact":
+        try:
+            posterior = exact_posterior(
+                session.task, session.vocabulary, session.states, session.actions, session.utterances,
+                session.epsilon, session.eta,
+            )
+        except ValueError as err:
+            raise UsageError(str(err)) from None
+        result = posterior.as_dict(session.vocabulary)
+    else:
+        from birl_jax.experiment import particle_posterior
+
+        try:
+            result = particle_posterior(session, config.learner, seed=args.seed)
+        except ValueError as err:
+            raise UsageError(str(err)) from None
     if args.json:
         print(json.dumps(result))
     else:
         _print_posterior(result, session)
     return 0
+
+
+# (flag, config object, field, type, help). "learner" fields go to LearnerConfig, "run" to RunConfig.
+_OPTIONS = [
+    ("--n-reward", "learner", "n_reward", int, "reward particles"),
+    ("--n-mixture", "learner", "n_mixture", int, "mixture particles (Dirichlet prior)"),
+    ("--n-tables", "learner", "n_tables", int, "meaning-table particles"),
+    ("--scheme", "learner", "scheme", str, "history (default) or table2 (the paper's Table II)"),
+    ("--coupling", "learner", "coupling", str, "auto, map, mean or joint"),
+    ("--mixture-prior", "learner", "mixture_prior", str, "pure (default) or dirichlet"),
+    ("--n-unknown", "learner", "n_unknown", int, "unknown words in the default vocabulary"),
+    ("--reward-moves", "learner", "reward_moves", int, "reward particles moved per step"),
+    ("--mixture-moves", "learner", "mixture_moves", int, "MH sweeps over the mixtures per step"),
+    ("--table-moves", "learner", "table_moves", int, "MH sweeps over the tables per step"),
+    ("--vi-iters", "learner", "vi_iters", int, "backups per proposal's value iteration"),
+    ("--ess-threshold", "learner", "ess_threshold", float, "resample when ESS < threshold * particles"),
+    ("--resampling", "learner", "resampling", str, "multinomial, systematic, stratified or residual"),
+    ("--epsilon", "both", "epsilon", float, "perceptual noise (teacher and learner)"),
+    ("--criterion", "run", "criterion", str, "active criterion: mi or entropy"),
+    ("--action-choice", "run", "action_choice", str, "boltzmann, greedy or epsilon_greedy"),
+    ("--action-temperature", "run", "action_temperature", float, "Boltzmann temperature of the robot's actions"),
+    ("--metric-every", "run", "metric_every", int, "compute the metrics every n steps"),
+]
+_OTHER_FILE_KEYS = {"task", "size", "n", "n_classes", "profile", "profiles", "strategy", "strategies", "runs",
+                    "steps", "seed", "chunk_runs"}
+
+
+def _add_learning_options(parser) -> None:
+    for flag, _, field, kind, help_text in _OPTIONS:
+        parser.add_argument(flag, dest=field, type=kind, default=None, help=help_text)
+    parser.add_argument("--config", default=None, help="a TOML file of these options (flags override it)")
+
+
+def _file_options(path) -> dict:
+    import tomllib
+
+    if path is None:
+        return {}
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except OSError as err:
+        raise UsageError(f"--config: cannot read {path}: {err.strerror}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise UsageError(f"--config: {path} is not valid TOML: {err}") from None
+    options = {key.replace("-", "_"): value for key, value in raw.items()}
+    allowed = {field for _, _, field, _, _ in _OPTIONS} | _OTHER_FILE_KEYS
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        raise UsageError(f"--config: unknown option(s) {', '.join(unknown)} in {path}; "
+                         f"allowed: {', '.join(sorted(allowed))}")
+    return options
+
+
+def _resolve(args, defaults: dict) -> dict:
+    """Defaults, then the TOML file, then the flags given on the command line."""
+    resolved = dict(defaults)
+    resolved.update(_file_options(getattr(args, "config", None)))
+    for key, value in vars(args).items():
+        if value is not None and key not in ("config", "handler", "command"):
+            resolved[key] = value
+    return resolved
+
+
+def _run_config(options: dict, steps: int, **learner_overrides):
+    import dataclasses
+
+    from birl_jax.experiment import RunConfig
+    from birl_jax.learner import LearnerConfig
+
+    learner_fields, run_fields = dict(learner_overrides), {}
+    for _, target, field, kind, _ in _OPTIONS:
+        if field in options:
+            value = options[field]
+            if kind is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            if target in ("learner", "both"):
+                learner_fields[field] = value
+            if target == "run":
+                run_fields[field] = value
+            if target == "both":
+                run_fields["teacher_epsilon"] = value
+    try:
+        learner = dataclasses.replace(LearnerConfig(), **learner_fields)
+        config = RunConfig(learner=learner, steps=steps, **run_fields)
+        config.validate()
+    except (ValueError, TypeError) as err:
+        message = re.sub(r"(?:LearnerConfig|RunConfig)\.(\w+)", lambda m: "--" + m.group(1).replace("_", "-"),
+                         str(err))
+        raise UsageError(message) from None
+    return config
+
+
+def _parse_list(text, field: str, kind, allowed=None) -> list:
+    items = text if isinstance(text, list) else str(text).split(",")
+    try:
+        values = [kind(str(item).strip()) for item in items if str(item).strip()]
+    except ValueError:
+        raise UsageError(f"--{field}: expected a comma-separated list, got {text!r}") from None
+    if not values:
+        raise UsageError(f"--{field}: expected at least one value")
+    if allowed is not None:
+        bad = [v for v in values if v not in allowed]
+        if bad:
+            raise UsageError(f"--{field}: {bad[0]!r} is not allowed; allowed: {', '.join(map(str, allowed))}")
+    return values
+
+
+def _positive(options: dict, field: str) -> int:
+    value = options.get(field)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise UsageError(f"--{field.replace('_', '-')}: must be an integer >= 1, got {value!r}")
+    return value
+
+
+def _task_from_options(options: dict):
+    from birl_jax.tasks import TASK_NAMES, make_task
+
+    name = options.get("task")
+    if name not in TASK_NAMES:
+        raise UsageError(f"--task: unknown task {name!r}; allowed: {', '.join(TASK_NAMES)}")
+    spec = {"name": name}
+    for field in ("size", "n", "n_classes"):
+        if options.get(field) is not None:
+            spec[field] = options[field]
+    try:
+        return make_task(spec)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+
+
+_PRINTED = ("policy_loss", "true_profile_weight", "symbols_correct", "identifiable_symbols_correct")
+
+
+def _cmd_run(args) -> int:
+    import dataclasses
+    import time
+
+    from birl_jax.acquisition import STRATEGIES
+    from birl_jax.experiment import make_runner, run_batch
+    from birl_jax.teacher import pure_mixture
+
+    options = _resolve(args, {"task": "object_collecting", "profile": 3, "strategy": "active", "steps": 200,
+                              "seed": 0, "print_every": 20})
+    task = _task_from_options(options)
+    if options["profile"] not in range(1, 9):
+        raise UsageError(f"--profile: must be in 1..8, got {options['profile']!r}")
+    if options["strategy"] not in STRATEGIES:
+        raise UsageError(f"--strategy: {options['strategy']!r} is not allowed; allowed: {', '.join(STRATEGIES)}")
+    steps = _positive(options, "steps")
+    every = _positive(options, "print_every")
+    config = dataclasses.replace(_run_config(options, steps), strategy=options["strategy"])
+    start = time.perf_counter()
+    runner = make_runner(task, config)
+    metrics = run_batch(runner, options["seed"], [0], pure_mixture(options["profile"]))
+    elapsed = time.perf_counter() - start
+    print(f"birl-jax run: {task!r}, profile {options['profile']}, {options['strategy']} queries, "
+          f"{steps} steps, seed {options['seed']} ({elapsed:.1f} s with compilation)")
+    print(f"{'step':>5s}  {'policy loss':>11s}  {'true profile weight':>19s}  {'symbols correct':>15s}  "
+          f"{'identifiable correct':>20s}")
+    for t in sorted(set(range(0, steps + 1, every)) | {steps}):
+        row = [float(metrics[name][0, t]) for name in _PRINTED]
+        print(f"{t:5d}  {row[0]:11.4f}  {row[1]:19.3f}  {row[2]:15.0f}  {row[3]:20.0f}")
+    if args.plot:
+        from birl_jax.plotting import plot_run
+
+        plot_run({name: value[0] for name, value in metrics.items()}, args.plot,
+                 title=f"{task.name}, profile {options['profile']}, {options['strategy']}")
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    import os
+    import time
+
+    import jax
+    import numpy as np
+
+    import birl_jax
+    from birl_jax.acquisition import STRATEGIES
+    from birl_jax.experiment import describe, run_sweep
+
+    options = _resolve(args, {"task": "object_collecting", "profiles": "1,2,3,4,5,6,7,8",
+                              "strategies": "active,random", "runs": 16, "steps": 200, "seed": 0, "chunk_runs": 8})
+    if options.get("out") is None:
+        raise UsageError("--out: the output folder is required")
+    task = _task_from_options(options)
+    profiles = _parse_list(options["profiles"], "profiles", int, range(1, 9))
+    strategies = _parse_list(options["strategies"], "strategies", str, STRATEGIES)
+    runs, steps, chunk = (_positive(options, f) for f in ("runs", "steps", "chunk_runs"))
+    seed = options["seed"]
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise UsageError(f"--seed: must be an integer >= 0, got {seed!r}")
+    config = _run_config(options, steps)
+    os.makedirs(options["out"], exist_ok=True)
+    start = time.perf_counter()
+
+    def progress(condition, indices):
+        print(f"condition {condition + 1}/{len(profiles) * len(strategies)}: runs {indices[0]}-{indices[-1]} "
+              f"done ({time.perf_counter() - start:.0f} s)", flush=True)
+
+    metrics, conditions = run_sweep(task, config, profiles, strategies, runs=runs, seed=seed,
+                                    chunk_runs=chunk, progress=progress)
+    out = options["out"]
+    _atomic_write(os.path.join(out, "metrics.npz"), lambda f: np.savez(f, **metrics), binary=True)
+    _atomic_write(os.path.join(out, "conditions.json"), lambda f: json.dump(conditions, f, indent=1))
+    resolved = {
+        "task": task.spec, "profiles": profiles, "strategies": strategies, "runs": runs, "steps": steps,
+        "seed": seed, "chunk_runs": chunk, "run_config": describe(config),
+        "versions": {"birl_jax": birl_jax.__version__, "jax": jax.__version__, "numpy": np.__version__},
+        "device": str(jax.devices()[0]), "wall_time_s": round(time.perf_counter() - start, 1),
+    }
+    _atomic_write(os.path.join(out, "config.json"), lambda f: json.dump(resolved, f, indent=1))
+    print(f"wrote {out}/metrics.npz ({len(conditions)} conditions x {runs} runs x {steps + 1} steps)")
+    return 0
+
+
+def _atomic_write(path, write, binary: bool = False) -> None:
+    import os
+
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "wb" if binary else "w") as f:
+        write(f)
+    os.replace(tmp, path)
 
 
 def _positive_int(text: str) -> int:
@@ -212,9 +450,40 @@ def build_parser() -> argparse.ArgumentParser:
 
     replay = sub.add_parser("replay", help="the posterior after a logged session")
     replay.add_argument("log", help="a session log (JSON Lines)")
-    replay.add_argument("--method", default="exact", help="exact (enumeration)")
+    replay.add_argument("--method", default="exact", help="exact (enumeration) or particles (the learner)")
     replay.add_argument("--json", action="store_true", help="print one JSON object")
+    replay.add_argument("--seed", type=_non_negative_int, default=0, help="the particle learner's seed")
+    _add_learning_options(replay)
     replay.set_defaults(handler=_cmd_replay)
+
+    run = sub.add_parser("run", help="one learning run; prints its metrics every 20 steps")
+    run.add_argument("--task", default=None)
+    run.add_argument("--size", type=_positive_int, default=None, help="grid side (grid, object task)")
+    run.add_argument("--n", type=_positive_int, default=None, help="chain length")
+    run.add_argument("--n-classes", dest="n_classes", type=_positive_int, default=None)
+    run.add_argument("--profile", type=int, default=None, help="the teacher's Table I profile, 1..8 (default 3)")
+    run.add_argument("--strategy", default=None, help="active (default) or random")
+    run.add_argument("--steps", type=int, default=None, help="interaction steps (default 200)")
+    run.add_argument("--seed", type=int, default=None)
+    run.add_argument("--print-every", dest="print_every", type=int, default=None, help="default 20")
+    run.add_argument("--plot", default=None, help="write the three panels to this PNG")
+    _add_learning_options(run)
+    run.set_defaults(handler=_cmd_run)
+
+    sweep = sub.add_parser("sweep", help="runs x conditions, written to DIR/metrics.npz")
+    sweep.add_argument("--task", default=None)
+    sweep.add_argument("--size", type=_positive_int, default=None)
+    sweep.add_argument("--n", type=_positive_int, default=None)
+    sweep.add_argument("--n-classes", dest="n_classes", type=_positive_int, default=None)
+    sweep.add_argument("--profiles", default=None, help="comma-separated profiles 1..8 (default all)")
+    sweep.add_argument("--strategies", default=None, help="comma-separated: active,random (default both)")
+    sweep.add_argument("--runs", type=int, default=None, help="runs per condition (default 16)")
+    sweep.add_argument("--steps", type=int, default=None, help="steps per run (default 200)")
+    sweep.add_argument("--seed", type=int, default=None)
+    sweep.add_argument("--chunk-runs", dest="chunk_runs", type=int, default=None, help="runs per program (default 8)")
+    sweep.add_argument("--out", default=None, help="output folder")
+    _add_learning_options(sweep)
+    sweep.set_defaults(handler=_cmd_sweep)
     return parser
 
 

@@ -17,13 +17,14 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from birl_jax.acquisition import ACTION_CHOICES, CRITERIA, STRATEGIES, choose_action, choose_query
 from birl_jax.learner import LearnerConfig, make_learner
 from birl_jax.metrics import METRIC_NAMES, make_truth, run_metrics
-from birl_jax.teacher import Teacher
+from birl_jax.teacher import Teacher, pure_mixture
 
-__all__ = ["RunConfig", "make_runner", "run_key"]
+__all__ = ["RunConfig", "condition_mixtures", "describe", "make_runner", "run_batch", "run_key", "run_sweep"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,3 +136,91 @@ def describe(config: RunConfig) -> dict[str, Any]:
     vocabulary = config.learner.vocabulary
     out["learner"]["vocabulary"] = None if vocabulary is None else [list(p) for p in vocabulary.pairs()]
     return out
+
+
+def condition_mixtures(profiles) -> np.ndarray:
+    """The teachers' true mixtures of a list of pure profiles (1..8): ``[C, 8]``."""
+    return np.stack([pure_mixture(int(p)) for p in profiles])
+
+
+def run_batch(runner, seed: int, run_indices, mixture) -> dict[str, np.ndarray]:
+    """Metrics ``[R, steps + 1]`` of the given run indices under one teacher mixture."""
+    run_indices = jnp.asarray(run_indices, jnp.int32)
+    keys = jax.vmap(lambda r: run_key(seed, r))(run_indices)
+    mixtures = jnp.broadcast_to(jnp.asarray(mixture, jnp.float32), (run_indices.shape[0], 8))
+    metrics, _ = runner(keys, mixtures)
+    return {name: np.asarray(value) for name, value in metrics.items()}
+
+
+def run_sweep(task, config: RunConfig, profiles, strategies, *, runs: int, seed: int, chunk_runs: int = 8,
+              progress=None) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
+    """Every (profile, strategy) condition over runs ``0..runs-1``, in chunks of runs.
+
+    Returns:
+      ``(metrics, conditions)``: one array ``[conditions, runs, steps + 1]`` per
+      metric, and one dict per condition (profile, strategy).
+    """
+    conditions = [{"profile": int(p), "strategy": s} for p in profiles for s in strategies]
+    out = {name: np.full((len(conditions), runs, config.steps + 1), np.nan, np.float32) for name in METRIC_NAMES}
+    runners = {s: make_runner(task, dataclasses.replace(config, strategy=s)) for s in strategies}
+    for c, condition in enumerate(conditions):
+        for start in range(0, runs, chunk_runs):
+            indices = np.arange(start, min(start + chunk_runs, runs))
+            chunk = run_batch(runners[condition["strategy"]], seed, indices, pure_mixture(condition["profile"]))
+            for name in METRIC_NAMES:
+                out[name][c, indices] = chunk[name]
+            if progress is not None:
+                progress(c, indices)
+    return out, conditions
+
+
+def particle_posterior(session, config: LearnerConfig, seed: int = 0) -> dict[str, Any]:
+    """The particle learner's posterior after a logged session, as the replay JSON.
+
+    The learner uses the log's vocabulary, epsilon and eta; with
+    ``init_key, steps_key = split(key(seed))``, step t uses ``fold_in(steps_key, t)``. Keys: ``task`` (hypothesis label -> probability),
+    ``profiles`` (posterior-mean weight of each Table I profile), ``meanings``
+    (unknown utterance -> meaning -> probability), ``log_evidence`` (the sum of
+    the learner's one-step predictive log-probabilities).
+    """
+    task, vocabulary = session.task, session.vocabulary
+    steps = max(session.num_steps, 1)
+    config = dataclasses.replace(config, vocabulary=vocabulary, epsilon=session.epsilon, eta=session.eta,
+                                 max_steps=steps)
+    learner = make_learner(task, config)
+    init_key, steps_key = jax.random.split(jax.random.key(seed))
+
+    @jax.jit
+    def replay(states, actions, utterances):
+        state = learner.init(init_key)
+
+        def body(state, inputs):
+            t, x, a, g = inputs
+            state, _ = learner.step(jax.random.fold_in(steps_key, t), state, x, a, g)
+            return state, None
+
+        xs = (jnp.arange(states.shape[0]), states, actions, utterances)
+        state, _ = jax.lax.scan(body, state, xs)
+        return (learner.slot_weights(state), state.rewards.hypotheses, learner.mixture_mean(state),
+                learner.meaning_marginals(state), state.log_evidence)
+
+    arrays = [jnp.asarray(a, jnp.int32) for a in (session.states, session.actions, session.utterances)]
+    weights, hypotheses, mixture, meanings, log_evidence = replay(*arrays)
+    weights = np.asarray(weights, np.float64)
+    task_marginal: dict[str, float] = {}
+    if task.num_hypotheses <= 10_000:  # list every hypothesis, as the exact method does
+        every = task.all_hypotheses()
+        for i in range(task.num_hypotheses):
+            task_marginal[task.label(jax.tree.map(lambda x, i=i: x[i], every))] = 0.0
+    for i in np.nonzero(weights > 0)[0]:
+        label = task.label(jax.tree.map(lambda x, i=i: x[i], hypotheses))
+        task_marginal[label] = task_marginal.get(label, 0.0) + float(weights[i])
+    return {
+        "task": task_marginal,
+        "profiles": [float(p) for p in np.asarray(mixture)],
+        "meanings": {
+            word: {name: float(p) for name, p in zip(vocabulary.meanings, row)}
+            for word, row in zip(vocabulary.unknown_utterances, np.asarray(meanings))
+        },
+        "log_evidence": float(log_evidence),
+    }
