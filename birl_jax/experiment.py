@@ -54,6 +54,7 @@ class RunConfig:
     metric_every: int = 1
 
     def validate(self) -> None:
+        self.learner.validate()
         if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1:
             raise ValueError(f"RunConfig.steps must be an integer >= 1, got {self.steps!r}")
         if isinstance(self.metric_every, bool) or not isinstance(self.metric_every, int) or self.metric_every < 1:
@@ -68,7 +69,6 @@ class RunConfig:
             raise ValueError(f"RunConfig.action_temperature must be > 0, got {self.action_temperature!r}")
         if not 0.0 <= self.action_epsilon <= 1.0:
             raise ValueError(f"RunConfig.action_epsilon must be in [0, 1], got {self.action_epsilon!r}")
-        self.learner.validate()
 
 
 def run_key(seed: int, run_index) -> jax.Array:

@@ -101,7 +101,8 @@ class LearnerConfig:
       coupling: ``"auto"``, ``"map"``, ``"mean"`` or ``"joint"``.
       mixture_prior: ``"dirichlet"`` (Dirichlet(1) over the simplex) or ``"pure"``.
       vocabulary: the utterances; default: the task's default with ``n_unknown`` words.
-      reward_moves: reward particles moved per step (static, so shapes stay fixed).
+      reward_moves: reward particles moved per step (static, so shapes stay fixed);
+        default ``max(1, n_reward // 10)``, at most ``n_reward``.
       mixture_moves, table_moves: MH sweeps per step over all mixture / table particles.
       vi_iters: backups of a proposal's value iteration.
       warm_start: start a proposal's value iteration from its parent's values.
@@ -123,7 +124,7 @@ class LearnerConfig:
     mixture_prior: str = "pure"
     vocabulary: Vocabulary | None = None
     n_unknown: int = 10
-    reward_moves: int = 100
+    reward_moves: int | None = None
     mixture_moves: int = 2
     table_moves: int = 2
     vi_iters: int = 80
@@ -136,6 +137,11 @@ class LearnerConfig:
     mixture_concentration: float = 50.0
     max_joint: int = 50_000_000
 
+    @property
+    def num_reward_moves(self) -> int:
+        """The resolved number of reward particles moved per step."""
+        return max(1, self.n_reward // 10) if self.reward_moves is None else self.reward_moves
+
     def validate(self) -> None:
         """Raise ValueError naming the first bad field and what is allowed."""
 
@@ -146,7 +152,12 @@ class LearnerConfig:
 
         for name in ("n_reward", "n_mixture", "n_tables", "max_steps", "vi_iters", "max_joint"):
             positive_int(name)
-        for name in ("reward_moves", "mixture_moves", "table_moves", "n_unknown"):
+        moves = self.reward_moves
+        if moves is not None and (isinstance(moves, bool) or not isinstance(moves, int)
+                                  or not 0 <= moves <= self.n_reward):
+            raise ValueError(f"LearnerConfig.reward_moves must be None or an integer in [0, n_reward = "
+                             f"{self.n_reward}], got {moves!r}")
+        for name in ("mixture_moves", "table_moves", "n_unknown"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"LearnerConfig.{name} must be an integer >= 0, got {value!r}")
@@ -395,7 +406,7 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
         vocabulary, _ = default_vocabulary(task.action_names, config.n_unknown)
     num_f, num_u = vocabulary.num_meanings, vocabulary.num_unknown
     num_tables_all = num_f**num_u
-    num_slots = config.n_reward + config.reward_moves
+    num_slots = config.n_reward + config.num_reward_moves
     joint_size = num_slots * 8 * num_tables_all * config.max_steps
     joint_ok = config.mixture_prior == "pure" and joint_size <= config.max_joint
     coupling = config.coupling
@@ -414,7 +425,7 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
     num_tables = num_tables_all if enumerate_tables else config.n_tables
     num_mixtures = 8 if config.mixture_prior == "pure" else config.n_mixture
     eta, tie_tol, epsilon = config.eta, config.tie_tol, config.epsilon
-    num_moves = config.reward_moves
+    num_moves = config.num_reward_moves
     all_tables = jnp.asarray(all_meaning_tables(num_u, num_f)) if enumerate_tables else None
 
     def solve(hypotheses, init_values=None):

@@ -1,0 +1,104 @@
+"""birl-jax run, sweep and replay --method particles, in-process at tiny sizes."""
+
+import json
+
+import numpy as np
+import pytest
+
+from birl_jax.cli import main
+from birl_jax.metrics import METRIC_NAMES
+
+TINY = ["--n-reward", "20", "--reward-moves", "4", "--n-tables", "16", "--n-unknown", "2"]
+
+
+def test_run_prints_metrics_and_writes_a_plot(tmp_path, capsys):
+    plot = tmp_path / "run.png"
+    assert main(["run", "--task", "object_collecting", "--size", "2", "--n-classes", "1", "--profile", "3",
+                 "--steps", "4", "--print-every", "2", "--plot", str(plot), *TINY]) == 0
+    out = capsys.readouterr().out
+    lines = [line.split() for line in out.splitlines() if line.strip()[:1].isdigit()]
+    assert [int(line[0]) for line in lines] == [0, 2, 4]
+    assert plot.exists() and plot.stat().st_size > 1000
+
+
+def test_sweep_writes_the_contract_files(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    assert main(["sweep", "--task", "chain", "--profiles", "1,3", "--strategies", "active,random", "--runs", "3",
+                 "--steps", "5", "--seed", "0", "--chunk-runs", "2", "--out", str(out), *TINY]) == 0
+    metrics = np.load(out / "metrics.npz")
+    assert sorted(metrics.files) == sorted(METRIC_NAMES)
+    for name in METRIC_NAMES:
+        assert metrics[name].shape == (4, 3, 6)
+        assert np.all(np.isfinite(metrics[name]))
+    conditions = json.loads((out / "conditions.json").read_text())
+    assert [(c["profile"], c["strategy"]) for c in conditions] == [(1, "active"), (1, "random"), (3, "active"), (3, "random")]
+    config = json.loads((out / "config.json").read_text())
+    assert config["seed"] == 0 and config["runs"] == 3 and "jax" in config["versions"] and config["device"]
+    assert config["run_config"]["learner"]["n_reward"] == 20
+
+
+def test_sweep_is_a_pure_function_of_config_and_seed(tmp_path):
+    args = ["sweep", "--task", "chain", "--profiles", "3", "--strategies", "random", "--runs", "2", "--steps", "4",
+            *TINY]
+    assert main([*args, "--out", str(tmp_path / "a"), "--chunk-runs", "1"]) == 0
+    assert main([*args, "--out", str(tmp_path / "b"), "--chunk-runs", "2"]) == 0
+    a, b = np.load(tmp_path / "a" / "metrics.npz"), np.load(tmp_path / "b" / "metrics.npz")
+    for name in METRIC_NAMES:
+        np.testing.assert_allclose(a[name], b[name], rtol=1e-5, atol=1e-6)
+
+
+def test_config_file_and_flag_override(tmp_path):
+    config = tmp_path / "sweep.toml"
+    config.write_text('profiles = [2]\nstrategies = "random"\nruns = 2\nsteps = 3\nn_reward = 12\nreward_moves = 2\n'
+                      'n_tables = 8\nn_unknown = 1\n')
+    out = tmp_path / "out"
+    assert main(["sweep", "--task", "chain", "--config", str(config), "--runs", "1", "--out", str(out)]) == 0
+    resolved = json.loads((out / "config.json").read_text())
+    assert resolved["runs"] == 1 and resolved["profiles"] == [2]
+    assert resolved["run_config"]["learner"]["n_reward"] == 12
+
+
+def test_replay_particles_json(tmp_path, capsys):
+    log = tmp_path / "s.jsonl"
+    assert main(["simulate", "--task", "chain", "--profile", "3", "--unknown", "1", "--steps", "15", "--out", str(log)]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(log), "--method", "particles", "--n-reward", "50", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result) == {"task", "profiles", "meanings", "log_evidence"}
+    assert set(result["task"]) == {"0", "1", "2", "3", "4"}
+    np.testing.assert_allclose(sum(result["task"].values()), 1.0, rtol=1e-5)
+    np.testing.assert_allclose(sum(result["profiles"]), 1.0, rtol=1e-5)
+    assert main(["replay", str(log), "--method", "particles", "--n-reward", "20", "--mixture-prior", "dirichlet",
+                 "--n-mixture", "16", "--json"]) == 0
+    assert len(json.loads(capsys.readouterr().out)["profiles"]) == 8
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["run", "--profile", "9"], "--profile: must be in 1..8"),
+        (["run", "--strategy", "smart"], "--strategy: 'smart' is not allowed; allowed: active, random"),
+        (["run", "--steps", "0"], "--steps: must be an integer >= 1"),
+        (["run", "--scheme", "magic"], "--scheme must be one of history, table2, got 'magic'"),
+        (["run", "--resampling", "magic"], "--resampling must be one of multinomial, systematic, stratified, residual"),
+        (["run", "--task", "maze"], "--task: unknown task 'maze'"),
+        (["sweep", "--profiles", "0,3", "--out", "x"], "--profiles: 0 is not allowed"),
+        (["sweep", "--strategies", "active,psychic", "--out", "x"], "--strategies: 'psychic' is not allowed"),
+        (["sweep", "--runs", "0", "--out", "x"], "--runs: must be an integer >= 1"),
+        (["sweep", "--profiles", "3"], "--out: the output folder is required"),
+        (["sweep", "--epsilon", "2", "--out", "x"], "--epsilon must be in [0, 1]"),
+        (["replay", "x.jsonl", "--method", "particles", "--n-reward", "0"], "--n-reward must be an integer >= 1"),
+    ],
+)
+def test_bad_options_are_named_before_any_work(argv, message, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_bad_config_file(tmp_path, capsys):
+    config = tmp_path / "bad.toml"
+    config.write_text("n_rewards = 3\n")
+    assert main(["sweep", "--config", str(config), "--out", str(tmp_path / "o")]) == 2
+    assert "unknown option(s) n_rewards" in capsys.readouterr().err

@@ -1,0 +1,171 @@
+"""The particle learner against the exact posterior, batch invariance, robustness, learning."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from birl_jax.exact import exact_posterior
+from birl_jax.experiment import RunConfig, make_runner, particle_posterior, run_key
+from birl_jax.language import default_vocabulary
+from birl_jax.learner import LearnerConfig, make_learner
+from birl_jax.particles import normalize
+from birl_jax.session import simulate_session
+from birl_jax.tasks import chain, grid, object_collecting
+from birl_jax.teacher import pure_mixture
+
+
+def _tv(p, q):
+    keys = set(p) | set(q)
+    return 0.5 * sum(abs(p.get(k, 0.0) - q.get(k, 0.0)) for k in keys)
+
+
+def _max_error(exact, approx):
+    """The largest total variation over the task, profile and word marginals."""
+    errors = [_tv(exact["task"], approx["task"]),
+              0.5 * np.abs(np.asarray(exact["profiles"]) - np.asarray(approx["profiles"])).sum()]
+    errors += [_tv(exact["meanings"][w], approx["meanings"][w]) for w in exact["meanings"]]
+    return max(errors)
+
+
+SESSIONS = [(chain(5), 3, 2, 30), (grid(3), 5, 1, 30), (grid(3), 1, 1, 15), (chain(5), 8, 2, 20)]
+
+
+def _session(task, profile, n_unknown, steps):
+    vocab, table = default_vocabulary(task.action_names, n_unknown)
+    return simulate_session(task, vocab, table, pure_mixture(profile), steps=steps,
+                            rng_key=jax.random.key(profile))
+
+
+@pytest.mark.parametrize("task, profile, n_unknown, steps", SESSIONS, ids=lambda v: repr(v))
+def test_particle_marginals_match_exact(task, profile, n_unknown, steps):
+    session = _session(task, profile, n_unknown, steps)
+    exact = exact_posterior(task, session.vocabulary, session.states, session.actions, session.utterances,
+                            session.epsilon).as_dict(session.vocabulary)
+    approx = particle_posterior(session, LearnerConfig(n_reward=2000, reward_moves=200), seed=0)
+    assert _max_error(exact, approx) < 0.05
+    # the SMC estimate of the evidence carries Monte Carlo error of about 0.1 nats here
+    assert approx["log_evidence"] == pytest.approx(exact["log_evidence"], abs=0.3)
+
+
+def test_error_falls_as_particles_grow():
+    session = _session(grid(3), 1, 1, 15)
+    exact = exact_posterior(session.task, session.vocabulary, session.states, session.actions,
+                            session.utterances, session.epsilon).as_dict(session.vocabulary)
+
+    def mean_error(n):
+        config = LearnerConfig(n_reward=n, reward_moves=max(1, n // 4))
+        return np.mean([_max_error(exact, particle_posterior(session, config, seed)) for seed in range(3)])
+
+    small, large = mean_error(8), mean_error(1000)
+    assert large < small
+    assert large < 0.05
+
+
+def test_mean_coupling_is_close_to_exact():
+    session = _session(chain(5), 3, 2, 30)
+    exact = exact_posterior(session.task, session.vocabulary, session.states, session.actions,
+                            session.utterances, session.epsilon).as_dict(session.vocabulary)
+    approx = particle_posterior(session, LearnerConfig(n_reward=300, reward_moves=50, coupling="mean",
+                                                       n_tables=64), seed=0)
+    assert _tv(exact["task"], approx["task"]) < 0.05
+    assert 0.5 * np.abs(np.asarray(exact["profiles"]) - approx["profiles"]).sum() < 0.05
+
+
+SMALL = RunConfig(learner=LearnerConfig(n_reward=30, reward_moves=8, n_tables=32, n_unknown=3), steps=6)
+
+
+def test_a_run_in_a_batch_equals_the_run_alone():
+    task = object_collecting(size=3, n_classes=2)
+    run = make_runner(task, SMALL)
+    keys = jax.vmap(lambda r: run_key(5, r))(jnp.arange(8))
+    mixtures = jnp.tile(pure_mixture(3), (8, 1))
+    batch, batch_log = run(keys, mixtures)
+    alone, alone_log = run(keys[3:4], mixtures[3:4])
+    for name in batch:
+        np.testing.assert_allclose(batch[name][3], alone[name][0], rtol=1e-5, atol=1e-6)
+    for b, a in zip(batch_log, alone_log):
+        np.testing.assert_array_equal(b[3], a[0])
+    again, _ = run(keys, mixtures)
+    for name in batch:
+        np.testing.assert_array_equal(batch[name], again[name])
+
+
+@pytest.mark.parametrize("scheme, prior", [("history", "pure"), ("history", "dirichlet"), ("table2", "dirichlet")])
+def test_schemes_run_on_the_object_task(scheme, prior):
+    task = object_collecting(size=3, n_classes=2)
+    config = dataclasses.replace(SMALL, learner=dataclasses.replace(SMALL.learner, scheme=scheme, mixture_prior=prior))
+    metrics, _ = make_runner(task, config)(run_key(0, 0)[None], pure_mixture(5)[None])
+    for name, values in metrics.items():
+        assert values.shape == (1, 7)
+        assert np.all(np.isfinite(np.asarray(values))), name
+
+
+@settings(max_examples=8)
+@given(
+    seed=st.integers(0, 10_000),
+    steps=st.lists(st.tuples(st.integers(0, 4), st.integers(0, 2), st.integers(0, 7)), min_size=1, max_size=12),
+    epsilon=st.sampled_from([0.0, 0.1]),
+    scheme=st.sampled_from(["history", "table2"]),
+)
+def test_no_nan_in_weights_on_adversarial_sessions(seed, steps, epsilon, scheme):
+    task = chain(5)
+    config = LearnerConfig(n_reward=16, reward_moves=4, n_tables=16, n_unknown=2, max_steps=12,
+                           epsilon=epsilon, scheme=scheme, mixture_prior="dirichlet", n_mixture=16)
+    learner = _cached_learner(task, config)
+    state = learner.init(jax.random.key(seed))
+    for t, (x, a, g) in enumerate(steps):
+        state, info = learner.step_jit(jax.random.key(t), state, x, a, g)
+    for log_w in (state.rewards.log_weights, state.mixtures.log_weights, state.tables.log_weights):
+        w = np.exp(np.asarray(normalize(log_w)))
+        assert np.all(np.isfinite(w)) and abs(w.sum() - 1) < 1e-4
+    assert np.all(np.isfinite(np.asarray(learner.mixture_mean(state))))
+    assert np.all(np.isfinite(np.asarray(learner.meaning_marginals(state))))
+
+
+_LEARNERS = {}
+
+
+def _cached_learner(task, config):
+    if config not in _LEARNERS:
+        learner = make_learner(task, config)
+        _LEARNERS[config] = dataclasses.make_dataclass("L", [])  # placeholder to hold attributes
+        holder = _LEARNERS[config]
+        holder.init = jax.jit(learner.init)
+        holder.step_jit = jax.jit(learner.step)
+        holder.mixture_mean = learner.mixture_mean
+        holder.meaning_marginals = learner.meaning_marginals
+    return _LEARNERS[config]
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ValueError, match="LearnerConfig.scheme must be one of history, table2"):
+        make_learner(chain(5), LearnerConfig(scheme="magic"))
+    with pytest.raises(ValueError, match="LearnerConfig.n_reward must be an integer >= 1"):
+        make_learner(chain(5), LearnerConfig(n_reward=0))
+    with pytest.raises(ValueError, match="coupling 'joint' needs mixture_prior 'pure'"):
+        make_learner(chain(5), LearnerConfig(coupling="joint", mixture_prior="dirichlet"))
+    with pytest.raises(ValueError, match="RunConfig.strategy must be one of active, random"):
+        make_runner(chain(5), RunConfig(strategy="clever"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("profile", [3, 5])
+def test_learning_happens_on_the_object_task(profile):
+    task = object_collecting(size=4)
+    config = RunConfig(learner=LearnerConfig(n_reward=200, reward_moves=50), steps=100)
+    keys = jax.vmap(lambda r: run_key(0, r))(jnp.arange(4))
+    metrics, _ = make_runner(task, config)(keys, jnp.tile(pure_mixture(profile), (4, 1)))
+    loss = np.asarray(metrics["policy_loss"])
+    weight = np.asarray(metrics["true_profile_weight"])
+    symbols = np.asarray(metrics["identifiable_symbols_correct"])
+    # Most runs learn; a task with nothing to collect (1 draw in 8) under a teacher silent after
+    # correct actions can lock into "every action is wrong, silence means wrong" (docs/notes).
+    assert np.mean(loss[:, -1] < 0.01) >= 0.5
+    assert loss[:, -1].mean() < loss[:, 0].mean()
+    assert np.mean(weight[:, -1] > 0.8) >= 0.5 and np.median(weight[:, -1]) > np.median(weight[:, 0])
+    assert symbols[:, -1].mean() > symbols[:, 0].mean()
