@@ -26,29 +26,13 @@ class UsageError(ValueError):
     """A bad command-line value; printed without a traceback."""
 
 
-def _task_from_args(args):
-    from birl_jax.tasks import TASK_NAMES, make_task
-
-    if args.task not in TASK_NAMES:
-        raise UsageError(f"--task: unknown task {args.task!r}; allowed: {', '.join(TASK_NAMES)}")
-    spec = {"name": args.task}
-    for field in ("size", "n", "n_classes"):
-        value = getattr(args, field, None)
-        if value is not None:
-            spec[field] = value
-    try:
-        return make_task(spec)
-    except ValueError as err:
-        raise UsageError(str(err)) from None
-
-
 def _cmd_solve(args) -> int:
     import jax
     import numpy as np
 
     from birl_jax.mdp import greedy_policy, optimal_action_mask, policy_evaluation, value_iteration
 
-    task = _task_from_args(args)
+    task = _task_from_options(vars(args))
     if args.hypothesis is not None:
         try:
             hypothesis = task.parse_label(args.hypothesis)
@@ -96,7 +80,7 @@ def _cmd_simulate(args) -> int:
     from birl_jax.session import simulate_session, write_session
     from birl_jax.teacher import pure_mixture
 
-    task = _task_from_args(args)
+    task = _task_from_options(vars(args))
     if args.mixture is not None and args.profile is not None:
         raise UsageError("--profile and --mixture are exclusive: give one")
     if args.mixture is not None:
@@ -414,15 +398,20 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
+def _add_task_options(parser, default) -> None:
+    parser.add_argument("--task", default=default, help="chain, grid or object_collecting")
+    parser.add_argument("--size", type=_positive_int, default=None, help="grid side (grid, object task)")
+    parser.add_argument("--n", type=_positive_int, default=None, help="chain length")
+    parser.add_argument("--n-classes", dest="n_classes", type=_positive_int, default=None,
+                        help="object classes (object task)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="birl-jax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
     solve = sub.add_parser("solve", help="solve a task for one hypothesis, print its optimal values")
-    solve.add_argument("--task", default="object_collecting")
-    solve.add_argument("--size", type=_positive_int, default=None, help="grid side (grid, object task)")
-    solve.add_argument("--n", type=_positive_int, default=None, help="chain length")
-    solve.add_argument("--n-classes", dest="n_classes", type=_positive_int, default=None)
+    _add_task_options(solve, "object_collecting")
     solve.add_argument("--hypothesis", default=None, help="a hypothesis label; default: drawn from the prior")
     solve.add_argument("--seed", type=_non_negative_int, default=0)
     solve.add_argument("--max-iters", dest="max_iters", type=_positive_int, default=2000)
@@ -431,10 +420,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve.set_defaults(handler=_cmd_solve)
 
     simulate = sub.add_parser("simulate", help="write a simulated session log with its truth")
-    simulate.add_argument("--task", default="chain")
-    simulate.add_argument("--size", type=_positive_int, default=None, help="grid side (grid, object task)")
-    simulate.add_argument("--n", type=_positive_int, default=None, help="chain length")
-    simulate.add_argument("--n-classes", dest="n_classes", type=_positive_int, default=None)
+    _add_task_options(simulate, "chain")
     simulate.add_argument("--profile", type=int, choices=range(1, 9), default=None,
                           help="a pure teacher of this Table I profile (default 3)")
     simulate.add_argument("--mixture", default=None, help="8 comma-separated profile weights")
@@ -457,10 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.set_defaults(handler=_cmd_replay)
 
     run = sub.add_parser("run", help="one learning run; prints its metrics every 20 steps")
-    run.add_argument("--task", default=None)
-    run.add_argument("--size", type=_positive_int, default=None, help="grid side (grid, object task)")
-    run.add_argument("--n", type=_positive_int, default=None, help="chain length")
-    run.add_argument("--n-classes", dest="n_classes", type=_positive_int, default=None)
+    _add_task_options(run, None)
     run.add_argument("--profile", type=int, default=None, help="the teacher's Table I profile, 1..8 (default 3)")
     run.add_argument("--strategy", default=None, help="active (default) or random")
     run.add_argument("--steps", type=int, default=None, help="interaction steps (default 200)")
@@ -471,10 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(handler=_cmd_run)
 
     sweep = sub.add_parser("sweep", help="runs x conditions, written to DIR/metrics.npz")
-    sweep.add_argument("--task", default=None)
-    sweep.add_argument("--size", type=_positive_int, default=None)
-    sweep.add_argument("--n", type=_positive_int, default=None)
-    sweep.add_argument("--n-classes", dest="n_classes", type=_positive_int, default=None)
+    _add_task_options(sweep, None)
     sweep.add_argument("--profiles", default=None, help="comma-separated profiles 1..8 (default all)")
     sweep.add_argument("--strategies", default=None, help="comma-separated: active,random (default both)")
     sweep.add_argument("--runs", type=int, default=None, help="runs per condition (default 16)")

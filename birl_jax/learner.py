@@ -32,7 +32,14 @@ ever gathered particle by particle.
 - ``"mean"``: their posterior mean. The likelihood is linear in the mixture
   and in the emission matrix ``p(g | f, m)``, so at each step this
   marginalises the other filters' particles exactly (the default of
-  ``history`` when ``joint`` is not available).
+  ``history`` when ``joint`` is not available). Under the pure-profile prior
+  (the default) profiles and tables are not split: each table particle
+  carries the exact posterior over the 8 profiles given the reward
+  posterior, tables are scored by their marginal over profiles, and rewards
+  see one mean emission matrix per profile. Plugging the mean mixture into the
+  table filter instead is what lets "an unknown word taken as NONE while the
+  mixture splits between profiles 2 and 3" support itself (MODEL.md, and seen
+  here with the Dirichlet prior).
 - ``"joint"``: full marginalisation: the profiles (pure prior) and meaning
   tables are enumerated and weighted exactly given each reward particle, and
   rewards are scored by their marginal likelihood. Exact up to the reward
@@ -357,6 +364,14 @@ def _table_log_lik(vocabulary: Vocabulary, tables, history: History, meanings_q,
     return _masked_log_sum(jnp.moveaxis(lik, 1, -1), _valid(history))
 
 
+def _step_info(log_predictive, ess_reward, ess_mixture, ess_tables, resampled_reward, accept_reward,
+               accept_mixture, accept_tables) -> dict[str, jax.Array]:
+    """The step's diagnostics: the log predictive of the utterance, ESS and MH acceptance per filter."""
+    return dict(log_predictive=log_predictive, ess_reward=ess_reward, ess_mixture=ess_mixture,
+                ess_tables=ess_tables, resampled_reward=resampled_reward, accept_reward=accept_reward,
+                accept_mixture=accept_mixture, accept_tables=accept_tables)
+
+
 def _dirichlet_log_pdf(x, alpha):
     return gammaln(alpha.sum(-1)) - gammaln(alpha).sum(-1) + jnp.sum((alpha - 1) * jnp.log(x), axis=-1)
 
@@ -470,10 +485,6 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
         return _masked_log_sum(lik, _valid(history))
 
     pair_mode = config.mixture_prior == "pure" and coupling == "mean"
-
-    def profile_table_log_lik(tables, history: History, pbar) -> jax.Array:
-        """``log p(D | table j, profile k)`` given the reward posterior: ``[P_g, 8]``."""
-        return _table_log_lik(vocabulary, tables, history, pbar, epsilon)
 
     def init(rng_key) -> LearnerState:
         reward_key, mixture_key, table_key = jax.random.split(rng_key, 3)
@@ -601,10 +612,10 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
             pbar = _profile_meaning_average(features, slot_w)  # [T, 8, F]
 
             def table_scores(t):
-                return jax.nn.logsumexp(profile_table_log_lik(t, history, pbar), axis=1) - math.log(8)
+                return jax.nn.logsumexp(_table_log_lik(vocabulary, t, history, pbar, epsilon), axis=1) - math.log(8)
 
             tables, ess_g, accept_g = move_tables(tables, keys[4], table_scores)
-            pair = profile_table_log_lik(tables.tables, history, pbar)  # [P_g, 8]
+            pair = _table_log_lik(vocabulary, tables.tables, history, pbar, epsilon)  # [P_g, 8]
             conditional = jnp.exp(pair - jax.nn.logsumexp(pair, axis=1, keepdims=True))
             posterior = jnp.exp(normalize(tables.log_weights))[:, None] * conditional  # [P_g, 8]
             mixtures = mixtures._replace(log_weights=jnp.log(posterior.sum(0)), log_lik=jnp.log(posterior.sum(0)))
@@ -643,16 +654,7 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
                 tables, keys[4], lambda t: _table_log_lik(vocabulary, t, history, meanings_q, epsilon))
             profile_emission = jnp.broadcast_to(emission_matrix(tables), profile_emission.shape)
 
-        info = {
-            "log_predictive": predictive,
-            "ess_reward": ess_reward,
-            "ess_mixture": ess_m,
-            "ess_tables": ess_g,
-            "resampled_reward": resampled_r,
-            "accept_reward": accept_r,
-            "accept_mixture": accept_m,
-            "accept_tables": accept_g,
-        }
+        info = _step_info(predictive, ess_reward, ess_m, ess_g, resampled_r, accept_r, accept_m, accept_g)
         new_state = LearnerState(rewards, mixtures, tables, history, profile_emission,
                                  state.log_evidence + predictive)
         return new_state, info
@@ -697,16 +699,8 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
         anc, log_w, resampled_g = resample_if_needed(keys[5], log_w, config.ess_threshold, config.resampling)
         jitter = _propose_tables(keys[6], tables.tables[anc], num_f)
         tables = tables._replace(tables=jnp.where(resampled_g, jitter, tables.tables[anc]), log_weights=log_w)
-        info = {
-            "log_predictive": predictive,
-            "ess_reward": ess_reward,
-            "ess_mixture": ess_m,
-            "ess_tables": ess_g,
-            "resampled_reward": resampled_r,
-            "accept_reward": jnp.float32(0.0),
-            "accept_mixture": jnp.float32(0.0),
-            "accept_tables": jnp.float32(0.0),
-        }
+        zero = jnp.float32(0.0)
+        info = _step_info(predictive, ess_reward, ess_m, ess_g, resampled_r, zero, zero, zero)
         new_emission = jnp.broadcast_to(emission_matrix(tables), state.profile_emission.shape)
         return LearnerState(rewards, mixtures, tables, history, new_emission, state.log_evidence + predictive), info
 
