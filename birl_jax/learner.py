@@ -196,11 +196,19 @@ class History(NamedTuple):
     count: jax.Array  # [] int32, steps filled
 
 
+class _Features(NamedTuple):
+    """The action model of each slot at each history step (see ``feedback.action_model``)."""
+
+    named: jax.Array  # [N, T, A] distribution of the action named under "A"
+    p_correct: jax.Array  # [N, T] probability that the step's action is correct
+
+
 class RewardFilter(NamedTuple):
     """Reward particles as an index map into slots of hypotheses with cached Q."""
 
     hypotheses: Any  # pytree, leaves [N, ...]
     q_values: jax.Array  # [N, S, A] float32
+    features: _Features  # cached action models at the history steps
     log_lik: jax.Array  # [N] float32, whole-history score under the current coupling
     slot: jax.Array  # [P] int32, each particle's slot
     log_weights: jax.Array  # [P] float32
@@ -272,11 +280,6 @@ def _profile_alphas(mixture: jax.Array) -> tuple[jax.Array, jax.Array]:
     on_correct = jax.nn.one_hot(PROFILE_TABLE[:, 0], 4)
     on_wrong = jax.nn.one_hot(PROFILE_TABLE[:, 1], 4)
     return mixture @ on_correct, mixture @ on_wrong
-
-
-class _Features(NamedTuple):
-    named: jax.Array  # [N, T, A] distribution of the action named under "A"
-    p_correct: jax.Array  # [N, T]
 
 
 def _history_features(q_values, history: History, eta, tie_tol) -> _Features:
@@ -492,6 +495,8 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
         rewards = RewardFilter(
             hypotheses=hypotheses,
             q_values=solve(hypotheses),
+            features=_Features(jnp.zeros((num_slots, config.max_steps, task.num_actions)),
+                               jnp.zeros((num_slots, config.max_steps))),
             log_lik=jnp.zeros(num_slots),
             slot=jnp.arange(config.n_reward, dtype=jnp.int32),
             log_weights=jnp.full(config.n_reward, -math.log(config.n_reward)),
@@ -520,8 +525,20 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
         return History(history.states.at[i].set(x), history.actions.at[i].set(a),
                        history.utterances.at[i].set(g), jnp.minimum(history.count + 1, config.max_steps))
 
-    def move_rewards(rng_key, rewards: RewardFilter, score_fn, accept_all: bool) -> tuple[RewardFilter, jax.Array]:
-        """Move ``num_moves`` particles: propose, solve, score, write into free slots, accept."""
+    def record_features(rewards: RewardFilter, history: History) -> RewardFilter:
+        """Add the newest history step's action models to every slot's cache."""
+        i = history.count - 1
+        named, p_correct = action_model(rewards.q_values[:, history.states[i], :], history.actions[i], eta, tie_tol)
+        cache = rewards.features
+        return rewards._replace(features=_Features(cache.named.at[:, i].set(named),
+                                                   cache.p_correct.at[:, i].set(p_correct)))
+
+    def move_rewards(rng_key, rewards: RewardFilter, history: History, score_fn,
+                     accept_all: bool) -> tuple[RewardFilter, jax.Array]:
+        """Move ``num_moves`` particles: propose, solve, score, write into free slots, accept.
+
+        ``score_fn`` maps the proposals' history features to their scores.
+        """
         if num_moves == 0:
             return rewards, jnp.float32(0.0)
         pick_key, mutate_key, accept_key = jax.random.split(rng_key, 3)
@@ -530,7 +547,8 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
         proposals = task.mutate(mutate_key, jax.tree.map(lambda x: x[parents], rewards.hypotheses))
         warm = rewards.q_values[parents].max(-1) if config.warm_start else None
         q_new = solve(proposals, warm)
-        score_new = score_fn(q_new)
+        features_new = _history_features(q_new, history, eta, tie_tol)
+        score_new = score_fn(features_new)
         counts = jnp.bincount(rewards.slot, length=num_slots)
         free = jnp.nonzero(counts == 0, size=num_moves, fill_value=0)[0]
         accept = jnp.ones(num_moves, bool) if accept_all else _metropolis(
@@ -538,6 +556,7 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
         moved = RewardFilter(
             hypotheses=jax.tree.map(lambda all_, new: all_.at[free].set(new), rewards.hypotheses, proposals),
             q_values=rewards.q_values.at[free].set(q_new),
+            features=jax.tree.map(lambda all_, new: all_.at[free].set(new), rewards.features, features_new),
             log_lik=rewards.log_lik.at[free].set(score_new),
             slot=rewards.slot.at[movers].set(jnp.where(accept, free, parents)),
             log_weights=rewards.log_weights,
@@ -549,8 +568,8 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
         history = record(state.history, x, a, g)
         mixture = mixture_plugin(state.mixtures)
         profile_emission = state.profile_emission
-        rewards = state.rewards
-        features = _history_features(rewards.q_values, history, eta, tie_tol)
+        rewards = record_features(state.rewards, history)
+        features = rewards.features
 
         # 1. Reward particles: re-score on the whole history, reweight, resample, move.
         scores = reward_scores(features, history, mixture, profile_emission)
@@ -567,11 +586,11 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
         ancestors, log_w, resampled_r = resample_if_needed(keys[0], log_w, config.ess_threshold, config.resampling)
         rewards = rewards._replace(slot=rewards.slot[ancestors], log_weights=log_w, log_lik=scores)
 
-        def score_proposals(q_new):
-            return reward_scores(_history_features(q_new, history, eta, tie_tol), history, mixture, profile_emission)
+        def score_proposals(features_new):
+            return reward_scores(features_new, history, mixture, profile_emission)
 
-        rewards, accept_r = move_rewards(keys[1], rewards, score_proposals, accept_all=False)
-        features = _history_features(rewards.q_values, history, eta, tie_tol)
+        rewards, accept_r = move_rewards(keys[1], rewards, history, score_proposals, accept_all=False)
+        features = rewards.features
         slot_w = reward_plugin(rewards)
         valid = _valid(history)
         mixtures, tables = state.mixtures, state.tables
@@ -667,7 +686,7 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
         # 4) sample a meaning from p(f | g_t) under the table plug-in (uniform prior over meanings).
         meaning = jax.random.categorical(keys[0], jnp.log(emission[:, g]))
         one_hot = jax.nn.one_hot(meaning, num_f)[None, :]  # "emission" that observed exactly f_t
-        rewards = state.rewards
+        rewards = record_features(state.rewards, history)
         feats = _history_features(rewards.q_values, now, eta, tie_tol)
         mixture = mixture_plugin(state.mixtures)
         lik_now = _profile_likelihoods(feats, _emission_at_steps(emission, now))[:, 0] @ mixture
@@ -678,7 +697,8 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
         ess_reward = effective_sample_size(log_w)
         anc, log_w, resampled_r = resample_if_needed(keys[1], log_w, config.ess_threshold, config.resampling)
         rewards = rewards._replace(slot=rewards.slot[anc], log_weights=log_w)
-        jittered, _ = move_rewards(keys[2], rewards, lambda q: jnp.zeros(q.shape[0]), accept_all=True)
+        jittered, _ = move_rewards(keys[2], rewards, history, lambda f: jnp.zeros(f.p_correct.shape[0]),
+                                   accept_all=True)
         rewards = jax.tree.map(lambda new, old: jnp.where(resampled_r, new, old), jittered, rewards)
         # 8-9) mixture weights with the MAP reward.
         best = reward_plugin(rewards)
