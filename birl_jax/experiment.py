@@ -2,9 +2,10 @@
 
 One run is a ``lax.scan`` over steps; runs are a ``vmap`` over run keys, in
 chunks. The key of run r is ``fold_in(key(seed), r)``, whatever the batch it
-runs in, and step t of a run uses ``fold_in(run_key, t)``: a run's numbers do
-not depend on its batch, and the same run index gets the same true task in
-every condition (paired comparisons).
+runs in; it splits into the true task's, the learner's initial and the steps'
+keys, and step t uses ``fold_in(steps_key, t)``. So a run's numbers do not
+depend on its batch, and the same run index gets the same true task in every
+condition (paired comparisons).
 
 Per run: the true hypothesis is drawn from the task's prior; the teacher's
 unknown words truly mean ``i mod F`` (``language.default_vocabulary``).
@@ -24,7 +25,7 @@ from birl_jax.learner import LearnerConfig, make_learner
 from birl_jax.metrics import METRIC_NAMES, make_truth, run_metrics
 from birl_jax.teacher import Teacher, pure_mixture
 
-__all__ = ["RunConfig", "condition_mixtures", "describe", "make_runner", "run_batch", "run_key", "run_sweep"]
+__all__ = ["RunConfig", "describe", "make_runner", "run_batch", "run_key", "run_sweep"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,8 +127,7 @@ def make_runner(task, config: RunConfig):
         metrics = {name: jnp.concatenate([first[name][None], metrics[name]]) for name in METRIC_NAMES}
         return metrics, log
 
-    run = jax.jit(jax.vmap(one_run))
-    return run
+    return jax.jit(jax.vmap(one_run))
 
 
 def describe(config: RunConfig) -> dict[str, Any]:
@@ -136,11 +136,6 @@ def describe(config: RunConfig) -> dict[str, Any]:
     vocabulary = config.learner.vocabulary
     out["learner"]["vocabulary"] = None if vocabulary is None else [list(p) for p in vocabulary.pairs()]
     return out
-
-
-def condition_mixtures(profiles) -> np.ndarray:
-    """The teachers' true mixtures of a list of pure profiles (1..8): ``[C, 8]``."""
-    return np.stack([pure_mixture(int(p)) for p in profiles])
 
 
 def run_batch(runner, seed: int, run_indices, mixture) -> dict[str, np.ndarray]:
