@@ -19,25 +19,16 @@ Seed-steps per second = runs x steps / second.
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from timing import median_time
 
 from birl_jax import __version__, object_collecting
 from birl_jax.feedback import PROFILE_TABLE
 from birl_jax.learner import History, LearnerConfig, make_learner
-
-
-def _median(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def filled_state(learner, task, rng_key, filled: int, max_steps: int):
@@ -201,7 +192,7 @@ def main() -> None:
         start = time.perf_counter()
         jax.block_until_ready(step(keys, states, x, a, g))
         compile_s = time.perf_counter() - start
-        run_s = _median(lambda k=keys, s=states, x=x, a=a, g=g: step(k, s, x, a, g), args.repeats)
+        run_s = median_time(lambda k=keys, s=states, x=x, a=a, g=g: step(k, s, x, a, g), args.repeats)
         rows.append((runs, compile_s, run_s, runs / run_s))
     print()
     print("| runs | compile s | step s | seed-steps/s | x NumPy loop |")

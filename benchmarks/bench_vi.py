@@ -17,23 +17,14 @@ from __future__ import annotations
 
 import argparse
 import platform
-import statistics
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from timing import median_time
 
 from birl_jax import __version__, object_collecting, value_iteration
-
-
-def _median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def read_bandwidth(repeats: int) -> float:
@@ -41,9 +32,9 @@ def read_bandwidth(repeats: int) -> float:
     data = jnp.ones((128 * 1024 * 1024,), jnp.float32)
     total = jax.jit(jnp.sum)
     jax.block_until_ready(total(data))
-    xla = data.nbytes / _median_time(lambda: total(data), repeats)
+    xla = data.nbytes / median_time(lambda: total(data), repeats)
     host = np.ones(64 * 1024 * 1024, np.float64)
-    numpy = host.nbytes / _median_time(lambda: host.sum(), repeats)
+    numpy = host.nbytes / median_time(lambda: host.sum(), repeats)
     return max(xla, numpy)
 
 
@@ -103,7 +94,7 @@ def main() -> None:
         start = time.perf_counter()
         jax.block_until_ready(program(R))
         compile_s = time.perf_counter() - start
-        run_s = _median_time(lambda p=program, r=R: p(r), args.repeats)
+        run_s = median_time(lambda p=program, r=R: p(r), args.repeats)
         backups = n * args.iters * S * A
         rate = backups / run_s
         bytes_moved = 4 * n * S * (A + 2) * args.iters
@@ -111,7 +102,7 @@ def main() -> None:
         if len(shape) == 1:
             flat = R.reshape((n, S, A))
             jax.block_until_ready(per_particle(flat))
-            vmap_rate = backups / _median_time(lambda f=flat: per_particle(f), args.repeats)
+            vmap_rate = backups / median_time(lambda f=flat: per_particle(f), args.repeats)
         rows.append((name, compile_s, run_s, rate, vmap_rate, rate / np_rate, bytes_moved / run_s / bandwidth))
 
     print()
