@@ -275,13 +275,6 @@ def _slot_weights(rewards: RewardFilter, num_slots: int) -> jax.Array:
 # Likelihood pieces over the history. Responses are indexed as in feedback.RESPONSES.
 
 
-def _profile_alphas(mixture: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """``alpha[r] = sum_k M_k [profile k answers r]`` after a correct / a wrong action: ``[4]`` each."""
-    on_correct = jax.nn.one_hot(PROFILE_TABLE[:, 0], 4)
-    on_wrong = jax.nn.one_hot(PROFILE_TABLE[:, 1], 4)
-    return mixture @ on_correct, mixture @ on_wrong
-
-
 def _history_features(q_values, history: History, eta, tie_tol) -> _Features:
     """Action models of every slot at every history step."""
     q_hist = q_values[:, history.states, :]  # [N, T, A]
