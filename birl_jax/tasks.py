@@ -115,6 +115,8 @@ class Task:
         """A small random move of each hypothesis (a symmetric proposal)."""
         raise NotImplementedError
 
+    max_listed = 1 << 20  # the largest hypothesis space all_hypotheses lists
+
     def all_hypotheses(self):
         """Every hypothesis, stacked ``[H]``; raises ValueError where the space is too large."""
         raise ValueError(
@@ -320,6 +322,14 @@ class _ObjectCollectingTask(Task):
         new_collect = jnp.where(chosen & flip, ~collect, collect)
         new_dest = jnp.where(chosen & ~flip, moved, dest)
         return ObjectHypothesis(new_collect, new_dest)
+
+    def all_hypotheses(self):
+        """Every (collect flags, delivery cells) pair, ``[2**C * cells**C]``, for small tasks only."""
+        if self.num_hypotheses > self.max_listed:
+            return super().all_hypotheses()
+        cells, classes = self.size * self.size, self.n_classes
+        grid_ = np.indices((2,) * classes + (cells,) * classes).reshape(2 * classes, -1).T
+        return ObjectHypothesis(jnp.asarray(grid_[:, :classes] == 1), jnp.asarray(grid_[:, classes:], jnp.int32))
 
     def hypothesis(self, collect, dest) -> ObjectHypothesis:
         """One hypothesis from plain values, e.g. ``collect=(True, False, True), dest=(5, 17, 63)``."""

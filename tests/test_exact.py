@@ -111,6 +111,15 @@ def test_agrees_with_the_jax_likelihood(eta):
     np.testing.assert_allclose(log_joint - log_joint.max(), post.log_posterior - post.log_posterior.max(), atol=1e-2)
 
 
+def test_tiny_object_task_is_enumerated():
+    task = object_collecting(size=2, n_classes=1)
+    session = _simulated(task, 3, 1, 40, seed=2)
+    post = _posterior(session)
+    assert len(post.hypothesis_labels) == 8 and abs(post.task_marginal.sum() - 1) < 1e-9
+    truth = post.hypothesis_labels.index(session.truth["hypothesis"])
+    assert post.task_marginal[truth] == post.task_marginal.max()
+
+
 def test_refuses_a_joint_too_large():
     vocab, _ = default_vocabulary(object_collecting().action_names, 10)
     with pytest.raises(ValueError, match="too|over the limit"):

@@ -174,6 +174,11 @@ def test_all_hypotheses():
     assert grid(3).all_hypotheses().goal.shape == (9,)
     with pytest.raises(ValueError, match="too many to list"):
         object_collecting().all_hypotheses()
+    small = object_collecting(size=2, n_classes=2)
+    every = small.all_hypotheses()
+    labels = {small.label(jax.tree.map(lambda x, i=i: x[i], every)) for i in range(small.num_hypotheses)}
+    assert len(labels) == small.num_hypotheses == 4 * 16
+    assert "collect=1,0 dest=3,2" in labels
     assert object_collecting().num_hypotheses == 8 * 64**3
 
 
