@@ -7,6 +7,7 @@ Subcommands:
 - ``replay``: the posterior after a logged session (``--method exact`` or ``particles``).
 - ``run``: one learning run on a task, printing its metrics every 20 steps.
 - ``sweep``: many runs of several conditions, written to ``DIR/metrics.npz``.
+- ``plot``: Figure 2 or 3 of the paper from a sweep's folder.
 
 Every option is validated before any JAX work starts; a bad value exits with
 status 2 and a message naming the option and what is allowed.
@@ -375,6 +376,31 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
+def _cmd_plot(args) -> int:
+    import os
+
+    import numpy as np
+
+    from birl_jax.plotting import figure_series, plot_figure
+
+    try:
+        metrics = dict(np.load(os.path.join(args.dir, "metrics.npz")))
+        with open(os.path.join(args.dir, "conditions.json")) as f:
+            conditions = json.load(f)
+    except (OSError, ValueError) as err:
+        raise UsageError(f"DIR: cannot read a sweep in {args.dir}: {err}") from None
+    profile = conditions[0]["profile"] if args.profile is None else args.profile
+    try:
+        series = figure_series(metrics, conditions, figure=args.figure, profile=profile, strategy=args.strategy)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    runs = next(iter(metrics.values())).shape[1]
+    shown = ", ".join(series) if args.figure == 3 else next(iter(series))
+    plot_figure(series, args.out, title=f"Figure {args.figure}: profile {profile}, {shown}, {runs} runs")
+    print(f"wrote {args.out}")
+    return 0
+
+
 def _atomic_write(path, write, binary: bool = False) -> None:
     import os
 
@@ -464,6 +490,14 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", default=None, help="output folder")
     _add_learning_options(sweep)
     sweep.set_defaults(handler=_cmd_sweep)
+
+    plot = sub.add_parser("plot", help="the paper's Figure 2 (one condition) or 3 (active vs random) of a sweep")
+    plot.add_argument("dir", help="a sweep's output folder")
+    plot.add_argument("--out", required=True, help="the PNG to write")
+    plot.add_argument("--figure", type=int, choices=(2, 3), default=3)
+    plot.add_argument("--profile", type=int, default=None, help="default: the sweep's first profile")
+    plot.add_argument("--strategy", default=None, help="Figure 2's strategy (default: the first)")
+    plot.set_defaults(handler=_cmd_plot)
     return parser
 
 
