@@ -41,11 +41,15 @@ def test_matches_numpy_on_random_mdps(seed, num_states, num_actions, num_succ, g
     mdp, rng = _random_mdp(seed, num_states, num_actions, num_succ, gamma)
     R = rng.normal(size=(num_states, num_actions)).astype(np.float32)
     temperature = 0.5 if soft else None
-    Q, residual = value_iteration(mdp, R, max_iters=2000, tol=1e-5, temperature=temperature)
+    # The value scale is max|R| / (1 - gamma) (plus the soft bonus); a residual r leaves an
+    # error of at most r * gamma / (1 - gamma), so r = 2e-6 * scale keeps it under 1e-4 * scale
+    # while staying reachable in float32 (MODEL.md: absolute tolerances of 1e-6 are not).
+    scale = max(1.0, (np.abs(R).max() + (0.5 * np.log(num_actions) if soft else 0.0)) / (1.0 - gamma))
+    tol = 2e-6 * scale
+    Q, residual = value_iteration(mdp, R, max_iters=5000, tol=tol, temperature=temperature)
     expected = numpy_value_iteration(mdp.dense_transitions(), R, gamma, temperature)
-    scale = max(1.0, np.abs(expected).max())
     np.testing.assert_allclose(Q, expected, atol=1e-4 * scale)
-    assert float(residual) <= 1e-5
+    assert float(residual) <= tol
 
 
 def test_object_task_matches_numpy_for_random_hypotheses(object_task):
