@@ -76,11 +76,10 @@ def choose_action(rng_key, choice: str, q_at_x, slot_weights, *, temperature: fl
         probability epsilon.
       q_at_x: ``[N, A]`` the slots' Q-values at the query state.
     """
-    mean_q = slot_weights @ q_at_x
     if choice == "boltzmann":
         policy = slot_weights @ jax.nn.softmax(temperature * q_at_x, axis=-1)
         return jax.random.categorical(rng_key, jnp.log(policy)).astype(jnp.int32)
-    greedy = jnp.argmax(mean_q).astype(jnp.int32)
+    greedy = jnp.argmax(slot_weights @ q_at_x).astype(jnp.int32)
     if choice == "greedy":
         return greedy
     explore_key, action_key = jax.random.split(rng_key)

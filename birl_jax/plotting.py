@@ -16,25 +16,12 @@ PANELS = (
 
 def plot_run(metrics: dict[str, np.ndarray], path: str, *, title: str = "") -> None:
     """Three stacked panels of one run's metrics ``[steps + 1]`` (NaN steps skipped), saved to ``path``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(len(PANELS), 1, figsize=(6, 7), sharex=True)
-    for ax, (name, label) in zip(axes, PANELS):
+    lines = {}
+    for name, _ in PANELS:
         values = np.asarray(metrics[name], float)
-        steps = np.arange(values.shape[-1])
-        keep = np.isfinite(values)
-        ax.plot(steps[keep], values[keep])
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("interaction step")
-    if title:
-        axes[0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+        steps = np.nonzero(np.isfinite(values))[0]
+        lines[name] = (steps, values[steps], None)
+    plot_figure({"": lines}, path, title=title)
 
 
 def figure_series(metrics: dict[str, np.ndarray], conditions: list[dict], *, figure: int, profile: int,
@@ -69,7 +56,10 @@ def figure_series(metrics: dict[str, np.ndarray], conditions: list[dict], *, fig
 
 
 def plot_figure(series, path: str, *, title: str = "") -> None:
-    """Three stacked panels, a mean line and a +/- one-std band per series, saved to ``path``."""
+    """Three stacked panels, a mean line and a +/- one-std band per series, saved to ``path``.
+
+    A series whose std is None is drawn as a line alone; a legend appears when series are labelled.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -79,11 +69,13 @@ def plot_figure(series, path: str, *, title: str = "") -> None:
     for (label, lines), colour in zip(series.items(), ("tab:blue", "tab:orange", "tab:green", "tab:red")):
         for ax, (name, axis_label) in zip(axes, PANELS):
             steps, mean, std = lines[name]
-            ax.plot(steps, mean, color=colour, label=label)
-            ax.fill_between(steps, mean - std, mean + std, color=colour, alpha=0.2)
+            ax.plot(steps, mean, color=colour, label=label or None)
+            if std is not None:
+                ax.fill_between(steps, mean - std, mean + std, color=colour, alpha=0.2)
             ax.set_ylabel(axis_label)
             ax.grid(alpha=0.3)
-    axes[0].legend(loc="best")
+    if any(series):
+        axes[0].legend(loc="best")
     axes[-1].set_xlabel("interaction step")
     if title:
         axes[0].set_title(title)

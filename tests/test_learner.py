@@ -1,6 +1,7 @@
 """The particle learner against the exact posterior, batch invariance, robustness, learning."""
 
 import dataclasses
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -131,14 +132,12 @@ _LEARNERS = {}
 
 
 def _cached_learner(task, config):
+    """The learner with jitted init/step, built once per config (hypothesis calls the test many times)."""
     if config not in _LEARNERS:
         learner = make_learner(task, config)
-        _LEARNERS[config] = dataclasses.make_dataclass("L", [])  # placeholder to hold attributes
-        holder = _LEARNERS[config]
-        holder.init = jax.jit(learner.init)
-        holder.step_jit = jax.jit(learner.step)
-        holder.mixture_mean = learner.mixture_mean
-        holder.meaning_marginals = learner.meaning_marginals
+        _LEARNERS[config] = SimpleNamespace(init=jax.jit(learner.init), step_jit=jax.jit(learner.step),
+                                            mixture_mean=learner.mixture_mean,
+                                            meaning_marginals=learner.meaning_marginals)
     return _LEARNERS[config]
 
 
