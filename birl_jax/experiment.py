@@ -1,11 +1,22 @@
 """Episodes, runs and sweeps: the learner, the teacher and the metrics in one program.
 
-One run is a ``lax.scan`` over steps; runs are a ``vmap`` over run keys, in
-chunks. The key of run r is ``fold_in(key(seed), r)``, whatever the batch it
-runs in; it splits into the true task's, the learner's initial and the steps'
-keys, and step t uses ``fold_in(steps_key, t)``. So a run's numbers do not
-depend on its batch, and the same run index gets the same true task in every
-condition (paired comparisons).
+One run is a ``lax.scan`` over steps. A program runs a batch of runs: the
+runs axis is sharded across the devices (``shard_map`` over a one-axis mesh
+``"runs"``, no communication), and on each device the runs go through in
+groups of ``batch_runs`` (``lax.map`` over groups, ``vmap`` inside a group).
+Batches are padded to a multiple of ``batch_runs * devices``.
+
+Why groups of a fixed width: XLA's reductions are not bit-identical across
+vmap widths (the last float32 bit moves between widths 4 and 8, measured), and
+over hundreds of steps a last-bit change can flip a resampling decision. With
+the width fixed, a run's numbers are bit-identical whether it runs alone, in a
+batch of 1000, in any chunk, or on any number of devices or hosts; only
+``batch_runs`` (recorded in the config) changes the last bits.
+
+The key of run r is ``fold_in(key(seed), r)``; it splits into the true
+task's, the learner's initial and the steps' keys, and step t uses
+``fold_in(steps_key, t)``. The same run index gets the same true task in
+every condition (paired comparisons).
 
 Per run: the true hypothesis is drawn from the task's prior; the teacher's
 unknown words truly mean ``i mod F`` (``language.default_vocabulary``).
@@ -14,18 +25,24 @@ unknown words truly mean ``i mod F`` (``language.default_vocabulary``).
 from __future__ import annotations
 
 import dataclasses
+import glob
+import math
+import re
+from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from birl_jax.acquisition import ACTION_CHOICES, CRITERIA, STRATEGIES, choose_action, choose_query
 from birl_jax.learner import LearnerConfig, make_learner
 from birl_jax.metrics import METRIC_NAMES, make_truth, run_metrics
-from birl_jax.teacher import Teacher, pure_mixture
+from birl_jax.teacher import Teacher
 
-__all__ = ["RunConfig", "describe", "make_runner", "run_batch", "run_key", "run_sweep"]
+__all__ = ["RunConfig", "Runner", "default_batch_runs", "describe", "make_runner", "run_batch", "run_key",
+           "owned_rows", "run_state_bytes"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +59,8 @@ class RunConfig:
       action_epsilon: exploration of ``epsilon_greedy``.
       teacher_epsilon: the simulated teacher's perceptual noise.
       metric_every: compute the metrics every n steps (and at the last); NaN elsewhere.
+      batch_runs: runs vectorised together on a device (a ``vmap`` width); ``None``
+        picks ``default_batch_runs``. Results depend on it in the last float bits.
     """
 
     learner: LearnerConfig = LearnerConfig()
@@ -53,6 +72,7 @@ class RunConfig:
     action_epsilon: float = 0.1
     teacher_epsilon: float = 0.1
     metric_every: int = 1
+    batch_runs: int | None = None
 
     def validate(self) -> None:
         self.learner.validate()
@@ -60,6 +80,9 @@ class RunConfig:
             raise ValueError(f"RunConfig.steps must be an integer >= 1, got {self.steps!r}")
         if isinstance(self.metric_every, bool) or not isinstance(self.metric_every, int) or self.metric_every < 1:
             raise ValueError(f"RunConfig.metric_every must be an integer >= 1, got {self.metric_every!r}")
+        if self.batch_runs is not None and (isinstance(self.batch_runs, bool) or not isinstance(self.batch_runs, int)
+                                            or self.batch_runs < 1):
+            raise ValueError(f"RunConfig.batch_runs must be an integer >= 1 (or None), got {self.batch_runs!r}")
         for name, allowed in (("strategy", STRATEGIES), ("criterion", tuple(CRITERIA)),
                               ("action_choice", ACTION_CHOICES)):
             if getattr(self, name) not in allowed:
@@ -77,21 +100,88 @@ def run_key(seed: int, run_index) -> jax.Array:
     return jax.random.fold_in(jax.random.key(seed), run_index)
 
 
-def make_runner(task, config: RunConfig):
-    """Build ``run(run_keys[R], mixtures[R, 8]) -> (metrics, log)``, jitted, for a batch of runs.
+def run_state_bytes(task, config: RunConfig) -> int:
+    """Bytes of one run's learner state (its working set), from the state's shapes alone."""
+    learner = make_learner(task, dataclasses.replace(config.learner, max_steps=config.steps))
+    shapes = jax.eval_shape(learner.init, jax.random.key(0))
+    return int(sum(math.prod(x.shape) * getattr(x.dtype, "itemsize", 8) for x in jax.tree.leaves(shapes)))
 
-    Returns:
-      a function of the run keys and the teachers' true mixtures, returning a
-      dict of metric arrays ``[R, steps + 1]`` (index 0 before any feedback)
-      and the interaction log ``(states, actions, utterances)``, each ``[R, steps]``.
+
+def _cache_bytes(device) -> int:
+    """What one device's group of runs should fit in: a CPU core's own cache (the largest level below the
+    last, shared, one: L2 on most machines; 2 MiB if unknown), or a quarter of an accelerator's memory."""
+    if device.platform == "cpu":
+        levels: dict[int, int] = {}
+        for folder in glob.glob("/sys/devices/system/cpu/cpu0/cache/index*"):
+            try:
+                with open(f"{folder}/level") as f:
+                    level = int(f.read())
+                with open(f"{folder}/size") as f:
+                    match = re.fullmatch(r"(\d+)([KMG]?)", f.read().strip())
+            except (OSError, ValueError):
+                continue
+            if match:
+                size = int(match[1]) * {"": 1, "K": 2**10, "M": 2**20, "G": 2**30}[match[2]]
+                levels[level] = max(levels.get(level, 0), size)
+        private = [size for level, size in levels.items() if level < max(levels, default=0)]
+        return max(private, default=2 * 2**20)
+    stats = device.memory_stats() or {}
+    return int(stats.get("bytes_limit", 16 * 2**30)) // 4
+
+
+def default_batch_runs(task, config: RunConfig, device=None) -> int:
+    """The largest power of two of runs whose learner states fit the device's cache (1..64 on CPU, ..1024 else).
+
+    It depends on the task, the configuration and the device, never on the number of runs, so a run gives
+    the same bits alone and in any sweep. On this project's 2-core CPU (2 MiB L2) the full-size object task
+    (about 20 MB per run) gets 1, which is also what ``benchmarks/bench_learner.py`` measured fastest.
+    """
+    device = jax.devices()[0] if device is None else device
+    per_run = max(run_state_bytes(task, config), 1)
+    cap = 64 if device.platform == "cpu" else 1024
+    width = 1
+    while width * 2 <= cap and width * 2 * per_run <= _cache_bytes(device):
+        width *= 2
+    return width
+
+
+@dataclasses.dataclass(frozen=True)
+class Runner:
+    """A compiled batch of runs: ``program(key_data[R, 2], mixtures[R, 8]) -> (metrics, log)``.
+
+    ``R`` must be a multiple of ``multiple = batch_runs * devices``; ``run_batch``
+    pads. ``mesh`` is the one-axis device mesh ``("runs",)`` the runs are sharded on.
+    """
+
+    program: Callable
+    mesh: Mesh
+    batch_runs: int
+    config: RunConfig
+
+    @property
+    def multiple(self) -> int:
+        return self.batch_runs * self.mesh.size
+
+
+def make_runner(task, config: RunConfig, devices=None) -> Runner:
+    """Build the program of a batch of runs, sharded over ``devices`` (default: all, of every process).
+
+    ``config.batch_runs=None`` is resolved by ``default_batch_runs``; the
+    returned ``Runner.config`` holds the value used. The program returns a dict
+    of metric arrays ``[R, steps + 1]`` (index 0 before any feedback) and the
+    interaction log ``(states, actions, utterances)``, each ``[R, steps]``.
     """
     config.validate()
+    if config.batch_runs is None:
+        config = dataclasses.replace(config, batch_runs=default_batch_runs(task, config))
     learner_config = dataclasses.replace(config.learner, max_steps=config.steps)
+    config = dataclasses.replace(config, learner=learner_config)
     learner = make_learner(task, learner_config)
     vocabulary = learner.vocabulary
     true_table = jnp.arange(vocabulary.num_unknown, dtype=jnp.int32) % vocabulary.num_meanings
     true_meanings = vocabulary.full_meanings(true_table)
     tie_tol = learner_config.tie_tol
+    width = config.batch_runs
 
     def metrics_of(state, truth):
         return run_metrics(task, truth, learner.mean_reward(state, task), learner.mixture_mean(state),
@@ -101,7 +191,8 @@ def make_runner(task, config: RunConfig):
         del state, truth
         return {name: jnp.float32(jnp.nan) for name in METRIC_NAMES}
 
-    def one_run(key, mixture):
+    def one_run(key_data, mixture):
+        key = jax.random.wrap_key_data(key_data)
         hypothesis_key, init_key, steps_key = jax.random.split(key, 3)
         hypothesis = jax.tree.map(lambda x: x[0], task.sample_hypotheses(hypothesis_key, 1))
         truth = make_truth(task, task.reward(hypothesis), mixture, true_table, tie_tol=tie_tol)
@@ -127,7 +218,17 @@ def make_runner(task, config: RunConfig):
         metrics = {name: jnp.concatenate([first[name][None], metrics[name]]) for name in METRIC_NAMES}
         return metrics, log
 
-    return jax.jit(jax.vmap(one_run))
+    def on_one_device(key_data, mixtures):
+        groups = key_data.shape[0] // width
+        grouped = jax.tree.map(lambda x: x.reshape(groups, width, *x.shape[1:]), (key_data, mixtures))
+        out = jax.lax.map(lambda group: jax.vmap(one_run)(*group), grouped)
+        return jax.tree.map(lambda x: x.reshape(groups * width, *x.shape[2:]), out)
+
+    mesh = Mesh(np.asarray(jax.devices() if devices is None else devices), ("runs",))
+    runs = PartitionSpec("runs")
+    program = jax.jit(jax.shard_map(on_one_device, mesh=mesh, in_specs=(runs, runs), out_specs=runs,
+                                     check_vma=False))  # no collectives: each device runs its own runs
+    return Runner(program, mesh, width, config)
 
 
 def describe(config: RunConfig) -> dict[str, Any]:
@@ -138,35 +239,54 @@ def describe(config: RunConfig) -> dict[str, Any]:
     return out
 
 
-def run_batch(runner, seed: int, run_indices, mixture) -> dict[str, np.ndarray]:
-    """Metrics ``[R, steps + 1]`` of the given run indices under one teacher mixture."""
-    run_indices = jnp.asarray(run_indices, jnp.int32)
-    keys = jax.vmap(lambda r: run_key(seed, r))(run_indices)
-    mixtures = jnp.broadcast_to(jnp.asarray(mixture, jnp.float32), (run_indices.shape[0], 8))
-    metrics, _ = runner(keys, mixtures)
-    return {name: np.asarray(value) for name, value in metrics.items()}
+def _global_array(runner: Runner, host: np.ndarray) -> jax.Array:
+    """``host`` (the same on every process) as an array sharded on its first axis over the runner's mesh."""
+    sharding = NamedSharding(runner.mesh, PartitionSpec("runs"))
+    return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
 
 
-def run_sweep(task, config: RunConfig, profiles, strategies, *, runs: int, seed: int, chunk_runs: int = 8,
-              progress=None) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
-    """Every (profile, strategy) condition over runs ``0..runs-1``, in chunks of runs.
+def _local_rows(array: jax.Array) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of a runs-sharded array held by this process: ``(row positions, values)``."""
+    shards = sorted(array.addressable_shards, key=lambda shard: shard.index[0].start or 0)
+    rows = np.concatenate([np.arange(array.shape[0])[shard.index[0]] for shard in shards])
+    return rows, np.concatenate([np.asarray(shard.data) for shard in shards])
 
-    Returns:
-      ``(metrics, conditions)``: one array ``[conditions, runs, steps + 1]`` per
-      metric, and one dict per condition (profile, strategy).
+
+def run_batch(runner: Runner, seed: int, run_indices, mixture, *, with_log: bool = False):
+    """Metrics ``[R, steps + 1]`` of the given run indices under one teacher mixture (``[8]`` or ``[R, 8]``).
+
+    Pads the batch to ``runner.multiple`` runs. On several processes, each
+    returns the rows its devices computed and NaN (log: -1) elsewhere; see
+    ``owned_rows``. With ``with_log``, returns ``(metrics, log)``.
     """
-    conditions = [{"profile": int(p), "strategy": s} for p in profiles for s in strategies]
-    out = {name: np.full((len(conditions), runs, config.steps + 1), np.nan, np.float32) for name in METRIC_NAMES}
-    runners = {s: make_runner(task, dataclasses.replace(config, strategy=s)) for s in strategies}
-    for c, condition in enumerate(conditions):
-        for start in range(0, runs, chunk_runs):
-            indices = np.arange(start, min(start + chunk_runs, runs))
-            chunk = run_batch(runners[condition["strategy"]], seed, indices, pure_mixture(condition["profile"]))
-            for name in METRIC_NAMES:
-                out[name][c, indices] = chunk[name]
-            if progress is not None:
-                progress(c, indices)
-    return out, conditions
+    run_indices = np.asarray(run_indices, np.int32).reshape(-1)
+    count = run_indices.shape[0]
+    padded = -(-count // runner.multiple) * runner.multiple
+    indices = np.concatenate([run_indices, np.full(padded - count, run_indices[-1], np.int32)])
+    key_data = np.asarray(jax.random.key_data(jax.vmap(lambda r: run_key(seed, r))(jnp.asarray(indices))))
+    mixtures = np.broadcast_to(np.asarray(mixture, np.float32), (count, 8))
+    mixtures = np.concatenate([mixtures, np.broadcast_to(mixtures[-1:], (padded - count, 8))])
+    metrics, log = runner.program(_global_array(runner, key_data), _global_array(runner, mixtures))
+
+    def gather(array, fill):
+        rows, values = _local_rows(array)
+        out = np.full(array.shape, fill, values.dtype)
+        out[rows] = values
+        return out[:count]
+
+    metrics = {name: gather(value, np.nan) for name, value in metrics.items()}
+    if with_log:
+        return metrics, tuple(gather(part, -1) for part in log)
+    return metrics
+
+
+def owned_rows(runner: Runner, count: int) -> np.ndarray:
+    """Positions ``0..count-1`` of a batch that this process's devices compute (all of them on one process)."""
+    padded = -(-count // runner.multiple) * runner.multiple
+    per_device = padded // runner.mesh.size
+    mine = [d for d, device in enumerate(runner.mesh.devices.flat) if device.process_index == jax.process_index()]
+    rows = np.concatenate([np.arange(d * per_device, (d + 1) * per_device) for d in mine])
+    return rows[rows < count]
 
 
 def particle_posterior(session, config: LearnerConfig, seed: int = 0) -> dict[str, Any]:

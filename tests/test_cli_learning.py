@@ -44,7 +44,7 @@ def test_sweep_is_a_pure_function_of_config_and_seed(tmp_path):
     assert main([*args, "--out", str(tmp_path / "b"), "--chunk-runs", "2"]) == 0
     a, b = np.load(tmp_path / "a" / "metrics.npz"), np.load(tmp_path / "b" / "metrics.npz")
     for name in METRIC_NAMES:
-        np.testing.assert_allclose(a[name], b[name], rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(a[name], b[name])  # bit for bit: chunking never changes a number
 
 
 def test_config_file_and_flag_override(tmp_path):

@@ -4,14 +4,13 @@ import dataclasses
 from types import SimpleNamespace
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from birl_jax.exact import exact_posterior
-from birl_jax.experiment import RunConfig, make_runner, particle_posterior, run_key
+from birl_jax.experiment import RunConfig, make_runner, particle_posterior, run_batch
 from birl_jax.language import default_vocabulary
 from birl_jax.learner import LearnerConfig, make_learner
 from birl_jax.particles import normalize
@@ -81,17 +80,19 @@ SMALL = RunConfig(learner=LearnerConfig(n_reward=30, reward_moves=8, n_tables=32
 
 
 def test_a_run_in_a_batch_equals_the_run_alone():
+    """Bit for bit: runs go through in groups of a fixed width, so neither the batch nor the padding matters."""
     task = object_collecting(size=3, n_classes=2)
-    run = make_runner(task, SMALL)
-    keys = jax.vmap(lambda r: run_key(5, r))(jnp.arange(8))
-    mixtures = jnp.tile(pure_mixture(3), (8, 1))
-    batch, batch_log = run(keys, mixtures)
-    alone, alone_log = run(keys[3:4], mixtures[3:4])
+    runner = make_runner(task, dataclasses.replace(SMALL, batch_runs=4))
+    batch, batch_log = run_batch(runner, 5, np.arange(8), pure_mixture(3), with_log=True)
+    alone, alone_log = run_batch(runner, 5, [3], pure_mixture(3), with_log=True)
+    shuffled = run_batch(runner, 5, [6, 3, 0], pure_mixture(3))
     for name in batch:
-        np.testing.assert_allclose(batch[name][3], alone[name][0], rtol=1e-5, atol=1e-6)
+        assert batch[name].shape == (8, SMALL.steps + 1)
+        np.testing.assert_array_equal(batch[name][3], alone[name][0])
+        np.testing.assert_array_equal(batch[name][[6, 3, 0]], shuffled[name])
     for b, a in zip(batch_log, alone_log):
         np.testing.assert_array_equal(b[3], a[0])
-    again, _ = run(keys, mixtures)
+    again = run_batch(runner, 5, np.arange(8), pure_mixture(3))
     for name in batch:
         np.testing.assert_array_equal(batch[name], again[name])
 
@@ -100,7 +101,7 @@ def test_a_run_in_a_batch_equals_the_run_alone():
 def test_schemes_run_on_the_object_task(scheme, prior):
     task = object_collecting(size=3, n_classes=2)
     config = dataclasses.replace(SMALL, learner=dataclasses.replace(SMALL.learner, scheme=scheme, mixture_prior=prior))
-    metrics, _ = make_runner(task, config)(run_key(0, 0)[None], pure_mixture(5)[None])
+    metrics = run_batch(make_runner(task, config), 0, [0], pure_mixture(5))
     for name, values in metrics.items():
         assert values.shape == (1, 7)
         assert np.all(np.isfinite(np.asarray(values))), name
@@ -157,8 +158,7 @@ def test_config_validation_names_the_field():
 def test_learning_happens_on_the_object_task(profile):
     task = object_collecting(size=4)
     config = RunConfig(learner=LearnerConfig(n_reward=200, reward_moves=50), steps=100)
-    keys = jax.vmap(lambda r: run_key(0, r))(jnp.arange(4))
-    metrics, _ = make_runner(task, config)(keys, jnp.tile(pure_mixture(profile), (4, 1)))
+    metrics = run_batch(make_runner(task, config), 0, np.arange(4), pure_mixture(profile))
     loss = np.asarray(metrics["policy_loss"])
     weight = np.asarray(metrics["true_profile_weight"])
     symbols = np.asarray(metrics["identifiable_symbols_correct"])
