@@ -6,7 +6,10 @@ Subcommands:
 - ``simulate``: write a simulated session log (with its truth).
 - ``replay``: the posterior after a logged session (``--method exact`` or ``particles``).
 - ``run``: one learning run on a task, printing its metrics every 20 steps.
-- ``sweep``: many runs of several conditions, written to ``DIR/metrics.npz``.
+- ``sweep``: many runs of several conditions, written chunk by chunk to ``DIR``
+  (``--resume`` continues a killed one; several devices or hosts share the runs).
+- ``merge``: combine sweeps over disjoint run ranges.
+- ``summary``: Markdown tables of a sweep's metrics at chosen steps.
 - ``plot``: Figure 2 or 3 of the paper from a sweep's folder.
 
 Every option is validated before any JAX work starts; a bad value exits with
@@ -180,9 +183,10 @@ _OPTIONS = [
     ("--action-choice", "run", "action_choice", str, "boltzmann, greedy or epsilon_greedy"),
     ("--action-temperature", "run", "action_temperature", float, "Boltzmann temperature of the robot's actions"),
     ("--metric-every", "run", "metric_every", int, "compute the metrics every n steps"),
+    ("--batch-runs", "run", "batch_runs", int, "runs vectorised together per device (default: fit the cache)"),
 ]
 _OTHER_FILE_KEYS = {"task", "size", "n", "n_classes", "profile", "profiles", "strategy", "strategies", "runs",
-                    "steps", "seed", "chunk_runs"}
+                    "steps", "seed", "chunk_runs", "first_run"}
 
 
 def _add_learning_options(parser) -> None:
@@ -217,7 +221,7 @@ def _resolve(args, defaults: dict) -> dict:
     resolved = dict(defaults)
     resolved.update(_file_options(getattr(args, "config", None)))
     for key, value in vars(args).items():
-        if value is not None and key not in ("config", "handler", "command"):
+        if value is not None and key not in ("config", "handler", "command", "resume", "distributed"):
             resolved[key] = value
     return resolved
 
@@ -331,48 +335,88 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    import os
-    import time
-
-    import jax
-    import numpy as np
-
-    import birl_jax
     from birl_jax.acquisition import STRATEGIES
-    from birl_jax.experiment import describe, run_sweep
 
     options = _resolve(args, {"task": "object_collecting", "profiles": "1,2,3,4,5,6,7,8",
-                              "strategies": "active,random", "runs": 16, "steps": 200, "seed": 0, "chunk_runs": 8})
+                              "strategies": "active,random", "runs": 16, "steps": 200, "seed": 0, "first_run": 0})
     if options.get("out") is None:
         raise UsageError("--out: the output folder is required")
-    task = _task_from_options(options)
     profiles = _parse_list(options["profiles"], "profiles", int, range(1, 9))
     strategies = _parse_list(options["strategies"], "strategies", str, STRATEGIES)
-    runs, steps, chunk = (_positive(options, f) for f in ("runs", "steps", "chunk_runs"))
-    seed = options["seed"]
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise UsageError(f"--seed: must be an integer >= 0, got {seed!r}")
+    for field, values in (("profiles", profiles), ("strategies", strategies)):
+        if len(set(values)) != len(values):
+            raise UsageError(f"--{field}: each value at most once, got {options[field]!r}")
+    runs, steps = _positive(options, "runs"), _positive(options, "steps")
+    chunk = None if options.get("chunk_runs") is None else _positive(options, "chunk_runs")
+    for field in ("seed", "first_run"):
+        value = options[field]
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise UsageError(f"--{field.replace('_', '-')}: must be an integer >= 0, got {value!r}")
     config = _run_config(options, steps)
-    os.makedirs(options["out"], exist_ok=True)
-    start = time.perf_counter()
+    _start_distributed(args)
+    task = _task_from_options(options)
+    return _sweep(task, config, profiles, strategies, runs=runs, seed=options["seed"], out=options["out"],
+                  first_run=options["first_run"], chunk_runs=chunk, resume=args.resume)
 
-    def progress(condition, indices):
-        print(f"condition {condition + 1}/{len(profiles) * len(strategies)}: runs {indices[0]}-{indices[-1]} "
-              f"done ({time.perf_counter() - start:.0f} s)", flush=True)
 
-    metrics, conditions = run_sweep(task, config, profiles, strategies, runs=runs, seed=seed,
-                                    chunk_runs=chunk, progress=progress)
-    out = options["out"]
-    _atomic_write(os.path.join(out, "metrics.npz"), lambda f: np.savez(f, **metrics), binary=True)
-    _atomic_write(os.path.join(out, "conditions.json"), lambda f: json.dump(conditions, f, indent=1))
-    resolved = {
-        "task": task.spec, "profiles": profiles, "strategies": strategies, "runs": runs, "steps": steps,
-        "seed": seed, "chunk_runs": chunk, "run_config": describe(config),
-        "versions": {"birl_jax": birl_jax.__version__, "jax": jax.__version__, "numpy": np.__version__},
-        "device": str(jax.devices()[0]), "wall_time_s": round(time.perf_counter() - start, 1),
-    }
-    _atomic_write(os.path.join(out, "config.json"), lambda f: json.dump(resolved, f, indent=1))
-    print(f"wrote {out}/metrics.npz ({len(conditions)} conditions x {runs} runs x {steps + 1} steps)")
+def _start_distributed(args) -> None:
+    """``jax.distributed.initialize`` from the flags (or the cluster's environment with --distributed)."""
+    explicit = [args.coordinator, args.num_processes, args.process_id]
+    if not args.distributed and all(value is None for value in explicit):
+        return
+    if not args.distributed and any(value is None for value in explicit):
+        raise UsageError("--coordinator, --num-processes and --process-id: give all three "
+                         "(or --distributed to read them from the cluster's environment)")
+    import jax
+
+    jax.distributed.initialize(coordinator_address=args.coordinator, num_processes=args.num_processes,
+                               process_id=args.process_id)
+
+
+def _sweep(task, config, profiles, strategies, **kwargs) -> int:
+    import jax
+
+    from birl_jax.progress import Progress
+    from birl_jax.sweep import SweepError, run_sweep
+
+    out = kwargs["out"]
+    try:
+        metrics, conditions = run_sweep(task, config, profiles, strategies, progress=Progress(config.steps),
+                                        **kwargs)
+    except SweepError as err:
+        raise UsageError(str(err)) from None
+    if jax.process_index() == 0:
+        shape = next(iter(metrics.values())).shape
+        print(f"wrote {out}/metrics.npz ({shape[0]} conditions x {shape[1]} runs x {shape[2]} steps)")
+    return 0
+
+
+def _cmd_summary(args) -> int:
+    from birl_jax.report import SUMMARY_METRICS, markdown_table, summarize
+    from birl_jax.sweep import SweepError, read_sweep
+
+    steps = _parse_list(args.steps, "steps", int)
+    try:
+        metrics, conditions, _ = read_sweep(args.dir)
+        rows = summarize(metrics, conditions, steps)
+    except (SweepError, ValueError) as err:
+        raise UsageError(f"{'DIR' if isinstance(err, SweepError) else '--steps'}: {err}") from None
+    for metric in ("solved", *SUMMARY_METRICS):
+        title = "solved (policy loss < 0.01), fraction of runs" if metric == "solved" else f"{metric}, mean ± std"
+        print(f"{title}\n\n{markdown_table(rows, metric)}\n")
+    return 0
+
+
+def _cmd_merge(args) -> int:
+    from birl_jax.sweep import SweepError, merge_sweeps
+
+    try:
+        metrics, conditions, config = merge_sweeps(args.dirs, args.out)
+    except SweepError as err:
+        raise UsageError(str(err)) from None
+    shape = next(iter(metrics.values())).shape
+    print(f"wrote {args.out}/metrics.npz ({shape[0]} conditions x {shape[1]} runs "
+          f"{config.get('first_run', 0)}..{config.get('first_run', 0) + shape[1] - 1} x {shape[2]} steps)")
     return 0
 
 
@@ -399,15 +443,6 @@ def _cmd_plot(args) -> int:
     plot_figure(series, args.out, title=f"Figure {args.figure}: profile {profile}, {shown}, {runs} runs")
     print(f"wrote {args.out}")
     return 0
-
-
-def _atomic_write(path, write, binary: bool = False) -> None:
-    import os
-
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "wb" if binary else "w") as f:
-        write(f)
-    os.replace(tmp, path)
 
 
 def _positive_int(text: str) -> int:
@@ -486,8 +521,17 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--runs", type=int, default=None, help="runs per condition (default 16)")
     sweep.add_argument("--steps", type=int, default=None, help="steps per run (default 200)")
     sweep.add_argument("--seed", type=int, default=None)
-    sweep.add_argument("--chunk-runs", dest="chunk_runs", type=int, default=None, help="runs per program (default 8)")
+    sweep.add_argument("--first-run", dest="first_run", type=int, default=None,
+                       help="index of the first run (default 0): runs first-run .. first-run + runs - 1")
+    sweep.add_argument("--chunk-runs", dest="chunk_runs", type=int, default=None,
+                       help="runs per program and per chunk file (default: >= 16, a multiple of batch-runs x devices)")
     sweep.add_argument("--out", default=None, help="output folder")
+    sweep.add_argument("--resume", action="store_true", help="continue the sweep in --out, redoing only missing chunks")
+    sweep.add_argument("--distributed", action="store_true",
+                       help="one program over several hosts: jax.distributed.initialize() from the cluster's environment")
+    sweep.add_argument("--coordinator", default=None, help="HOST:PORT of process 0 (multi-host, with the two below)")
+    sweep.add_argument("--num-processes", dest="num_processes", type=_positive_int, default=None)
+    sweep.add_argument("--process-id", dest="process_id", type=_non_negative_int, default=None)
     _add_learning_options(sweep)
     sweep.set_defaults(handler=_cmd_sweep)
 
@@ -498,6 +542,16 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--profile", type=int, default=None, help="default: the sweep's first profile")
     plot.add_argument("--strategy", default=None, help="Figure 2's strategy (default: the first)")
     plot.set_defaults(handler=_cmd_plot)
+
+    summary = sub.add_parser("summary", help="Markdown tables of a sweep's metrics (mean ± std) at chosen steps")
+    summary.add_argument("dir", help="a sweep's output folder")
+    summary.add_argument("--steps", default="50,100,200", help="comma-separated steps (default 50,100,200)")
+    summary.set_defaults(handler=_cmd_summary)
+
+    merge = sub.add_parser("merge", help="combine sweeps over disjoint run ranges (their configs must agree)")
+    merge.add_argument("dirs", nargs="+", help="finished sweep folders")
+    merge.add_argument("--out", required=True, help="the merged sweep's folder")
+    merge.set_defaults(handler=_cmd_merge)
     return parser
 
 

@@ -7,6 +7,10 @@ import pytest
 from hypothesis import HealthCheck, settings
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# Many tests (and the subprocesses and notebook kernel they start, which inherit the environment) compile
+# the same programs: JAX's persistent cache turns the repeats into disk reads. Same program, same bits.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
+                      os.path.join(os.path.dirname(os.path.dirname(__file__)), ".pytest_cache", "jax"))
 
 settings.register_profile(
     "default", deadline=None, max_examples=25,

@@ -1,0 +1,59 @@
+"""Progress of a long sweep: a bar on a terminal, plain periodic lines elsewhere (logs, CI)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import TextIO
+
+__all__ = ["Progress", "format_duration"]
+
+
+def format_duration(seconds: float) -> str:
+    """``3725 -> "1h02m"``, ``125 -> "2m05s"``, ``7 -> "7s"``."""
+    seconds = max(int(round(seconds)), 0)
+    hours, rest = divmod(seconds, 3600)
+    minutes, secs = divmod(rest, 60)
+    if hours:
+        return f"{hours}h{minutes:02d}m"
+    return f"{minutes}m{secs:02d}s" if minutes else f"{secs}s"
+
+
+class Progress:
+    """``progress(runs_done, runs_total)`` as runs finish; rates count only this invocation's runs.
+
+    On a terminal the line is redrawn in place (``\\r``); otherwise a plain line
+    is printed at most every ``interval`` seconds, and always at the end.
+    """
+
+    def __init__(self, steps: int, stream: TextIO | None = None, interval: float = 30.0, clock=time.monotonic,
+                 width: int = 30):
+        self.steps, self.interval, self.clock, self.width = steps, interval, clock, width
+        self.stream = sys.stderr if stream is None else stream
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.start_time = self.start_runs = self.last_print = None
+
+    def line(self, done: int, total: int) -> str:
+        elapsed = self.clock() - self.start_time
+        new = done - self.start_runs
+        rate = new * self.steps / elapsed if new and elapsed > 0 else 0.0
+        left = (total - done) * self.steps / rate if rate else float("nan")
+        eta = format_duration(left) if rate else "?"
+        filled = self.width * done // max(total, 1)
+        bar = f"[{'#' * filled}{'.' * (self.width - filled)}] " if self.tty else ""
+        return (f"{bar}{done}/{total} runs  {rate:.1f} seed-steps/s  elapsed {format_duration(elapsed)}  "
+                f"left {eta}")
+
+    def __call__(self, done: int, total: int) -> None:
+        now = self.clock()
+        if self.start_time is None:
+            self.start_time, self.start_runs, self.last_print = now, done, now
+            if done:
+                print(f"resuming: {done}/{total} runs already done", file=self.stream, flush=True)
+            return
+        finished = done >= total
+        if self.tty:
+            print("\r" + self.line(done, total), end="\n" if finished else "", file=self.stream, flush=True)
+        elif finished or now - self.last_print >= self.interval:
+            print(self.line(done, total), file=self.stream, flush=True)
+            self.last_print = now

@@ -1,0 +1,301 @@
+"""Sweeps that survive: conditions x runs in chunks, each written as it finishes; resume, merge.
+
+A sweep runs every (profile, strategy) condition over runs
+``first_run .. first_run + runs - 1``. Its folder holds:
+
+- ``config.json``: the resolved configuration, written before any work. Its
+  ``identity`` fields (everything that changes a number) are what ``resume``
+  and ``merge`` compare.
+- ``chunks/c{condition:03d}_r{lo:06d}-{hi:06d}.npz``: the metrics of runs
+  ``lo .. hi - 1`` of one condition, each written atomically (a temporary file,
+  then a rename) as soon as it is computed, so a sweep killed at any moment
+  loses at most the chunks in flight.
+- ``metrics.npz`` (one array ``[conditions, runs, steps + 1]`` per metric) and
+  ``conditions.json``, assembled from the chunk files at the end, so a resumed
+  sweep and an uninterrupted one write the same bytes.
+
+Work goes chunk by chunk, all conditions of a run range before the next range,
+so a partial sweep covers every condition. On several processes
+(``jax.distributed``) every chunk is one program over the devices of all
+hosts; each process writes the rows its devices computed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import re
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import numpy as np
+
+from birl_jax.experiment import RunConfig, describe, make_runner, owned_rows, run_batch
+from birl_jax.metrics import METRIC_NAMES
+from birl_jax.teacher import pure_mixture
+
+__all__ = ["SweepError", "differing_fields", "merge_sweeps", "read_sweep", "run_sweep", "sweep_identity"]
+
+# config.json keys that describe the machine or the invocation, not the numbers.
+_NOT_IDENTITY = ("chunk_runs", "versions", "device", "devices", "processes", "wall_time_s", "resumed",
+                "merged_from")
+_CHUNK = re.compile(r"c(\d{3})_r(\d{6})-(\d{6})\.npz")
+
+
+class SweepError(ValueError):
+    """A sweep folder that cannot be used as asked (its message names the fields or files)."""
+
+
+def sweep_identity(config: dict[str, Any]) -> dict[str, Any]:
+    """The fields of a sweep's ``config.json`` that determine its numbers."""
+    return {key: value for key, value in config.items() if key not in _NOT_IDENTITY}
+
+
+def differing_fields(a: Any, b: Any, prefix: str = "") -> list[str]:
+    """Dotted paths where two JSON-like values differ, e.g. ``["run_config.learner.n_reward"]``."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for key in sorted(set(a) | set(b)):
+            path = f"{prefix}.{key}" if prefix else key
+            if key not in a or key not in b:
+                out.append(path)
+            else:
+                out.extend(differing_fields(a[key], b[key], path))
+        return out
+    return [] if a == b else [prefix or "(value)"]
+
+
+def _describe_difference(stored: dict, new: dict, fields: list[str]) -> str:
+    def value(config, path):
+        for part in path.split("."):
+            if not isinstance(config, dict) or part not in config:
+                return "(absent)"
+            config = config[part]
+        return json.dumps(config)
+
+    return "; ".join(f"{path}: {value(stored, path)} there, {value(new, path)} here" for path in fields)
+
+
+def _atomic_write(path: str, write: Callable, binary: bool = False) -> None:
+    """Write through a temporary file in the same folder, fsync, then rename over ``path``."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "wb" if binary else "w") as f:
+        write(f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _sync(name: str) -> None:
+    """A barrier over all processes (nothing on one process)."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
+
+
+def _chunk_path(out: str, condition: int, lo: int, hi: int) -> str:
+    return os.path.join(out, "chunks", f"c{condition:03d}_r{lo:06d}-{hi:06d}.npz")
+
+
+def _finished_runs(out: str) -> dict[int, set[int]]:
+    """Run indices of each condition that have a chunk file."""
+    done: dict[int, set[int]] = {}
+    folder = os.path.join(out, "chunks")
+    for name in sorted(os.listdir(folder)) if os.path.isdir(folder) else []:
+        match = _CHUNK.fullmatch(name)
+        if match:
+            condition, lo, hi = map(int, match.groups())
+            done.setdefault(condition, set()).update(range(lo, hi))
+    return done
+
+
+def _contiguous(rows: np.ndarray) -> list[tuple[int, int]]:
+    """Sorted positions as ``[(lo, hi), ...]`` half-open ranges."""
+    ranges = []
+    for row in np.sort(rows):
+        if ranges and ranges[-1][1] == row:
+            ranges[-1][1] = row + 1
+        else:
+            ranges.append([int(row), int(row) + 1])
+    return [tuple(r) for r in ranges]
+
+
+def _machine() -> dict[str, Any]:
+    import birl_jax
+
+    return {
+        "versions": {"birl_jax": birl_jax.__version__, "jax": jax.__version__, "numpy": np.__version__},
+        "device": str(jax.devices()[0]),
+        "devices": jax.device_count(),
+        "processes": jax.process_count(),
+    }
+
+
+def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequence[str], *, runs: int,
+              seed: int, out: str, first_run: int = 0, chunk_runs: int | None = None, resume: bool = False,
+              progress: Callable[[int, int], None] | None = None) -> tuple[dict[str, np.ndarray], list[dict]]:
+    """Run (or resume) a sweep into the folder ``out``; return its ``(metrics, conditions)``.
+
+    Args:
+      config: the run configuration; ``config.strategy`` is replaced per condition,
+        ``config.batch_runs=None`` is resolved (and recorded) here.
+      chunk_runs: runs per program and per chunk file; default: the stored
+        value on resume, else ``runner.multiple * ceil(16 / runner.multiple)``.
+      resume: continue the sweep already in ``out`` (redo only missing chunks);
+        without it a folder that holds a sweep is refused.
+      progress: ``progress(runs_done, runs_total)``, called on process 0 after every chunk.
+
+    Raises:
+      SweepError: before any work, if ``out`` holds a sweep and ``resume`` is
+        off, or holds a sweep with another identity (the differing fields named).
+    """
+    conditions = [{"profile": int(p), "strategy": s} for p in profiles for s in strategies]
+    runners = {s: make_runner(task, dataclasses.replace(config, strategy=s)) for s in strategies}
+    config = dataclasses.replace(next(iter(runners.values())).config, strategy=config.strategy)
+    multiple = next(iter(runners.values())).multiple
+    identity = {"task": task.spec, "profiles": [int(p) for p in profiles],
+                "strategies": list(strategies), "first_run": first_run, "runs": runs,
+                "steps": config.steps, "seed": seed, "run_config": describe(config)}
+    config_path = os.path.join(out, "config.json")
+    stored = None
+    if os.path.exists(config_path):
+        with open(config_path) as f:
+            stored = json.load(f)
+        if not resume:
+            raise SweepError(f"--out: {out} already holds a sweep (config.json); pass --resume to continue it, "
+                             "or choose another folder")
+        fields = differing_fields(sweep_identity(stored), identity)
+        if fields:
+            raise SweepError(f"--resume: the sweep in {out} has another configuration: "
+                             f"{_describe_difference(stored, identity, fields)}")
+        if chunk_runs is not None and chunk_runs != stored.get("chunk_runs"):
+            raise SweepError(f"--resume: chunk_runs: {stored.get('chunk_runs')} there, {chunk_runs} here "
+                             "(leave --chunk-runs out to use the stored value)")
+        chunk_runs = stored.get("chunk_runs")
+    if chunk_runs is None:
+        chunk_runs = multiple * -(-16 // multiple)
+    start_time = time.perf_counter()
+    _sync("birl_jax.sweep.checked")  # every process has read the folder before process 0 writes to it
+    if jax.process_index() == 0:
+        os.makedirs(os.path.join(out, "chunks"), exist_ok=True)
+        for name in os.listdir(os.path.join(out, "chunks")):
+            if ".tmp" in name:  # a write cut short by a kill
+                os.remove(os.path.join(out, "chunks", name))
+        if stored is None:
+            document = {**identity, "chunk_runs": chunk_runs, **_machine()}
+            _atomic_write(config_path, lambda f: json.dump(document, f, indent=1))
+    _sync("birl_jax.sweep.start")
+
+    done = _finished_runs(out)
+    ranges = [(lo, min(lo + chunk_runs, first_run + runs)) for lo in range(first_run, first_run + runs, chunk_runs)]
+    work = [(c, lo, hi) for lo, hi in ranges for c in range(len(conditions))]
+    pending = [(c, lo, hi) for c, lo, hi in work if not set(range(lo, hi)) <= done.get(c, set())]
+    if jax.process_count() > 1:  # every process must run the same programs in the same order
+        from jax.experimental import multihost_utils
+
+        multihost_utils.assert_equal(np.asarray([len(pending), sum(lo for _, lo, _ in pending)]),
+                                     "processes see different finished chunks in the shared folder")
+    _sync("birl_jax.sweep.planned")
+    total, finished = runs * len(conditions), runs * len(conditions) - sum(hi - lo for _, lo, hi in pending)
+    if progress is not None and jax.process_index() == 0:
+        progress(finished, total)
+    for c, lo, hi in pending:
+        runner = runners[conditions[c]["strategy"]]
+        chunk_start = time.perf_counter()
+        metrics = run_batch(runner, seed, np.arange(lo, hi), pure_mixture(conditions[c]["profile"]))
+        seconds = time.perf_counter() - chunk_start
+        for a, b in _contiguous(owned_rows(runner, hi - lo)):
+            arrays = {name: value[a:b] for name, value in metrics.items()}
+            arrays.update(run_indices=np.arange(lo + a, lo + b), condition=np.int32(c), seconds=np.float64(seconds))
+            _atomic_write(_chunk_path(out, c, lo + a, lo + b), lambda f, arrays=arrays: np.savez(f, **arrays),
+                          binary=True)
+        finished += hi - lo
+        if progress is not None and jax.process_index() == 0:
+            progress(finished, total)
+    _sync("birl_jax.sweep.computed")
+
+    result = read_chunks(out, len(conditions), first_run, runs, config.steps)
+    if jax.process_index() == 0:
+        _atomic_write(os.path.join(out, "metrics.npz"), lambda f: np.savez(f, **result), binary=True)
+        _atomic_write(os.path.join(out, "conditions.json"), lambda f: json.dump(conditions, f, indent=1))
+        document = {**identity, "chunk_runs": chunk_runs, **_machine(),
+                    "wall_time_s": round(time.perf_counter() - start_time, 1), "resumed": stored is not None}
+        _atomic_write(config_path, lambda f: json.dump(document, f, indent=1))
+    _sync("birl_jax.sweep.written")
+    return result, conditions
+
+
+def read_chunks(out: str, num_conditions: int, first_run: int, runs: int, steps: int) -> dict[str, np.ndarray]:
+    """Assemble the chunk files of a sweep into ``[conditions, runs, steps + 1]`` arrays."""
+    result = {name: np.full((num_conditions, runs, steps + 1), np.nan, np.float32) for name in METRIC_NAMES}
+    filled = np.zeros((num_conditions, runs), bool)
+    folder = os.path.join(out, "chunks")
+    for name in sorted(os.listdir(folder)):
+        match = _CHUNK.fullmatch(name)
+        if not match:
+            continue
+        with np.load(os.path.join(folder, name)) as chunk:
+            c = int(chunk["condition"])
+            rows = chunk["run_indices"] - first_run
+            keep = (rows >= 0) & (rows < runs)
+            for metric in METRIC_NAMES:
+                result[metric][c, rows[keep]] = chunk[metric][keep]
+            filled[c, rows[keep]] = True
+    if not filled.all():
+        c, r = np.argwhere(~filled)[0]
+        raise SweepError(f"{out}: {int((~filled).sum())} (condition, run) pairs have no chunk file, "
+                         f"e.g. condition {c} run {first_run + r}; rerun with --resume")
+    return result
+
+
+def read_sweep(folder: str) -> tuple[dict[str, np.ndarray], list[dict], dict[str, Any]]:
+    """A finished sweep's ``(metrics, conditions, config)``."""
+    try:
+        with np.load(os.path.join(folder, "metrics.npz")) as data:
+            metrics = dict(data)
+        with open(os.path.join(folder, "conditions.json")) as f:
+            conditions = json.load(f)
+        with open(os.path.join(folder, "config.json")) as f:
+            config = json.load(f)
+    except (OSError, ValueError) as err:
+        raise SweepError(f"{folder}: not a finished sweep ({err})") from None
+    return metrics, conditions, config
+
+
+def merge_sweeps(folders: Sequence[str], out: str) -> tuple[dict[str, np.ndarray], list[dict], dict[str, Any]]:
+    """Combine finished sweeps over disjoint, adjacent run ranges into one sweep in ``out``.
+
+    Their configurations must agree except for ``first_run`` and ``runs``; the
+    result is what one sweep over the union of the ranges writes.
+    """
+    if len(folders) < 2:
+        raise SweepError("merge: give at least two sweep folders")
+    sweeps = sorted((read_sweep(folder) + (folder,) for folder in folders), key=lambda s: s[2].get("first_run", 0))
+    reference = sweeps[0]
+    base = {k: v for k, v in sweep_identity(reference[2]).items() if k not in ("first_run", "runs")}
+    for _, _, config, folder in sweeps[1:]:
+        other = {k: v for k, v in sweep_identity(config).items() if k not in ("first_run", "runs")}
+        fields = differing_fields(base, other)
+        if fields:
+            raise SweepError(f"merge: {folder} and {reference[3]} have different configurations: "
+                             f"{_describe_difference(reference[2], config, fields)}")
+    expected = reference[2].get("first_run", 0)
+    for _, _, config, folder in sweeps:
+        first = config.get("first_run", 0)
+        if first != expected:
+            kind = "overlap" if first < expected else "leave a gap"
+            raise SweepError(f"merge: run ranges {kind}: {folder} starts at run {first}, expected {expected}")
+        expected = first + config["runs"]
+    metrics = {name: np.concatenate([s[0][name] for s in sweeps], axis=1) for name in METRIC_NAMES}
+    config = {**reference[2], "runs": expected - reference[2].get("first_run", 0),
+              "merged_from": [s[3] for s in sweeps]}
+    config.pop("wall_time_s", None)
+    os.makedirs(out, exist_ok=True)
+    _atomic_write(os.path.join(out, "metrics.npz"), lambda f: np.savez(f, **metrics), binary=True)
+    _atomic_write(os.path.join(out, "conditions.json"), lambda f: json.dump(reference[1], f, indent=1))
+    _atomic_write(os.path.join(out, "config.json"), lambda f: json.dump(config, f, indent=1))
+    return metrics, reference[1], config

@@ -1,0 +1,252 @@
+"""Sweeps that survive: chunk files, kill and resume, devices, processes, merge, progress."""
+
+import dataclasses
+import io
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from birl_jax.cli import main
+from birl_jax.experiment import RunConfig, _cache_bytes, default_batch_runs, run_state_bytes
+from birl_jax.learner import LearnerConfig, make_learner
+from birl_jax.metrics import METRIC_NAMES
+from birl_jax.progress import Progress, format_duration
+from birl_jax.sweep import differing_fields, sweep_identity
+from birl_jax.tasks import chain, object_collecting
+
+TINY = ["--n-reward", "20", "--reward-moves", "4", "--n-tables", "16", "--n-unknown", "2"]
+SWEEP = ["sweep", "--task", "chain", "--profiles", "3", "--strategies", "active,random", "--steps", "40",
+         "--seed", "1", "--batch-runs", "2", *TINY]
+
+
+def _subprocess(args, env_extra=None, **kwargs):
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env.update(env_extra or {})
+    return subprocess.Popen([sys.executable, "-m", "birl_jax.cli", *args], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, **kwargs)
+
+
+def _assert_same_metrics(a_dir, b_dir):
+    a, b = np.load(os.path.join(a_dir, "metrics.npz")), np.load(os.path.join(b_dir, "metrics.npz"))
+    assert sorted(a.files) == sorted(b.files) == sorted(METRIC_NAMES)
+    for name in METRIC_NAMES:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """One uninterrupted sweep over runs 0..3, on one device, in this process."""
+    out = str(tmp_path_factory.mktemp("reference") / "sweep")
+    assert main([*SWEEP, "--runs", "4", "--chunk-runs", "2", "--out", out]) == 0
+    return out
+
+
+def test_sweep_writes_chunks_then_the_contract_files(reference):
+    chunks = sorted(os.listdir(os.path.join(reference, "chunks")))
+    assert chunks == [f"c{c:03d}_r{lo:06d}-{lo + 2:06d}.npz" for c in range(2) for lo in (0, 2)]
+    metrics = np.load(os.path.join(reference, "metrics.npz"))
+    with np.load(os.path.join(reference, "chunks", "c001_r000002-000004.npz")) as chunk:
+        np.testing.assert_array_equal(chunk["run_indices"], [2, 3])
+        for name in METRIC_NAMES:
+            np.testing.assert_array_equal(chunk[name], metrics[name][1, 2:4])
+    config = json.loads(open(os.path.join(reference, "config.json")).read())
+    assert config["chunk_runs"] == 2 and config["first_run"] == 0 and config["run_config"]["batch_runs"] == 2
+    assert config["resumed"] is False and config["wall_time_s"] > 0
+    assert not [name for name in os.listdir(reference) if ".tmp" in name]
+
+
+def test_killed_sweep_resumes_to_the_same_metrics(reference, tmp_path):
+    out = str(tmp_path / "killed")
+    # Eight chunks of one run (chunking never changes a number); the second needs the random-query
+    # program, so a kill right after the first chunk file lands mid-way.
+    process = _subprocess([*SWEEP, "--runs", "4", "--chunk-runs", "1", "--out", out])
+    chunks = os.path.join(out, "chunks")
+    deadline = time.monotonic() + 300
+    while not (os.path.isdir(chunks) and any(n.endswith(".npz") for n in os.listdir(chunks))):
+        assert process.poll() is None, process.stdout.read()
+        assert time.monotonic() < deadline, "no chunk within 300 s"
+        time.sleep(0.02)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    left = [n for n in os.listdir(chunks) if n.endswith(".npz")]
+    assert 1 <= len(left) < 8 and not os.path.exists(os.path.join(out, "metrics.npz"))
+    with open(os.path.join(chunks, "c001_r000003-000004.npz.tmp999"), "wb") as f:
+        f.write(b"half a file")  # what a kill during a write leaves
+    assert main([*SWEEP, "--runs", "4", "--chunk-runs", "1", "--out", out]) == 2  # no --resume: refused
+    assert main([*SWEEP, "--runs", "4", "--out", out, "--resume"]) == 0
+    _assert_same_metrics(reference, out)
+    assert not [n for n in os.listdir(chunks) if ".tmp" in n]
+    assert json.loads(open(os.path.join(out, "config.json")).read())["resumed"] is True
+
+
+def test_resume_refuses_another_config_naming_the_fields(reference, tmp_path, capsys):
+    out = str(tmp_path / "other")
+    assert main([*SWEEP, "--runs", "4", "--chunk-runs", "2", "--out", out, "--resume"]) == 0  # fresh: starts
+    capsys.readouterr()
+    assert main([*SWEEP, "--runs", "4", "--out", out, "--resume", "--n-reward", "24", "--seed", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "run_config.learner.n_reward: 20 there, 24 here" in err and "seed: 1 there, 2 here" in err
+    assert main([*SWEEP, "--runs", "4", "--out", out, "--resume", "--chunk-runs", "4"]) == 2
+    assert "chunk_runs: 2 there, 4 here" in capsys.readouterr().err
+    assert main([*SWEEP, "--runs", "4", "--out", out, "--resume"]) == 0  # complete: only reassembles
+    _assert_same_metrics(reference, out)
+
+
+def test_two_devices_give_the_metrics_of_one(reference, tmp_path):
+    out = str(tmp_path / "two_devices")
+    process = _subprocess([*SWEEP, "--runs", "4", "--chunk-runs", "4", "--out", out],
+                          env_extra={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    output, _ = process.communicate(timeout=600)
+    assert process.returncode == 0, output
+    config = json.loads(open(os.path.join(out, "config.json")).read())
+    assert config["devices"] == 2 and config["processes"] == 1
+    _assert_same_metrics(reference, out)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_joined_by_jax_distributed(reference, tmp_path):
+    out = str(tmp_path / "two_processes")
+    address = f"localhost:{_free_port()}"
+    processes = [_subprocess([*SWEEP, "--runs", "4", "--chunk-runs", "4", "--out", out, "--coordinator", address,
+                              "--num-processes", "2", "--process-id", str(i)]) for i in range(2)]
+    outputs = [p.communicate(timeout=600)[0] for p in processes]
+    assert [p.returncode for p in processes] == [0, 0], outputs
+    chunks = sorted(os.listdir(os.path.join(out, "chunks")))
+    # each process wrote the runs its device computed
+    assert chunks == [f"c{c:03d}_r{lo:06d}-{lo + 2:06d}.npz" for c in range(2) for lo in (0, 2)]
+    config = json.loads(open(os.path.join(out, "config.json")).read())
+    assert config["devices"] == 2 and config["processes"] == 2
+    _assert_same_metrics(reference, out)
+
+
+def _copy_as(source, target, **changes):
+    """A finished sweep folder whose config.json differs from ``source``'s by ``changes`` (no work)."""
+    import shutil
+
+    shutil.copytree(source, target)
+    path = os.path.join(target, "config.json")
+    config = json.loads(open(path).read())
+    config.update(changes)
+    with open(path, "w") as f:
+        json.dump(config, f)
+    return target
+
+
+def test_merge_of_disjoint_run_ranges_equals_one_sweep(reference, tmp_path, capsys):
+    first, second, merged = (str(tmp_path / name) for name in ("first", "second", "merged"))
+    active = [*SWEEP, "--strategies", "active"]  # one runner to compile per sweep
+    assert main([*active, "--runs", "1", "--out", first]) == 0
+    assert main([*active, "--runs", "3", "--first-run", "1", "--out", second]) == 0
+    assert main(["merge", second, first, "--out", merged]) == 0
+    a, b = np.load(os.path.join(reference, "metrics.npz")), np.load(os.path.join(merged, "metrics.npz"))
+    for name in METRIC_NAMES:
+        np.testing.assert_array_equal(a[name][:1], b[name], err_msg=name)  # condition 0: profile 3, active
+    config = json.loads(open(os.path.join(merged, "config.json")).read())
+    assert (config["first_run"], config["runs"]) == (0, 4) and config["merged_from"] == [first, second]
+    assert json.loads(open(os.path.join(merged, "conditions.json")).read()) == [{"profile": 3, "strategy": "active"}]
+    capsys.readouterr()
+    for changes, message in [({"first_run": 0}, "run ranges overlap: "),
+                             ({"first_run": 2}, "run ranges leave a gap: "),
+                             ({"seed": 7}, "seed: 1 there, 7 here"),
+                             ({"run_config": {**config["run_config"], "batch_runs": 1}},
+                              "run_config.batch_runs: 2 there, 1 here")]:
+        other = _copy_as(second, str(tmp_path / f"other{len(os.listdir(tmp_path))}"), **changes)
+        assert main(["merge", first, other, "--out", str(tmp_path / "never")]) == 2
+        assert message in capsys.readouterr().err
+    assert main(["merge", first, str(tmp_path / "nothing"), "--out", str(tmp_path / "never")]) == 2
+    assert "not a finished sweep" in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "never")
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--first-run", "-1"], "--first-run: must be an integer >= 0"),
+        (["--chunk-runs", "0"], "--chunk-runs: must be an integer >= 1"),
+        (["--batch-runs", "0"], "--batch-runs must be an integer >= 1"),
+        (["--profiles", "3,3"], "--profiles: each value at most once"),
+        (["--coordinator", "localhost:1"], "--coordinator, --num-processes and --process-id: give all three"),
+    ],
+)
+def test_bad_sweep_options_are_named_before_any_work(extra, message, tmp_path, capsys):
+    out = tmp_path / "x"
+    assert main([*SWEEP, "--runs", "2", "--out", str(out), *extra]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_differing_fields_paths():
+    a = {"seed": 0, "run_config": {"learner": {"n_reward": 5, "eta": 1.0}}, "x": [1, 2]}
+    b = {"seed": 0, "run_config": {"learner": {"n_reward": 6, "eta": 1.0}}, "x": [1, 3], "y": 1}
+    assert differing_fields(a, b) == ["run_config.learner.n_reward", "x", "y"]
+    assert differing_fields(a, a) == []
+    assert sweep_identity({"seed": 1, "wall_time_s": 3.0, "chunk_runs": 8, "devices": 2}) == {"seed": 1}
+
+
+class _Clock:
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+def test_progress_plain_lines_at_an_interval():
+    stream, clock = io.StringIO(), _Clock()
+    progress = Progress(steps=100, stream=stream, interval=30.0, clock=clock)
+    progress(10, 40)  # a resumed sweep: 10 runs already done
+    for done, now in ((20, 10.0), (30, 40.0), (40, 50.0)):
+        clock.now = now
+        progress(done, 40)
+    lines = stream.getvalue().splitlines()
+    assert lines[0] == "resuming: 10/40 runs already done"
+    # 20 new runs x 100 steps in 40 s = 50 seed-steps/s; 10 runs left = 20 s
+    assert lines[1] == "30/40 runs  50.0 seed-steps/s  elapsed 40s  left 20s"
+    assert lines[2].startswith("40/40 runs  60.0 seed-steps/s  elapsed 50s  left 0s")
+    assert len(lines) == 3  # the line at 10 s came before the interval
+
+
+def test_progress_bar_on_a_terminal():
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    stream, clock = Terminal(), _Clock()
+    progress = Progress(steps=10, stream=stream, clock=clock, width=10)
+    progress(0, 4)
+    clock.now = 2.0
+    progress(2, 4)
+    clock.now = 4.0
+    progress(4, 4)
+    assert stream.getvalue() == ("\r[#####.....] 2/4 runs  10.0 seed-steps/s  elapsed 2s  left 2s"
+                                 "\r[##########] 4/4 runs  10.0 seed-steps/s  elapsed 4s  left 0s\n")
+
+
+def test_format_duration():
+    assert [format_duration(s) for s in (7, 125, 3725)] == ["7s", "2m05s", "1h02m"]
+
+
+@pytest.mark.parametrize("task, n_reward", [(chain(5), 20), (object_collecting(size=3), 50), (object_collecting(), 1000)])
+def test_default_batch_runs_fits_the_cache(task, n_reward):
+    config = RunConfig(learner=LearnerConfig(n_reward=n_reward, n_tables=16), steps=30)
+    state = make_learner(task, dataclasses.replace(config.learner, max_steps=30)).init(jax.random.key(0))
+    assert run_state_bytes(task, config) == sum(
+        jax.random.key_data(x).nbytes if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x.nbytes
+        for x in jax.tree.leaves(state))
+    width, cache = default_batch_runs(task, config), _cache_bytes(jax.devices()[0])
+    assert width in (1, 2, 4, 8, 16, 32, 64)
+    assert width == 1 or width * run_state_bytes(task, config) <= cache
+    assert width == 64 or 2 * width * run_state_bytes(task, config) > cache
