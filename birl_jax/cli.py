@@ -401,8 +401,10 @@ def _cmd_summary(args) -> int:
         rows = summarize(metrics, conditions, steps)
     except (SweepError, ValueError) as err:
         raise UsageError(f"{'DIR' if isinstance(err, SweepError) else '--steps'}: {err}") from None
-    for metric in ("solved", *SUMMARY_METRICS):
-        title = "solved (policy loss < 0.01), fraction of runs" if metric == "solved" else f"{metric}, mean ± std"
+    titles = {"solved": "solved (policy loss < 0.01), fraction of runs",
+              "steps_to_solve": "steps to solve (the loss stays < 0.01 from then on)"}
+    for metric in ("solved", "steps_to_solve", *SUMMARY_METRICS):
+        title = titles.get(metric, f"{metric}, mean ± std")
         print(f"{title}\n\n{markdown_table(rows, metric)}\n")
     return 0
 

@@ -4,14 +4,29 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SUMMARY_METRICS", "markdown_table", "summarize"]
+__all__ = ["SUMMARY_METRICS", "markdown_table", "steps_to_solve", "summarize"]
 
 SUMMARY_METRICS = ("policy_loss", "true_profile_weight", "symbols_correct", "identifiable_symbols_correct")
 
 
+def steps_to_solve(policy_loss: np.ndarray, solved_below: float = 0.01) -> np.ndarray:
+    """``[runs, steps + 1] -> [runs]``: the first step from which the loss stays below ``solved_below``
+    to the end (NaN steps skipped), or -1 for a run not solved at its last step."""
+    loss = np.asarray(policy_loss, np.float64)
+    out = np.full(loss.shape[0], -1, np.int64)
+    for r, values in enumerate(loss):
+        steps = np.nonzero(np.isfinite(values))[0]
+        solved = values[steps] < solved_below
+        if solved[-1]:
+            unsolved = np.nonzero(~solved)[0]
+            out[r] = steps[unsolved[-1] + 1] if unsolved.size else steps[0]
+    return out
+
+
 def summarize(metrics: dict[str, np.ndarray], conditions: list[dict], steps, names=SUMMARY_METRICS,
               solved_below: float = 0.01) -> list[dict]:
-    """One row per condition: ``{"profile", "strategy", "runs", metric: {step: (mean, std)}, "solved": {step: f}}``.
+    """One row per condition: ``{"profile", "strategy", "runs", metric: {step: (mean, std)}, "solved": {step: f},
+    "steps_to_solve": (median over solved runs, runs never solved)}``.
 
     ``metrics[name]`` is ``[conditions, runs, steps + 1]``; ``solved`` is the
     fraction of runs whose policy loss is below ``solved_below``. Steps past
@@ -30,12 +45,22 @@ def summarize(metrics: dict[str, np.ndarray], conditions: list[dict], steps, nam
             row[name] = {t: (float(np.nanmean(values[:, t])), float(np.nanstd(values[:, t]))) for t in steps}
         loss = np.asarray(metrics["policy_loss"][c], np.float64)
         row["solved"] = {t: float(np.mean(loss[:, t] < solved_below)) for t in steps}
+        first = steps_to_solve(loss, solved_below)
+        row["steps_to_solve"] = (float(np.median(first[first >= 0])) if (first >= 0).any() else float("nan"),
+                                 int((first < 0).sum()))
         rows.append(row)
     return rows
 
 
 def markdown_table(rows: list[dict], metric: str) -> str:
-    """One metric of ``summarize``'s rows as a Markdown table, ``mean ± std`` per step (``"solved"``: fractions)."""
+    """One metric of ``summarize``'s rows as a Markdown table, ``mean ± std`` per step (``"solved"``: fractions;
+    ``"steps_to_solve"``: the median over solved runs and the count of runs never solved)."""
+    if metric == "steps_to_solve":
+        lines = ["| profile | strategy | runs | median steps to solve | never solved |", "|---|---|---|---|---|"]
+        for row in rows:
+            median, never = row["steps_to_solve"]
+            lines.append(f"| {row['profile']} | {row['strategy']} | {row['runs']} | {median:.1f} | {never} |")
+        return "\n".join(lines)
     steps = list(rows[0]["solved"])
     lines = ["| profile | strategy | runs | " + " | ".join(f"step {t}" for t in steps) + " |",
              "|---|---|---|" + "---|" * len(steps)]

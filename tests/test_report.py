@@ -7,7 +7,7 @@ import pytest
 
 from birl_jax.cli import main
 from birl_jax.metrics import METRIC_NAMES
-from birl_jax.report import markdown_table, summarize
+from birl_jax.report import markdown_table, steps_to_solve, summarize
 
 CONDITIONS = [{"profile": 3, "strategy": "active"}, {"profile": 3, "strategy": "random"}]
 
@@ -49,3 +49,15 @@ def test_summary_command(tmp_path, capsys):
     assert "--steps: steps [9] are outside" in capsys.readouterr().err
     assert main(["summary", str(tmp_path / "none")]) == 2
     assert "not a finished sweep" in capsys.readouterr().err
+
+
+def test_steps_to_solve_by_hand():
+    nan = np.nan
+    loss = np.array([[1.0, 0.0, 0.5, 0.0, 0.0],   # solved from step 3 (it relapsed at 2)
+                     [0.0, 0.0, 0.0, 0.0, 0.0],   # solved from the start
+                     [1.0, 0.0, 0.0, 0.0, 0.5],   # not solved at the end
+                     [1.0, nan, 0.0, nan, 0.0]])  # metric_every=2: solved from step 2
+    np.testing.assert_array_equal(steps_to_solve(loss), [3, 0, -1, 2])
+    rows = summarize(_metrics(), CONDITIONS, [4])
+    assert rows[0]["steps_to_solve"] == (0.0, 1) and rows[1]["steps_to_solve"] == (0.0, 0)
+    assert markdown_table(rows, "steps_to_solve").splitlines()[2] == "| 3 | active | 3 | 0.0 | 1 |"
