@@ -80,19 +80,22 @@ SMALL = RunConfig(learner=LearnerConfig(n_reward=30, reward_moves=8, n_tables=32
 
 
 def test_a_run_in_a_batch_equals_the_run_alone():
-    """Bit for bit: runs go through in groups of a fixed width, so neither the batch nor the padding matters."""
+    """Bit for bit: runs go through in groups of a fixed width, so neither neighbours nor padding matter.
+
+    (One program shape, so one compilation; several groups per program are checked by the sweep tests.)
+    """
     task = object_collecting(size=3, n_classes=2)
     runner = make_runner(task, dataclasses.replace(SMALL, batch_runs=4))
-    batch, batch_log = run_batch(runner, 5, np.arange(8), pure_mixture(3), with_log=True)
-    alone, alone_log = run_batch(runner, 5, [3], pure_mixture(3), with_log=True)
-    shuffled = run_batch(runner, 5, [6, 3, 0], pure_mixture(3))
+    batch, batch_log = run_batch(runner, 5, np.arange(4), pure_mixture(3), with_log=True)
+    alone, alone_log = run_batch(runner, 5, [3], pure_mixture(3), with_log=True)  # padded with copies of itself
+    shuffled = run_batch(runner, 5, [2, 3, 0], pure_mixture(3))
     for name in batch:
-        assert batch[name].shape == (8, SMALL.steps + 1)
+        assert batch[name].shape == (4, SMALL.steps + 1)
         np.testing.assert_array_equal(batch[name][3], alone[name][0])
-        np.testing.assert_array_equal(batch[name][[6, 3, 0]], shuffled[name])
+        np.testing.assert_array_equal(batch[name][[2, 3, 0]], shuffled[name])
     for b, a in zip(batch_log, alone_log):
         np.testing.assert_array_equal(b[3], a[0])
-    again = run_batch(runner, 5, np.arange(8), pure_mixture(3))
+    again = run_batch(runner, 5, np.arange(4), pure_mixture(3))
     for name in batch:
         np.testing.assert_array_equal(batch[name], again[name])
 
@@ -111,7 +114,7 @@ def test_schemes_run_on_the_object_task(scheme, prior):
 @given(
     seed=st.integers(0, 10_000),
     steps=st.lists(st.tuples(st.integers(0, 4), st.integers(0, 2), st.integers(0, 7)), min_size=1, max_size=12),
-    epsilon=st.sampled_from([0.0, 0.1]),
+    epsilon=st.just(0.0),  # the hard case (zero-probability utterances); 0.1 runs in every other test
     scheme=st.sampled_from(["history", "table2"]),
 )
 def test_no_nan_in_weights_on_adversarial_sessions(seed, steps, epsilon, scheme):

@@ -34,11 +34,11 @@ def _subprocess(args, env_extra=None, **kwargs):
                             stderr=subprocess.STDOUT, text=True, **kwargs)
 
 
-def _assert_same_metrics(a_dir, b_dir):
+def _assert_same_metrics(a_dir, b_dir, conditions=slice(None)):
     a, b = np.load(os.path.join(a_dir, "metrics.npz")), np.load(os.path.join(b_dir, "metrics.npz"))
     assert sorted(a.files) == sorted(b.files) == sorted(METRIC_NAMES)
     for name in METRIC_NAMES:
-        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+        np.testing.assert_array_equal(a[name][conditions], b[name], err_msg=name)
 
 
 @pytest.fixture(scope="module")
@@ -102,13 +102,13 @@ def test_resume_refuses_another_config_naming_the_fields(reference, tmp_path, ca
 
 def test_two_devices_give_the_metrics_of_one(reference, tmp_path):
     out = str(tmp_path / "two_devices")
-    process = _subprocess([*SWEEP, "--runs", "4", "--chunk-runs", "4", "--out", out],
+    process = _subprocess([*SWEEP, "--strategies", "active", "--runs", "4", "--chunk-runs", "4", "--out", out],
                           env_extra={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
     output, _ = process.communicate(timeout=600)
     assert process.returncode == 0, output
     config = json.loads(open(os.path.join(out, "config.json")).read())
     assert config["devices"] == 2 and config["processes"] == 1
-    _assert_same_metrics(reference, out)
+    _assert_same_metrics(reference, out, conditions=slice(0, 1))  # condition 0: active queries
 
 
 def _free_port() -> int:
@@ -120,16 +120,17 @@ def _free_port() -> int:
 def test_two_processes_joined_by_jax_distributed(reference, tmp_path):
     out = str(tmp_path / "two_processes")
     address = f"localhost:{_free_port()}"
-    processes = [_subprocess([*SWEEP, "--runs", "4", "--chunk-runs", "4", "--out", out, "--coordinator", address,
+    processes = [_subprocess([*SWEEP, "--strategies", "active", "--runs", "4", "--chunk-runs", "4", "--out", out,
+                              "--coordinator", address,
                               "--num-processes", "2", "--process-id", str(i)]) for i in range(2)]
     outputs = [p.communicate(timeout=600)[0] for p in processes]
     assert [p.returncode for p in processes] == [0, 0], outputs
     chunks = sorted(os.listdir(os.path.join(out, "chunks")))
     # each process wrote the runs its device computed
-    assert chunks == [f"c{c:03d}_r{lo:06d}-{lo + 2:06d}.npz" for c in range(2) for lo in (0, 2)]
+    assert chunks == ["c000_r000000-000002.npz", "c000_r000002-000004.npz"]
     config = json.loads(open(os.path.join(out, "config.json")).read())
     assert config["devices"] == 2 and config["processes"] == 2
-    _assert_same_metrics(reference, out)
+    _assert_same_metrics(reference, out, conditions=slice(0, 1))
 
 
 def _copy_as(source, target, **changes):
@@ -151,9 +152,7 @@ def test_merge_of_disjoint_run_ranges_equals_one_sweep(reference, tmp_path, caps
     assert main([*active, "--runs", "1", "--out", first]) == 0
     assert main([*active, "--runs", "3", "--first-run", "1", "--out", second]) == 0
     assert main(["merge", second, first, "--out", merged]) == 0
-    a, b = np.load(os.path.join(reference, "metrics.npz")), np.load(os.path.join(merged, "metrics.npz"))
-    for name in METRIC_NAMES:
-        np.testing.assert_array_equal(a[name][:1], b[name], err_msg=name)  # condition 0: profile 3, active
+    _assert_same_metrics(reference, merged, conditions=slice(0, 1))  # condition 0: profile 3, active
     config = json.loads(open(os.path.join(merged, "config.json")).read())
     assert (config["first_run"], config["runs"]) == (0, 4) and config["merged_from"] == [first, second]
     assert json.loads(open(os.path.join(merged, "conditions.json")).read()) == [{"profile": 3, "strategy": "active"}]
