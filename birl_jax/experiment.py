@@ -41,8 +41,8 @@ from birl_jax.learner import LearnerConfig, make_learner
 from birl_jax.metrics import METRIC_NAMES, make_truth, run_metrics
 from birl_jax.teacher import Teacher
 
-__all__ = ["RunConfig", "Runner", "default_batch_runs", "describe", "make_runner", "run_batch", "run_key",
-           "owned_rows", "run_state_bytes"]
+__all__ = ["RunConfig", "Runner", "default_batch_runs", "describe", "make_runner", "owned_rows",
+           "particle_posterior", "run_batch", "run_key", "run_state_bytes"]
 
 
 @dataclasses.dataclass(frozen=True)
