@@ -355,8 +355,22 @@ def _cmd_sweep(args) -> int:
     config = _run_config(options, steps)
     _start_distributed(args)
     task = _task_from_options(options)
-    return _sweep(task, config, profiles, strategies, runs=runs, seed=options["seed"], out=options["out"],
-                  first_run=options["first_run"], chunk_runs=chunk, resume=args.resume)
+
+    import jax
+
+    from birl_jax.progress import Progress
+    from birl_jax.sweep import SweepError, run_sweep
+
+    try:
+        metrics, _ = run_sweep(task, config, profiles, strategies, runs=runs, seed=options["seed"],
+                               out=options["out"], first_run=options["first_run"], chunk_runs=chunk,
+                               resume=args.resume, progress=Progress(config.steps))
+    except SweepError as err:
+        raise UsageError(str(err)) from None
+    if jax.process_index() == 0:
+        shape = next(iter(metrics.values())).shape
+        print(f"wrote {options['out']}/metrics.npz ({shape[0]} conditions x {shape[1]} runs x {shape[2]} steps)")
+    return 0
 
 
 def _start_distributed(args) -> None:
@@ -373,31 +387,13 @@ def _start_distributed(args) -> None:
                                process_id=args.process_id)
 
 
-def _sweep(task, config, profiles, strategies, **kwargs) -> int:
-    import jax
-
-    from birl_jax.progress import Progress
-    from birl_jax.sweep import SweepError, run_sweep
-
-    out = kwargs["out"]
-    try:
-        metrics, conditions = run_sweep(task, config, profiles, strategies, progress=Progress(config.steps),
-                                        **kwargs)
-    except SweepError as err:
-        raise UsageError(str(err)) from None
-    if jax.process_index() == 0:
-        shape = next(iter(metrics.values())).shape
-        print(f"wrote {out}/metrics.npz ({shape[0]} conditions x {shape[1]} runs x {shape[2]} steps)")
-    return 0
-
-
 def _cmd_summary(args) -> int:
     from birl_jax.report import SUMMARY_METRICS, markdown_table, summarize
     from birl_jax.sweep import SweepError, read_sweep
 
     steps = _parse_list(args.steps, "steps", int)
     try:
-        metrics, conditions, _ = read_sweep(args.dir)
+        metrics, conditions, _ = read_sweep(args.dir, with_config=False)
         rows = summarize(metrics, conditions, steps)
     except (SweepError, ValueError) as err:
         raise UsageError(f"{'DIR' if isinstance(err, SweepError) else '--steps'}: {err}") from None
@@ -423,18 +419,13 @@ def _cmd_merge(args) -> int:
 
 
 def _cmd_plot(args) -> int:
-    import os
-
-    import numpy as np
-
     from birl_jax.plotting import figure_series, plot_figure
+    from birl_jax.sweep import SweepError, read_sweep
 
     try:
-        metrics = dict(np.load(os.path.join(args.dir, "metrics.npz")))
-        with open(os.path.join(args.dir, "conditions.json")) as f:
-            conditions = json.load(f)
-    except (OSError, ValueError) as err:
-        raise UsageError(f"DIR: cannot read a sweep in {args.dir}: {err}") from None
+        metrics, conditions, _ = read_sweep(args.dir, with_config=False)
+    except SweepError as err:
+        raise UsageError(f"DIR: {err}") from None
     profile = conditions[0]["profile"] if args.profile is None else args.profile
     try:
         series = figure_series(metrics, conditions, figure=args.figure, profile=profile, strategy=args.strategy)

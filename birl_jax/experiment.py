@@ -41,8 +41,8 @@ from birl_jax.learner import LearnerConfig, make_learner
 from birl_jax.metrics import METRIC_NAMES, make_truth, run_metrics
 from birl_jax.teacher import Teacher
 
-__all__ = ["RunConfig", "Runner", "default_batch_runs", "describe", "make_runner", "owned_rows",
-           "particle_posterior", "run_batch", "run_key", "run_state_bytes"]
+__all__ = ["RunConfig", "Runner", "default_batch_runs", "describe", "make_runner", "particle_posterior",
+           "run_batch", "run_key", "run_local", "run_state_bytes"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,7 +134,8 @@ def default_batch_runs(task, config: RunConfig, device=None) -> int:
 
     It depends on the task, the configuration and the device, never on the number of runs, so a run gives
     the same bits alone and in any sweep. On this project's 2-core CPU (2 MiB L2) the full-size object task
-    (about 20 MB per run) gets 1, which is also what ``benchmarks/bench_learner.py`` measured fastest.
+    (39 MB per run at 200 steps, 42 MB at 300) gets 1; ``benchmarks/bench_learner.py`` measured one run
+    per program as the fastest there too.
     """
     device = jax.devices()[0] if device is None else device
     per_run = max(run_state_bytes(task, config), 1)
@@ -252,12 +253,13 @@ def _local_rows(array: jax.Array) -> tuple[np.ndarray, np.ndarray]:
     return rows, np.concatenate([np.asarray(shard.data) for shard in shards])
 
 
-def run_batch(runner: Runner, seed: int, run_indices, mixture, *, with_log: bool = False):
-    """Metrics ``[R, steps + 1]`` of the given run indices under one teacher mixture (``[8]`` or ``[R, 8]``).
+def run_local(runner: Runner, seed: int, run_indices, mixture):
+    """The runs of a batch that this process's devices compute: ``(rows, metrics, log)``.
 
-    Pads the batch to ``runner.multiple`` runs. On several processes, each
-    returns the rows its devices computed and NaN (log: -1) elsewhere; see
-    ``owned_rows``. With ``with_log``, returns ``(metrics, log)``.
+    ``rows`` are positions in ``run_indices`` (all of them on one process);
+    ``metrics[name]`` is ``[len(rows), steps + 1]`` and each log part
+    ``[len(rows), steps]``, in the order of ``rows``. The batch is padded to
+    ``runner.multiple`` runs; padding rows are dropped.
     """
     run_indices = np.asarray(run_indices, np.int32).reshape(-1)
     count = run_indices.shape[0]
@@ -267,26 +269,34 @@ def run_batch(runner: Runner, seed: int, run_indices, mixture, *, with_log: bool
     mixtures = np.broadcast_to(np.asarray(mixture, np.float32), (count, 8))
     mixtures = np.concatenate([mixtures, np.broadcast_to(mixtures[-1:], (padded - count, 8))])
     metrics, log = runner.program(_global_array(runner, key_data), _global_array(runner, mixtures))
+    rows, _ = _local_rows(log[0])
+    real = rows < count
 
-    def gather(array, fill):
-        rows, values = _local_rows(array)
-        out = np.full(array.shape, fill, values.dtype)
+    def local(array):
+        return _local_rows(array)[1][real]
+
+    return rows[real], {name: local(value) for name, value in metrics.items()}, tuple(local(part) for part in log)
+
+
+def run_batch(runner: Runner, seed: int, run_indices, mixture, *, with_log: bool = False):
+    """Metrics ``[R, steps + 1]`` of the given run indices under one teacher mixture (``[8]`` or ``[R, 8]``).
+
+    On several processes, the rows another process computed are NaN (log:
+    -1); ``run_local`` returns only this process's rows. With ``with_log``,
+    returns ``(metrics, log)``.
+    """
+    count = np.asarray(run_indices).size
+    rows, metrics, log = run_local(runner, seed, run_indices, mixture)
+
+    def full(values, fill):
+        out = np.full((count, *values.shape[1:]), fill, values.dtype)
         out[rows] = values
-        return out[:count]
+        return out
 
-    metrics = {name: gather(value, np.nan) for name, value in metrics.items()}
+    metrics = {name: full(value, np.nan) for name, value in metrics.items()}
     if with_log:
-        return metrics, tuple(gather(part, -1) for part in log)
+        return metrics, tuple(full(part, -1) for part in log)
     return metrics
-
-
-def owned_rows(runner: Runner, count: int) -> np.ndarray:
-    """Positions ``0..count-1`` of a batch that this process's devices compute (all of them on one process)."""
-    padded = -(-count // runner.multiple) * runner.multiple
-    per_device = padded // runner.mesh.size
-    mine = [d for d, device in enumerate(runner.mesh.devices.flat) if device.process_index == jax.process_index()]
-    rows = np.concatenate([np.arange(d * per_device, (d + 1) * per_device) for d in mine])
-    return rows[rows < count]
 
 
 def particle_posterior(session, config: LearnerConfig, seed: int = 0) -> dict[str, Any]:

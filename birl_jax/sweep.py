@@ -33,7 +33,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from birl_jax.experiment import RunConfig, describe, make_runner, owned_rows, run_batch
+from birl_jax.experiment import RunConfig, describe, make_runner, run_local
 from birl_jax.metrics import METRIC_NAMES
 from birl_jax.teacher import pure_mixture
 
@@ -178,6 +178,7 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
         chunk_runs = stored.get("chunk_runs")
     if chunk_runs is None:
         chunk_runs = multiple * -(-16 // multiple)
+    document = {**identity, "chunk_runs": chunk_runs, **_machine()}
     start_time = time.perf_counter()
     _sync("birl_jax.sweep.checked")  # every process has read the folder before process 0 writes to it
     if jax.process_index() == 0:
@@ -186,7 +187,6 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
             if ".tmp" in name:  # a write cut short by a kill
                 os.remove(os.path.join(out, "chunks", name))
         if stored is None:
-            document = {**identity, "chunk_runs": chunk_runs, **_machine()}
             _atomic_write(config_path, lambda f: json.dump(document, f, indent=1))
     _sync("birl_jax.sweep.start")
 
@@ -206,10 +206,10 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
     for c, lo, hi in pending:
         runner = runners[conditions[c]["strategy"]]
         chunk_start = time.perf_counter()
-        metrics = run_batch(runner, seed, np.arange(lo, hi), pure_mixture(conditions[c]["profile"]))
+        rows, metrics, _ = run_local(runner, seed, np.arange(lo, hi), pure_mixture(conditions[c]["profile"]))
         seconds = time.perf_counter() - chunk_start
-        for a, b in _contiguous(owned_rows(runner, hi - lo)):
-            arrays = {name: value[a:b] for name, value in metrics.items()}
+        for a, b in _contiguous(rows):
+            arrays = {name: value[(rows >= a) & (rows < b)] for name, value in metrics.items()}
             arrays.update(run_indices=np.arange(lo + a, lo + b), condition=np.int32(c), seconds=np.float64(seconds))
             _atomic_write(_chunk_path(out, c, lo + a, lo + b), lambda f, arrays=arrays: np.savez(f, **arrays),
                           binary=True)
@@ -220,13 +220,17 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
 
     result = read_chunks(out, len(conditions), first_run, runs, config.steps)
     if jax.process_index() == 0:
-        _atomic_write(os.path.join(out, "metrics.npz"), lambda f: np.savez(f, **result), binary=True)
-        _atomic_write(os.path.join(out, "conditions.json"), lambda f: json.dump(conditions, f, indent=1))
-        document = {**identity, "chunk_runs": chunk_runs, **_machine(),
-                    "wall_time_s": round(time.perf_counter() - start_time, 1), "resumed": stored is not None}
-        _atomic_write(config_path, lambda f: json.dump(document, f, indent=1))
+        _write_sweep(out, result, conditions, {**document, "wall_time_s": round(time.perf_counter() - start_time, 1),
+                                               "resumed": stored is not None})
     _sync("birl_jax.sweep.written")
     return result, conditions
+
+
+def _write_sweep(out: str, metrics: dict[str, np.ndarray], conditions: list[dict], config: dict) -> None:
+    """A finished sweep's three files, each written atomically."""
+    _atomic_write(os.path.join(out, "metrics.npz"), lambda f: np.savez(f, **metrics), binary=True)
+    _atomic_write(os.path.join(out, "conditions.json"), lambda f: json.dump(conditions, f, indent=1))
+    _atomic_write(os.path.join(out, "config.json"), lambda f: json.dump(config, f, indent=1))
 
 
 def read_chunks(out: str, num_conditions: int, first_run: int, runs: int, steps: int) -> dict[str, np.ndarray]:
@@ -252,17 +256,19 @@ def read_chunks(out: str, num_conditions: int, first_run: int, runs: int, steps:
     return result
 
 
-def read_sweep(folder: str) -> tuple[dict[str, np.ndarray], list[dict], dict[str, Any]]:
-    """A finished sweep's ``(metrics, conditions, config)``."""
+def read_sweep(folder: str, with_config: bool = True) -> tuple[dict[str, np.ndarray], list[dict], dict | None]:
+    """A finished sweep's ``(metrics, conditions, config)``; ``config`` is None without ``with_config``."""
     try:
         with np.load(os.path.join(folder, "metrics.npz")) as data:
             metrics = dict(data)
         with open(os.path.join(folder, "conditions.json")) as f:
             conditions = json.load(f)
-        with open(os.path.join(folder, "config.json")) as f:
-            config = json.load(f)
+        config = None
+        if with_config:
+            with open(os.path.join(folder, "config.json")) as f:
+                config = json.load(f)
     except (OSError, ValueError) as err:
-        raise SweepError(f"{folder}: not a finished sweep ({err})") from None
+        raise SweepError(f"cannot read a sweep in {folder}: not a finished sweep ({err})") from None
     return metrics, conditions, config
 
 
@@ -276,10 +282,12 @@ def merge_sweeps(folders: Sequence[str], out: str) -> tuple[dict[str, np.ndarray
         raise SweepError("merge: give at least two sweep folders")
     sweeps = sorted((read_sweep(folder) + (folder,) for folder in folders), key=lambda s: s[2].get("first_run", 0))
     reference = sweeps[0]
-    base = {k: v for k, v in sweep_identity(reference[2]).items() if k not in ("first_run", "runs")}
+
+    def without_range(config):
+        return {k: v for k, v in sweep_identity(config).items() if k not in ("first_run", "runs")}
+
     for _, _, config, folder in sweeps[1:]:
-        other = {k: v for k, v in sweep_identity(config).items() if k not in ("first_run", "runs")}
-        fields = differing_fields(base, other)
+        fields = differing_fields(without_range(reference[2]), without_range(config))
         if fields:
             raise SweepError(f"merge: {folder} and {reference[3]} have different configurations: "
                              f"{_describe_difference(reference[2], config, fields)}")
@@ -295,7 +303,5 @@ def merge_sweeps(folders: Sequence[str], out: str) -> tuple[dict[str, np.ndarray
               "merged_from": [s[3] for s in sweeps]}
     config.pop("wall_time_s", None)
     os.makedirs(out, exist_ok=True)
-    _atomic_write(os.path.join(out, "metrics.npz"), lambda f: np.savez(f, **metrics), binary=True)
-    _atomic_write(os.path.join(out, "conditions.json"), lambda f: json.dump(reference[1], f, indent=1))
-    _atomic_write(os.path.join(out, "config.json"), lambda f: json.dump(config, f, indent=1))
+    _write_sweep(out, metrics, reference[1], config)
     return metrics, reference[1], config
