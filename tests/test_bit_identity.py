@@ -1,0 +1,105 @@
+"""Sweeps give the same bits as the fixtures recorded before the learner became a package.
+
+Each case is a ``birl-jax sweep`` command line covering one path of the learner
+(scheme, coupling, mixture prior). Its ``metrics.npz`` was recorded with the
+code of commit 23dee14 (the one-closure learner) by running this file::
+
+    python tests/test_bit_identity.py record
+
+Bit identity holds for one platform: XLA compiles for the host CPU and JAX's
+version fixes its random streams and lowering. The fixture stores both; on
+another platform the comparison is skipped with the command to re-record.
+"""
+
+import hashlib
+import json
+import os
+import platform
+import sys
+
+import numpy as np
+import pytest
+
+HERE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "bit_identity")
+COMMON = ["--seed", "0", "--batch-runs", "2", "--chunk-runs", "4"]
+CASES = {
+    # The issue's case: the 4 x 4 object task, 2 profiles x 2 strategies x 4 runs x 100 steps (pure prior,
+    # history scheme, profile-table pairs).
+    "object4_pairs": ["--task", "object_collecting", "--size", "4", "--profiles", "3,5", "--strategies",
+                      "active,random", "--runs", "4", "--steps", "100", "--n-reward", "50"],
+    # The joint coupling on a chain task (tables enumerated).
+    "chain_joint": ["--task", "chain", "--n-unknown", "2", "--coupling", "joint", "--profiles", "3,5",
+                    "--strategies", "active,random", "--runs", "4", "--steps", "40", "--n-reward", "40"],
+    # Separate filters: the Dirichlet prior with mean plug-ins, then pure profiles with MAP plug-ins.
+    "object3_dirichlet": ["--task", "object_collecting", "--size", "3", "--n-classes", "2", "--mixture-prior",
+                          "dirichlet", "--n-mixture", "24", "--n-tables", "24", "--n-unknown", "3", "--profiles",
+                          "5", "--strategies", "active", "--runs", "4", "--steps", "25", "--n-reward", "30"],
+    "object3_map": ["--task", "object_collecting", "--size", "3", "--n-classes", "2", "--coupling", "map",
+                    "--n-tables", "24", "--n-unknown", "3", "--profiles", "2", "--strategies", "random",
+                    "--runs", "4", "--steps", "25", "--n-reward", "30"],
+    # The paper's Table II scheme, with Dirichlet mixtures (jittered after resampling) and with pure ones.
+    "object3_table2": ["--task", "object_collecting", "--size", "3", "--n-classes", "2", "--scheme", "table2",
+                       "--mixture-prior", "dirichlet", "--n-mixture", "24", "--n-tables", "24", "--n-unknown",
+                       "3", "--profiles", "3", "--strategies", "active", "--runs", "4", "--steps", "25",
+                       "--n-reward", "30"],
+    "chain_table2_pure": ["--task", "chain", "--scheme", "table2", "--n-tables", "24", "--n-unknown", "2",
+                          "--profiles", "6", "--strategies", "random", "--runs", "4", "--steps", "30",
+                          "--n-reward", "30", "--reward-moves", "0"],
+}
+
+
+def platform_fingerprint() -> dict:
+    """What the bits depend on besides the code: JAX's version and the CPU XLA compiles for."""
+    import jax
+    import jaxlib
+
+    flags = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    flags = line.split(":", 1)[1]
+                    break
+    except OSError:
+        pass
+    simd = sorted(f for f in flags.split() if f.startswith(("avx", "fma", "sse4", "amx")))
+    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "machine": platform.machine(),
+            "simd": hashlib.sha256(" ".join(simd).encode()).hexdigest()[:16]}
+
+
+def _sweep(name: str, out: str) -> dict[str, np.ndarray]:
+    from birl_jax.cli import main
+
+    assert main(["sweep", *CASES[name], *COMMON, "--out", out]) == 0
+    with np.load(os.path.join(out, "metrics.npz")) as data:
+        return dict(data)
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_sweep_is_bit_identical_to_the_recorded_fixture(name, tmp_path):
+    with open(os.path.join(HERE, "platform.json")) as f:
+        recorded = json.load(f)
+    here = platform_fingerprint()
+    if recorded != here:
+        pytest.skip(f"the fixture was recorded on {recorded}, this is {here}: bits differ between platforms; "
+                    "re-record with the commit named in this file's docstring: python tests/test_bit_identity.py record")
+    got = _sweep(name, str(tmp_path / name))
+    with np.load(os.path.join(HERE, f"{name}.npz")) as expected:
+        assert sorted(expected.files) == sorted(got)
+        for metric in expected.files:
+            np.testing.assert_array_equal(got[metric], expected[metric], err_msg=f"{name}: {metric}")
+
+
+if __name__ == "__main__":  # python tests/test_bit_identity.py record [NAME ...]
+    import tempfile
+
+    if sys.argv[1:2] != ["record"]:
+        sys.exit("usage: python tests/test_bit_identity.py record [NAME ...]")
+    os.makedirs(HERE, exist_ok=True)
+    with open(os.path.join(HERE, "platform.json"), "w") as f:
+        json.dump(platform_fingerprint(), f, indent=1)
+    for name in sys.argv[2:] or sorted(CASES):
+        with tempfile.TemporaryDirectory() as tmp:
+            metrics = _sweep(name, os.path.join(tmp, name))
+        np.savez_compressed(os.path.join(HERE, f"{name}.npz"), **metrics)
+        print(f"recorded {name}: {', '.join(f'{k}{list(v.shape)}' for k, v in metrics.items())}")
