@@ -18,6 +18,7 @@ import math
 
 import numpy as np
 
+from birl_jax.feedback import NUM_PROFILES
 from birl_jax.language import Vocabulary, all_meaning_tables
 from birl_jax.mdp import DEFAULT_TIE_TOL
 
@@ -104,7 +105,7 @@ def _profile_probs(q: np.ndarray, action: int, eta, tie_tol: float) -> np.ndarra
             out[:, fixed[kind]] = 1.0
         return out
 
-    probs = np.zeros((num_h, 8, num_actions + 3))
+    probs = np.zeros((num_h, NUM_PROFILES, num_actions + 3))
     for k, (on_correct, on_wrong) in _TABLE_I.items():
         probs[:, k - 1] = p_correct[:, None] * answer(on_correct) + (1 - p_correct[:, None]) * answer(on_wrong)
     return probs
@@ -131,7 +132,7 @@ def exact_posterior(
     """
     num_f = vocabulary.num_meanings
     num_tables = num_f ** vocabulary.num_unknown
-    size = task.num_hypotheses * 8 * num_tables
+    size = task.num_hypotheses * NUM_PROFILES * num_tables
     if size > max_joint:
         raise ValueError(
             f"exact posterior: the joint has {task.num_hypotheses} hypotheses x 8 profiles x "
@@ -145,7 +146,7 @@ def exact_posterior(
     Q = numpy_q_values(task, hypotheses)
     tables = all_meaning_tables(vocabulary.num_unknown, num_f)
     emission = _emission_of(vocabulary, tables, float(epsilon))  # [T, F, U]
-    log_joint = np.zeros((Q.shape[0], 8, num_tables))
+    log_joint = np.zeros((Q.shape[0], NUM_PROFILES, num_tables))
     with np.errstate(divide="ignore"):
         for x, a, g in zip(states, actions, utterances):
             probs = _profile_probs(Q[:, x, :], int(a), eta, tie_tol)  # [H, 8, F]

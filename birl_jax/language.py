@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from birl_jax.feedback import meaning_names
+from birl_jax.validation import require_integer
 
 __all__ = ["UNKNOWN_WORDS", "Vocabulary", "all_meaning_tables", "default_vocabulary"]
 
@@ -141,8 +142,7 @@ def default_vocabulary(action_names, n_unknown: int = 10) -> tuple[Vocabulary, n
     Returns:
       ``(vocabulary, true_table[n_unknown])``.
     """
-    if isinstance(n_unknown, bool) or not isinstance(n_unknown, (int, np.integer)) or n_unknown < 0:
-        raise ValueError(f"default_vocabulary: n_unknown must be an integer >= 0, got {n_unknown!r}")
+    require_integer("default_vocabulary: n_unknown", n_unknown, low=0)
     meanings = meaning_names(action_names)
     words = [UNKNOWN_WORDS[i] if i < len(UNKNOWN_WORDS) else f"w{i}" for i in range(n_unknown)]
     pairs = [(name, name) for name in action_names]

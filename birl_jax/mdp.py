@@ -187,6 +187,36 @@ def _value_iteration_flat(mdp, rewards_asb, init_values, tol, temperature, *, ma
     return jnp.stack(q_list, axis=0), residual
 
 
+def _check_value_iteration_args(mdp: FiniteMDP, R, max_iters, tol, temperature) -> jax.Array:
+    """``R`` as float32 ``[..., S, A]``, or ValueError naming the bad argument."""
+    if not isinstance(max_iters, int) or max_iters < 1:
+        raise ValueError(f"value_iteration: max_iters must be an int >= 1, got {max_iters!r}")
+    if tol is not None and not (isinstance(tol, jax.Array) or float(tol) >= 0):
+        raise ValueError(f"value_iteration: tol must be None or >= 0, got {tol!r}")
+    if temperature is not None and not isinstance(temperature, jax.Array) and not float(temperature) > 0:
+        raise ValueError(
+            f"value_iteration: temperature must be None (hard max) or > 0, got {temperature!r}"
+        )
+    R = jnp.asarray(R, jnp.float32)
+    expected = (mdp.num_states, mdp.num_actions)
+    if R.ndim < 2 or R.shape[-2:] != expected:
+        raise ValueError(f"value_iteration: R must have shape [..., S, A] = [..., {expected[0]}, "
+                         f"{expected[1]}], got {R.shape}")
+    return R
+
+
+def _initial_values(mdp: FiniteMDP, init_values, batch_shape: tuple, num_batch: int) -> jax.Array:
+    """``[S, B]`` starting values: zeros, or ``init_values[..., S]`` broadcast to the batch."""
+    if init_values is None:
+        return jnp.zeros((mdp.num_states, num_batch), jnp.float32)
+    init_values = jnp.asarray(init_values, jnp.float32)
+    if init_values.shape[-1:] != (mdp.num_states,):
+        raise ValueError(f"value_iteration: init_values must have shape [..., S] with S = "
+                         f"{mdp.num_states}, got {init_values.shape}")
+    values = jnp.broadcast_to(init_values, batch_shape + (mdp.num_states,))
+    return values.reshape((num_batch, mdp.num_states)).T
+
+
 def value_iteration(
     mdp: FiniteMDP,
     R: jax.Array,
@@ -216,30 +246,10 @@ def value_iteration(
       ``(Q[..., S, A], residual[...])``: residual is the max-norm Bellman
       residual ``max_s |V'(s) - V(s)|`` of the values Q was backed up from.
     """
-    if not isinstance(max_iters, int) or max_iters < 1:
-        raise ValueError(f"value_iteration: max_iters must be an int >= 1, got {max_iters!r}")
-    if tol is not None and not (isinstance(tol, jax.Array) or float(tol) >= 0):
-        raise ValueError(f"value_iteration: tol must be None or >= 0, got {tol!r}")
-    if temperature is not None and not isinstance(temperature, jax.Array) and not float(temperature) > 0:
-        raise ValueError(
-            f"value_iteration: temperature must be None (hard max) or > 0, got {temperature!r}"
-        )
-    R = jnp.asarray(R, jnp.float32)
+    R = _check_value_iteration_args(mdp, R, max_iters, tol, temperature)
     expected = (mdp.num_states, mdp.num_actions)
-    if R.ndim < 2 or R.shape[-2:] != expected:
-        raise ValueError(f"value_iteration: R must have shape [..., S, A] = [..., {expected[0]}, "
-                         f"{expected[1]}], got {R.shape}")
     rewards_asb, batch_shape = _to_asb(R)
-    num_batch = rewards_asb.shape[2]
-    if init_values is None:
-        values = jnp.zeros((mdp.num_states, num_batch), jnp.float32)
-    else:
-        init_values = jnp.asarray(init_values, jnp.float32)
-        if init_values.shape[-1:] != (mdp.num_states,):
-            raise ValueError(f"value_iteration: init_values must have shape [..., S] with S = "
-                             f"{mdp.num_states}, got {init_values.shape}")
-        values = jnp.broadcast_to(init_values, batch_shape + (mdp.num_states,))
-        values = values.reshape((num_batch, mdp.num_states)).T
+    values = _initial_values(mdp, init_values, batch_shape, rewards_asb.shape[2])
     Q_asb, residual = _value_iteration_flat(
         mdp,
         rewards_asb,

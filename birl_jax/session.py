@@ -21,8 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from birl_jax.feedback import NUM_PROFILES
 from birl_jax.language import Vocabulary
 from birl_jax.tasks import Task, make_task
+from birl_jax.validation import is_integer
 
 __all__ = ["FORMAT", "Session", "SessionLogError", "read_session", "simulate_session", "write_session"]
 
@@ -139,11 +141,11 @@ def _check_truth(path, truth, task: Task, vocabulary: Vocabulary) -> None:
             raise SessionLogError(path, 1, "truth.hypothesis", str(err)) from None
     if "profile" in truth:
         profile = truth["profile"]
-        _require(isinstance(profile, int) and not isinstance(profile, bool) and 1 <= profile <= 8,
+        _require(is_integer(profile) and 1 <= profile <= NUM_PROFILES,
                  path, 1, "truth.profile", f"must be an integer in 1..8, got {profile!r}")
     if "mixture" in truth:
         mixture = truth["mixture"]
-        ok = isinstance(mixture, list) and len(mixture) == 8 and all(_is_number(w) and w >= 0 for w in mixture)
+        ok = isinstance(mixture, list) and len(mixture) == NUM_PROFILES and all(_is_number(w) and w >= 0 for w in mixture)
         _require(ok and abs(sum(mixture) - 1) < 1e-6, path, 1, "truth.mixture",
                  "must be 8 non-negative weights summing to 1")
     if "meanings" in truth:
@@ -184,7 +186,7 @@ def _parse_step(path, line: int, record, task: Task, vocabulary: Vocabulary) -> 
     for field in ("state", "action", "utterance"):
         _require(field in record, path, line, field, "is missing")
     state = record["state"]
-    _require(isinstance(state, int) and not isinstance(state, bool), path, line, "state",
+    _require(is_integer(state), path, line, "state",
              f"must be an integer, got {state!r}")
     _require(0 <= state < task.num_states, path, line, "state",
              f"{state} is out of range [0, {task.num_states})")

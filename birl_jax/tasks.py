@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from birl_jax.mdp import FiniteMDP
+from birl_jax.validation import require_integer
 
 __all__ = [
     "GoalHypothesis",
@@ -69,9 +70,7 @@ def _random_neighbour(rng_key, cell, size: int, directions: tuple[str, ...]):
 
 
 def _check_int(name: str, field: str, value, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ValueError(f"{name}: {field} must be an integer >= {low}, got {value!r}")
-    return int(value)
+    return require_integer(f"{name}: {field}", value, low=low)
 
 
 class Task:

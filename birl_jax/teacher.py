@@ -15,18 +15,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from birl_jax.feedback import NAME_ACTION, PROFILE_TABLE, SAY_CORRECT, SAY_WRONG
+from birl_jax.feedback import NAME_ACTION, NUM_PROFILES, PROFILE_TABLE, SAY_CORRECT, SAY_WRONG
 from birl_jax.language import Vocabulary
 from birl_jax.mdp import DEFAULT_TIE_TOL, optimal_action_mask, value_iteration
+from birl_jax.validation import require_integer
 
 __all__ = ["Teacher", "make_teacher", "pure_mixture"]
 
 
 def pure_mixture(profile: int) -> np.ndarray:
     """The one-hot mixture of profile ``1..8`` (Table I numbering)."""
-    if isinstance(profile, bool) or not isinstance(profile, (int, np.integer)) or not 1 <= profile <= 8:
-        raise ValueError(f"profile must be an integer in 1..8, got {profile!r}")
-    return np.eye(8, dtype=np.float32)[profile - 1]
+    require_integer("profile", profile, 1, NUM_PROFILES)
+    return np.eye(NUM_PROFILES, dtype=np.float32)[profile - 1]
 
 
 class Teacher(NamedTuple):
@@ -67,7 +67,7 @@ def make_teacher(
       true_table: ``[n_unknown]`` the true meanings of the unknown words.
     """
     mixture = np.asarray(mixture, np.float32)
-    if mixture.shape != (8,) or np.any(mixture < 0) or abs(mixture.sum() - 1) > 1e-5:
+    if mixture.shape != (NUM_PROFILES,) or np.any(mixture < 0) or abs(mixture.sum() - 1) > 1e-5:
         raise ValueError(f"teacher: mixture must be 8 non-negative weights summing to 1, got {mixture}")
     if not 0.0 <= float(epsilon) <= 1.0:
         raise ValueError(f"teacher: epsilon must be in [0, 1], got {epsilon!r}")
