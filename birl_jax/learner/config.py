@@ -1,0 +1,186 @@
+"""The learner's configuration and the static spec resolved from it and a task.
+
+``LearnerConfig`` is validated when it is made (``__post_init__``), so an
+invalid config cannot exist. Fields shown on the command line carry their
+help text in ``metadata["help"]`` (and their parser in ``metadata["type"]``):
+``birl_jax.cli`` builds its flags from them, so a new option is one field here.
+
+``resolve(task, config) -> LearnerSpec`` fixes everything else that is static:
+the vocabulary, the coupling ``"auto"`` stands for, and the sizes of the
+particle stacks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from birl_jax.feedback import NUM_PROFILES
+from birl_jax.language import Vocabulary, all_meaning_tables, default_vocabulary
+from birl_jax.mdp import DEFAULT_TIE_TOL
+from birl_jax.particles import RESAMPLING_SCHEMES
+from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
+
+__all__ = ["COUPLINGS", "MIXTURE_PRIORS", "SCHEMES", "LearnerConfig", "LearnerSpec", "option", "resolve"]
+
+SCHEMES = ("history", "table2")
+COUPLINGS = ("auto", "map", "mean", "joint")
+MIXTURE_PRIORS = ("dirichlet", "pure")
+
+
+def option(default, help: str, type: Any = None) -> Any:
+    """A config field shown on the command line (``--name-with-dashes``) with this help text."""
+    return dataclasses.field(default=default, metadata={"help": help, "type": type})
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerConfig:
+    """Static configuration of the learner (sizes, schemes, tolerances); validated when made.
+
+    Attributes:
+      n_reward: reward particles P.
+      n_mixture: mixture particles (Dirichlet prior); the pure prior uses the 8 profiles.
+      n_tables: meaning-table particles (unless enumerated by the joint coupling).
+      max_steps: history capacity: the number of steps a run may take.
+      scheme: ``"history"`` or ``"table2"`` (see ``birl_jax.learner``).
+      coupling: ``"auto"``, ``"map"``, ``"mean"`` or ``"joint"``.
+      mixture_prior: ``"dirichlet"`` (Dirichlet(1) over the simplex) or ``"pure"``.
+      vocabulary: the utterances; default: the task's default with ``n_unknown`` words.
+      reward_moves: reward particles moved per step (static, so shapes stay fixed);
+        default ``max(1, n_reward // 10)``, at most ``n_reward``.
+      mixture_moves, table_moves: MH sweeps per step over all mixture / table particles.
+      vi_iters: backups of a proposal's value iteration.
+      warm_start: start a proposal's value iteration from its parent's values.
+      ess_threshold: resample when ESS < threshold * particles.
+      resampling: ``multinomial``, ``systematic``, ``stratified`` or ``residual``.
+      epsilon: perceptual noise of the learner's model.
+      eta: None for the hard model, else the Boltzmann rationality of the feedback model.
+      tie_tol: tolerance of the optimal-action sets.
+      mixture_concentration: concentration of the Dirichlet proposal around a mixture.
+      max_joint: largest ``N * 8 * tables * max_steps`` for the joint coupling.
+    """
+
+    n_reward: int = option(1000, "reward particles", int)
+    n_mixture: int = option(256, "mixture particles (Dirichlet prior)", int)
+    n_tables: int = option(256, "meaning-table particles", int)
+    max_steps: int = 200
+    scheme: str = option("history", "history (default) or table2 (the paper's Table II)", str)
+    coupling: str = option("auto", "auto, map, mean or joint", str)
+    mixture_prior: str = option("pure", "pure (default) or dirichlet", str)
+    vocabulary: Vocabulary | None = None
+    n_unknown: int = option(10, "unknown words in the default vocabulary", int)
+    reward_moves: int | None = option(None, "reward particles moved per step", int)
+    mixture_moves: int = option(2, "MH sweeps over the mixtures per step", int)
+    table_moves: int = option(2, "MH sweeps over the tables per step", int)
+    vi_iters: int = option(80, "backups per proposal's value iteration", int)
+    warm_start: bool = False
+    ess_threshold: float = option(0.5, "resample when ESS < threshold * particles", float)
+    resampling: str = option("systematic", "multinomial, systematic, stratified or residual", str)
+    epsilon: float = option(0.1, "perceptual noise (teacher and learner)", float)
+    eta: float | None = None
+    tie_tol: float = DEFAULT_TIE_TOL
+    mixture_concentration: float = 50.0
+    max_joint: int = 50_000_000
+
+    def __post_init__(self):
+        self.validate()
+
+    @property
+    def num_reward_moves(self) -> int:
+        """The resolved number of reward particles moved per step."""
+        return max(1, self.n_reward // 10) if self.reward_moves is None else self.reward_moves
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad field and what is allowed."""
+        name = "LearnerConfig.{}".format
+        for field in ("n_reward", "n_mixture", "n_tables", "max_steps", "vi_iters", "max_joint"):
+            require_integer(name(field), getattr(self, field), low=1)
+        require_integer(name("reward_moves"), self.reward_moves, 0, self.n_reward, none_ok=True,
+                        bounds=f"in [0, n_reward = {self.n_reward}]")
+        for field in ("mixture_moves", "table_moves", "n_unknown"):
+            require_integer(name(field), getattr(self, field), low=0)
+        choices = {"scheme": SCHEMES, "coupling": COUPLINGS, "mixture_prior": MIXTURE_PRIORS,
+                   "resampling": tuple(RESAMPLING_SCHEMES)}
+        for field, allowed in choices.items():
+            require_choice(name(field), getattr(self, field), allowed)
+        require_interval(name("epsilon"), self.epsilon, 0.0, 1.0)
+        if self.eta is not None and not self.eta > 0:
+            raise ValueError(f"LearnerConfig.eta must be None (hard model) or > 0, got {self.eta!r}")
+        require_interval(name("ess_threshold"), self.ess_threshold, 0.0, 1.0)
+        if not self.tie_tol >= 0:
+            raise ValueError(f"LearnerConfig.tie_tol must be >= 0, got {self.tie_tol!r}")
+        require_positive(name("mixture_concentration"), self.mixture_concentration)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LearnerSpec:
+    """Everything static about a learner: its config, task, vocabulary and particle-stack sizes.
+
+    Attributes:
+      coupling: the resolved coupling (``"map"``, ``"mean"`` or ``"joint"``).
+      pairs: profiles and tables inferred together (pure prior, ``mean`` coupling).
+      num_slots: reward slots ``N = P + reward_moves``.
+      num_mixtures, num_tables: ``P_m`` (8 under the pure prior) and ``P_g``.
+      all_tables: ``[P_g, n_unknown]`` every meaning table where ``joint`` enumerates them, else None.
+    """
+
+    config: LearnerConfig
+    task: Any
+    vocabulary: Vocabulary
+    coupling: str
+    num_slots: int
+    num_mixtures: int
+    num_tables: int
+    all_tables: jax.Array | None
+
+    @property
+    def pairs(self) -> bool:
+        return self.config.mixture_prior == "pure" and self.coupling == "mean"
+
+    @property
+    def num_meanings(self) -> int:
+        return self.vocabulary.num_meanings
+
+
+def _vocabulary(task, config: LearnerConfig) -> Vocabulary:
+    if config.vocabulary is None:
+        return default_vocabulary(task.action_names, config.n_unknown)[0]
+    if config.vocabulary.meanings[: task.num_actions] != tuple(task.action_names):
+        raise ValueError("LearnerConfig.vocabulary was built for other actions than the task's "
+                         f"({', '.join(task.action_names)})")
+    return config.vocabulary
+
+
+def _coupling(config: LearnerConfig, joint_size: int) -> str:
+    """The coupling ``config.coupling`` resolves to, or ValueError where ``joint`` cannot be had."""
+    joint_ok = config.mixture_prior == "pure" and joint_size <= config.max_joint
+    coupling = config.coupling
+    if coupling == "auto":
+        coupling = "map" if config.scheme == "table2" else ("joint" if joint_ok else "mean")
+    if coupling == "joint" and config.scheme != "history":
+        raise ValueError("LearnerConfig.coupling 'joint' needs scheme 'history'")
+    if coupling == "joint" and not joint_ok:
+        raise ValueError(
+            "LearnerConfig.coupling 'joint' needs mixture_prior 'pure' and "
+            f"(n_reward + reward_moves) * 8 * F**n_unknown * max_steps = {joint_size:,} <= "
+            f"max_joint = {config.max_joint:,}"
+        )
+    return coupling
+
+
+def resolve(task, config: LearnerConfig) -> LearnerSpec:
+    """The static spec of a learner for a task (raises ValueError for combinations that cannot run)."""
+    vocabulary = _vocabulary(task, config)
+    num_f, num_u = vocabulary.num_meanings, vocabulary.num_unknown
+    num_slots = config.n_reward + config.num_reward_moves
+    coupling = _coupling(config, num_slots * NUM_PROFILES * num_f**num_u * config.max_steps)
+    enumerate_tables = coupling == "joint"
+    return LearnerSpec(
+        config=config, task=task, vocabulary=vocabulary, coupling=coupling, num_slots=num_slots,
+        num_mixtures=NUM_PROFILES if config.mixture_prior == "pure" else config.n_mixture,
+        num_tables=num_f**num_u if enumerate_tables else config.n_tables,
+        all_tables=jnp.asarray(all_meaning_tables(num_u, num_f)) if enumerate_tables else None,
+    )

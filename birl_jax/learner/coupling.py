@@ -1,0 +1,242 @@
+"""How each filter sees the other two: one small interface, chosen once per learner.
+
+- ``map``: the other filters' maximum-a-posteriori particle (the paper's
+  choice, the default of ``table2``).
+- ``mean``: their posterior mean. The likelihood is linear in the mixture and
+  in the emission matrix ``p(g | f, m)``, so this marginalises the other
+  filters' particles exactly at each step. Under the pure-profile prior
+  profiles and tables are not split (``pairs``): each table particle carries
+  the exact posterior over the 8 profiles given the reward posterior, tables
+  are scored by their marginal over profiles, and rewards see one mean
+  emission matrix per profile.
+- ``joint``: the profiles and every meaning table are enumerated and weighted
+  exactly given each reward slot; rewards are scored by their marginal
+  likelihood. Exact up to the reward particles.
+
+``make_coupling(spec) -> Coupling`` returns the plug-ins of the three filters,
+the reward scoring, the one-step predictive, and the history scheme's update
+of the protocol filters (mixtures and tables), each a module-level function
+with the spec bound.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from birl_jax.feedback import NUM_PROFILES
+from birl_jax.learner.config import LearnerSpec
+from birl_jax.learner.moves import propose_mixtures, propose_tables, reweight_resample_move
+from birl_jax.learner.scoring import (
+    emission_at_steps,
+    history_features,
+    joint_log_lik,
+    masked_log_sum,
+    profile_likelihoods_each,
+    profile_meaning_average,
+    table_log_lik,
+    valid_steps,
+)
+from birl_jax.learner.state import Features, History, MixtureFilter, RewardFilter, TableFilter, slot_weights
+from birl_jax.particles import effective_sample_size, normalize
+
+__all__ = ["Coupling", "ProtocolKeys", "ProtocolUpdate", "make_coupling"]
+
+
+class ProtocolKeys(NamedTuple):
+    """The keys of one protocol update (each variant uses those it needs)."""
+
+    mixture_resample: jax.Array
+    mixture_move: jax.Array
+    tables: jax.Array
+
+
+class ProtocolUpdate(NamedTuple):
+    """The protocol filters after a step, the emission plug-in they give, and their diagnostics."""
+
+    mixtures: MixtureFilter
+    tables: TableFilter
+    profile_emission: jax.Array  # [8, F, U]
+    ess_mixture: jax.Array  # [] float32
+    ess_tables: jax.Array  # [] float32
+    accept_mixture: jax.Array  # [] float32
+    accept_tables: jax.Array  # [] float32
+
+
+class Coupling(NamedTuple):
+    """How each filter sees the other two (the spec is bound; see the module docstring)."""
+
+    reward_weights: Callable  # (RewardFilter) -> [N] slot weights the other filters plug in
+    mixture: Callable  # (MixtureFilter) -> [8]
+    emission: Callable  # (TableFilter) -> [F, U]
+    score_rewards: Callable  # (Features, History, mixture[8], profile_emission[8, F, U]) -> [N]
+    log_predictive: Callable  # (RewardFilter, increment[P], History, mixture, profile_emission) -> []
+    update_protocol: Callable  # (ProtocolKeys, Features, slot_weights[N], History, MixtureFilter,
+    #                              TableFilter, profile_emission) -> ProtocolUpdate
+
+
+# ----------------------------------------------------------------------------------------------
+# Plug-ins: what a filter hands the others.
+
+
+def map_reward_weights(spec: LearnerSpec, rewards: RewardFilter) -> jax.Array:
+    """``[N]`` one-hot at the MAP particle's slot."""
+    return jax.nn.one_hot(rewards.slot[jnp.argmax(rewards.log_weights)], spec.num_slots)
+
+
+def mean_reward_weights(spec: LearnerSpec, rewards: RewardFilter) -> jax.Array:
+    """``[N]`` the posterior weight of each slot."""
+    return slot_weights(rewards, spec.num_slots)
+
+
+def map_mixture(mixtures: MixtureFilter) -> jax.Array:
+    """``[8]`` the MAP mixture particle."""
+    return mixtures.mixtures[jnp.argmax(mixtures.log_weights)]
+
+
+def mean_mixture(mixtures: MixtureFilter) -> jax.Array:
+    """``[8]`` the posterior-mean mixture."""
+    return jnp.exp(normalize(mixtures.log_weights)) @ mixtures.mixtures
+
+
+def map_emission(spec: LearnerSpec, tables: TableFilter) -> jax.Array:
+    """``[F, U]`` the MAP table's ``p(g | f)``."""
+    best = tables.tables[jnp.argmax(tables.log_weights)]
+    return spec.vocabulary.emission_probs(best, spec.config.epsilon)
+
+
+def mean_emission(spec: LearnerSpec, tables: TableFilter) -> jax.Array:
+    """``[F, U]`` the posterior-mean ``p(g | f)`` over the tables."""
+    w = jnp.exp(normalize(tables.log_weights))
+    return jnp.einsum("j,jfu->fu", w, spec.vocabulary.emission_probs(tables.tables, spec.config.epsilon))
+
+
+# ----------------------------------------------------------------------------------------------
+# Scoring the reward slots, and the one-step predictive.
+
+
+def plugin_reward_scores(spec: LearnerSpec, features: Features, history: History, mixture, profile_emission):
+    """``[N]``: ``log prod_t sum_k M_k sum_f p_k(f | x_t, a_t, R_s) E_k(f, g_t)`` under the plug-ins."""
+    del spec
+    lik = profile_likelihoods_each(features, emission_at_steps(profile_emission, history)) @ mixture
+    return masked_log_sum(lik, valid_steps(history))
+
+
+def joint_reward_scores(spec: LearnerSpec, features: Features, history: History, mixture, profile_emission):
+    """``[N]``: each slot's likelihood marginalised over the 8 profiles and every table (uniform prior)."""
+    del mixture, profile_emission
+    joint = joint_log_lik(spec.vocabulary, spec.all_tables, features, history, spec.config.epsilon)
+    return jax.nn.logsumexp(joint, axis=(1, 2)) - math.log(NUM_PROFILES * spec.num_tables)
+
+
+def plugin_log_predictive(spec: LearnerSpec, coupling_weights: Callable, rewards: RewardFilter, increment,
+                          history: History, mixture, profile_emission):
+    """``log p(g_t | past)`` under the factorised posterior: the reward plug-in times the newest step's likelihood."""
+    del increment
+    now = History(*(b[None, history.count - 1] for b in history[:3]), jnp.int32(1))
+    feats_now = history_features(rewards.q_values, now, spec.config.eta, spec.config.tie_tol)
+    lik_now = profile_likelihoods_each(feats_now, emission_at_steps(profile_emission, now))[:, 0] @ mixture
+    return jnp.log(coupling_weights(rewards) @ lik_now)
+
+
+def joint_log_predictive(rewards: RewardFilter, increment, history: History, mixture, profile_emission):
+    """``log p(g_t | past)`` exactly up to the reward particles: ``log sum_i w_i exp(increment_i)``."""
+    del history, mixture, profile_emission
+    return jax.nn.logsumexp(normalize(rewards.log_weights) + increment)
+
+
+# ----------------------------------------------------------------------------------------------
+# The history scheme's update of the mixtures and tables, given the reward slots.
+
+
+def joint_update(spec: LearnerSpec, keys: ProtocolKeys, features: Features, weights, history: History,
+                 mixtures: MixtureFilter, tables: TableFilter, profile_emission) -> ProtocolUpdate:
+    """Exact conditionals of (profile, table) given each slot, averaged over the slots."""
+    del keys, profile_emission
+    joint = joint_log_lik(spec.vocabulary, spec.all_tables, features, history, spec.config.epsilon)  # [N, 8, P_g]
+    conditional = jnp.nan_to_num(jnp.exp(joint - jax.nn.logsumexp(joint, axis=(1, 2), keepdims=True)))
+    posterior = jnp.einsum("n,nkj->kj", weights, conditional)
+    mixtures = mixtures._replace(log_weights=jnp.log(posterior.sum(1)))
+    tables = tables._replace(log_weights=jnp.log(posterior.sum(0)))
+    ess_m, ess_g = effective_sample_size(mixtures.log_weights), effective_sample_size(tables.log_weights)
+    emissions = spec.vocabulary.emission_probs(tables.tables, spec.config.epsilon)  # [P_g, F, U]
+    by_profile = posterior / jnp.maximum(posterior.sum(1, keepdims=True), 1e-30)
+    profile_emission = jnp.einsum("kj,jfu->kfu", by_profile, emissions)
+    zero = jnp.float32(0.0)
+    return ProtocolUpdate(mixtures, tables, profile_emission, ess_m, ess_g, zero, zero)
+
+
+def _move_tables(spec: LearnerSpec, rng_key, tables: TableFilter, score: Callable):
+    """Reweight, resample and MH-move the table particles under ``score``: ``(tables, ess, rate)``."""
+    resample_key, move_key = jax.random.split(rng_key)
+    return reweight_resample_move(resample_key, move_key, spec, tables, score,
+                                  functools.partial(propose_tables, num_meanings=spec.num_meanings),
+                                  spec.config.table_moves)
+
+
+def pairs_update(spec: LearnerSpec, keys: ProtocolKeys, features: Features, weights, history: History,
+                 mixtures: MixtureFilter, tables: TableFilter, profile_emission) -> ProtocolUpdate:
+    """Profiles and tables together: each table carries the exact posterior over the 8 profiles."""
+    del profile_emission
+    vocabulary, epsilon = spec.vocabulary, spec.config.epsilon
+    pbar = profile_meaning_average(features, weights)  # [T, 8, F]
+
+    def table_scores(t):
+        return jax.nn.logsumexp(table_log_lik(vocabulary, t, history, pbar, epsilon), axis=1) - math.log(NUM_PROFILES)
+
+    tables, ess_g, accept_g = _move_tables(spec, keys.tables, tables, table_scores)
+    pair = table_log_lik(vocabulary, tables.tables, history, pbar, epsilon)  # [P_g, 8]
+    conditional = jnp.exp(pair - jax.nn.logsumexp(pair, axis=1, keepdims=True))
+    posterior = jnp.exp(normalize(tables.log_weights))[:, None] * conditional  # [P_g, 8]
+    mixtures = mixtures._replace(log_weights=jnp.log(posterior.sum(0)), log_lik=jnp.log(posterior.sum(0)))
+    ess_m = effective_sample_size(mixtures.log_weights)
+    by_profile = posterior / jnp.maximum(posterior.sum(0, keepdims=True), 1e-30)
+    profile_emission = jnp.einsum("jk,jfu->kfu", by_profile, vocabulary.emission_probs(tables.tables, epsilon))
+    return ProtocolUpdate(mixtures, tables, profile_emission, ess_m, ess_g, jnp.float32(0.0), accept_g)
+
+
+def separate_update(spec: LearnerSpec, plugins: Coupling, keys: ProtocolKeys, features: Features, weights,
+                    history: History, mixtures: MixtureFilter, tables: TableFilter, profile_emission) -> ProtocolUpdate:
+    """Separate filters, each under the plug-in (mean or MAP) of the others."""
+    config = spec.config
+    pbar = profile_meaning_average(features, weights)  # [T, 8, F]
+    emission = profile_emission[0]
+    profile_lik = jnp.einsum("tkf,tf->tk", pbar, emission_at_steps(emission, history))
+    valid = valid_steps(history)
+
+    def mixture_scores(m):
+        return masked_log_sum(m @ profile_lik.T, valid)
+
+    if config.mixture_prior == "pure":  # the 8 profiles are enumerated: their posterior, exactly
+        s = mixture_scores(mixtures.mixtures)
+        mixtures = mixtures._replace(log_weights=normalize(s), log_lik=s)
+        ess_m, accept_m = effective_sample_size(s), jnp.float32(0.0)
+    else:
+        mixtures, ess_m, accept_m = reweight_resample_move(
+            keys.mixture_resample, keys.mixture_move, spec, mixtures, mixture_scores,
+            functools.partial(propose_mixtures, concentration=config.mixture_concentration), config.mixture_moves)
+    meanings_q = jnp.einsum("tkf,k->tf", pbar, plugins.mixture(mixtures))
+    tables, ess_g, accept_g = _move_tables(
+        spec, keys.tables, tables, lambda t: table_log_lik(spec.vocabulary, t, history, meanings_q, config.epsilon))
+    profile_emission = jnp.broadcast_to(plugins.emission(tables), profile_emission.shape)
+    return ProtocolUpdate(mixtures, tables, profile_emission, ess_m, ess_g, accept_m, accept_g)
+
+
+def make_coupling(spec: LearnerSpec) -> Coupling:
+    """The coupling ``spec.coupling`` names, with the spec bound."""
+    bind = functools.partial
+    if spec.coupling == "map":
+        plugins = (bind(map_reward_weights, spec), map_mixture, bind(map_emission, spec))
+    else:
+        plugins = (bind(mean_reward_weights, spec), mean_mixture, bind(mean_emission, spec))
+    if spec.coupling == "joint":
+        return Coupling(*plugins, bind(joint_reward_scores, spec), joint_log_predictive, bind(joint_update, spec))
+    partial_coupling = Coupling(*plugins, bind(plugin_reward_scores, spec),
+                                bind(plugin_log_predictive, spec, plugins[0]), None)
+    update = bind(pairs_update, spec) if spec.pairs else bind(separate_update, spec, partial_coupling)
+    return partial_coupling._replace(update_protocol=update)

@@ -1,0 +1,69 @@
+"""The default scheme: every filter re-scored on the whole history at every step.
+
+At each step each filter is scored on the whole history under the current
+estimate of the other two (``birl_jax.learner.coupling``); the change of a
+particle's score is its incremental weight (SMC with a moving target), the
+ESS triggers resampling, and ``reward_moves`` reward particles, every mixture
+particle and every meaning table take Metropolis-Hastings moves scored on the
+whole history. Re-scoring lets an early mistake of one filter be undone once
+the others improve; moves at every step keep the reward particles exploring
+even when their weights are equal (MODEL.md section 5, failure (b)).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+
+from birl_jax.learner.config import LearnerSpec
+from birl_jax.learner.coupling import Coupling, ProtocolKeys
+from birl_jax.learner.moves import move_rewards, record_features
+from birl_jax.learner.state import History, LearnerState, RewardFilter, StepInfo
+from birl_jax.particles import effective_sample_size, resample_if_needed
+
+__all__ = ["build_kernel", "reweight_rewards"]
+
+
+def reweight_rewards(rng_key, spec: LearnerSpec, coupling: Coupling, rewards: RewardFilter, history: History,
+                     mixture, profile_emission):
+    """Re-score every slot on the whole history, reweight the particles by the change, resample on low ESS.
+
+    Returns:
+      ``(rewards, log_predictive, ess, resampled)``: the log predictive of the
+      newest utterance and the ESS are taken before resampling.
+    """
+    scores = coupling.score_rewards(rewards.features, history, mixture, profile_emission)
+    increment = scores[rewards.slot] - rewards.log_lik[rewards.slot]
+    log_w = rewards.log_weights + increment
+    predictive = coupling.log_predictive(rewards, increment, history, mixture, profile_emission)
+    ess = effective_sample_size(log_w)
+    ancestors, log_w, resampled = resample_if_needed(rng_key, log_w, spec.config.ess_threshold,
+                                                     spec.config.resampling)
+    rewards = rewards._replace(slot=rewards.slot[ancestors], log_weights=log_w, log_lik=scores)
+    return rewards, predictive, ess, resampled
+
+
+def build_kernel(spec: LearnerSpec, coupling: Coupling):
+    """``step(rng_key, state, x, a, g) -> (state, StepInfo)`` of the history scheme."""
+
+    def step(rng_key, state: LearnerState, x, a, g) -> tuple[LearnerState, StepInfo]:
+        resample_key, move_key, mixture_resample_key, mixture_move_key, table_key = jax.random.split(rng_key, 5)
+        history = state.history.append(x, a, g)
+        mixture = coupling.mixture(state.mixtures)
+        rewards = record_features(spec, state.rewards, history)
+        rewards, predictive, ess_reward, resampled = reweight_rewards(
+            resample_key, spec, coupling, rewards, history, mixture, state.profile_emission)
+        score = functools.partial(coupling.score_rewards, history=history, mixture=mixture,
+                                  profile_emission=state.profile_emission)
+        rewards, accept_reward = move_rewards(move_key, spec, rewards, history, score)
+        protocol = coupling.update_protocol(
+            ProtocolKeys(mixture_resample_key, mixture_move_key, table_key), rewards.features,
+            coupling.reward_weights(rewards), history, state.mixtures, state.tables, state.profile_emission)
+        info = StepInfo(predictive, ess_reward, protocol.ess_mixture, protocol.ess_tables, resampled,
+                        accept_reward, protocol.accept_mixture, protocol.accept_tables)
+        new_state = LearnerState(rewards, protocol.mixtures, protocol.tables, history, protocol.profile_emission,
+                                 state.log_evidence + predictive)
+        return new_state, info
+
+    return step

@@ -1,0 +1,54 @@
+"""The learner's initial state: every filter drawn from its prior, the history empty."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+from birl_jax.feedback import NUM_PROFILES
+from birl_jax.learner.config import LearnerSpec
+from birl_jax.learner.moves import solve
+from birl_jax.learner.state import Features, History, LearnerState, MixtureFilter, RewardFilter, TableFilter
+
+__all__ = ["init_state"]
+
+
+def init_state(spec: LearnerSpec, rng_key) -> LearnerState:
+    """Reward slots drawn from the task's prior (and solved), mixtures and tables from theirs.
+
+    The pure prior's mixtures are the 8 one-hot profiles; the joint coupling's
+    tables are every table. All weights are uniform, and every leaf has the
+    dtype a step returns (no weak types), so a jitted step compiles once.
+    """
+    config, task, vocabulary = spec.config, spec.task, spec.vocabulary
+    reward_key, mixture_key, table_key = jax.random.split(rng_key, 3)
+    hypotheses = task.sample_hypotheses(reward_key, spec.num_slots)
+    rewards = RewardFilter(
+        hypotheses=hypotheses,
+        q_values=solve(spec, hypotheses),
+        features=Features(jnp.zeros((spec.num_slots, config.max_steps, task.num_actions)),
+                          jnp.zeros((spec.num_slots, config.max_steps))),
+        log_lik=jnp.zeros(spec.num_slots),
+        slot=jnp.arange(config.n_reward, dtype=jnp.int32),
+        log_weights=jnp.full(config.n_reward, -math.log(config.n_reward), jnp.float32),
+    )
+    if config.mixture_prior == "pure":
+        mixtures = jnp.eye(NUM_PROFILES, dtype=jnp.float32)
+    else:
+        mixtures = jax.random.dirichlet(mixture_key, jnp.ones(NUM_PROFILES), (spec.num_mixtures,))
+    if spec.all_tables is not None:
+        tables = spec.all_tables
+    else:
+        tables = jax.random.randint(table_key, (spec.num_tables, vocabulary.num_unknown), 0, spec.num_meanings)
+    num_m, num_g = spec.num_mixtures, spec.num_tables
+    return LearnerState(
+        rewards=rewards,
+        mixtures=MixtureFilter(mixtures, jnp.zeros(num_m), jnp.full(num_m, -math.log(num_m), jnp.float32)),
+        tables=TableFilter(tables, jnp.zeros(num_g), jnp.full(num_g, -math.log(num_g), jnp.float32)),
+        history=History(*(jnp.zeros(config.max_steps, jnp.int32) for _ in range(3)), jnp.int32(0)),
+        profile_emission=jnp.broadcast_to(vocabulary.emission_probs(tables, config.epsilon).mean(0),
+                                          (NUM_PROFILES, spec.num_meanings, vocabulary.num_utterances)),
+        log_evidence=jnp.float32(0.0),
+    )
