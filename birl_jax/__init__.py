@@ -5,9 +5,14 @@ Acquisition of Task and Feedback Models". See ``shared/spec/MODEL.md``.
 
 Axis letters used in shapes throughout the package:
 
-- ``R`` runs, ``P`` particles, ``S`` states, ``A`` actions, ``K`` successors,
-  ``U`` utterances, ``F`` meanings (``A + 3``), ``T`` steps, ``H`` hypotheses.
-  ``...`` is any number of leading batch axes.
+- ``R`` runs, ``S`` states, ``A`` actions, ``K`` successors, ``U`` utterances,
+  ``F`` meanings (``A + 3``), ``T`` steps (a history's capacity), ``H`` hypotheses.
+- ``P`` reward particles; ``N`` reward slots (``P + reward_moves``: particles
+  are an index map into slots holding hypotheses and their cached Q);
+  ``P_m`` mixture particles (8 under the pure-profile prior); ``P_g``
+  meaning-table particles; ``Q`` a task's query states; ``8`` the profiles of
+  Table I (``feedback.NUM_PROFILES``).
+- ``...`` is any number of leading batch axes.
 """
 
 from birl_jax.mdp import (

@@ -23,6 +23,9 @@ import json
 import re
 import sys
 
+from birl_jax.feedback import NUM_PROFILES
+from birl_jax.validation import is_integer, require_integer
+
 __all__ = ["main"]
 
 
@@ -72,7 +75,7 @@ def _parse_mixture(text: str):
         weights = np.asarray([float(w) for w in text.split(",")])
     except ValueError:
         raise UsageError(f"--mixture: expected 8 comma-separated weights, got {text!r}") from None
-    if weights.shape != (8,) or np.any(weights < 0) or weights.sum() <= 0:
+    if weights.shape != (NUM_PROFILES,) or np.any(weights < 0) or weights.sum() <= 0:
         raise UsageError(f"--mixture: expected 8 non-negative comma-separated weights, got {text!r}")
     return weights / weights.sum()
 
@@ -150,7 +153,7 @@ def _cmd_replay(args) -> int:
             raise UsageError(str(err)) from None
         result = posterior.as_dict(session.vocabulary)
     else:
-        from birl_jax.experiment import particle_posterior
+        from birl_jax.replay import particle_posterior
 
         try:
             result = particle_posterior(session, config.learner, seed=args.seed)
@@ -163,34 +166,36 @@ def _cmd_replay(args) -> int:
     return 0
 
 
-# (flag, config object, field, type, help). "learner" fields go to LearnerConfig, "run" to RunConfig.
-_OPTIONS = [
-    ("--n-reward", "learner", "n_reward", int, "reward particles"),
-    ("--n-mixture", "learner", "n_mixture", int, "mixture particles (Dirichlet prior)"),
-    ("--n-tables", "learner", "n_tables", int, "meaning-table particles"),
-    ("--scheme", "learner", "scheme", str, "history (default) or table2 (the paper's Table II)"),
-    ("--coupling", "learner", "coupling", str, "auto, map, mean or joint"),
-    ("--mixture-prior", "learner", "mixture_prior", str, "pure (default) or dirichlet"),
-    ("--n-unknown", "learner", "n_unknown", int, "unknown words in the default vocabulary"),
-    ("--reward-moves", "learner", "reward_moves", int, "reward particles moved per step"),
-    ("--mixture-moves", "learner", "mixture_moves", int, "MH sweeps over the mixtures per step"),
-    ("--table-moves", "learner", "table_moves", int, "MH sweeps over the tables per step"),
-    ("--vi-iters", "learner", "vi_iters", int, "backups per proposal's value iteration"),
-    ("--ess-threshold", "learner", "ess_threshold", float, "resample when ESS < threshold * particles"),
-    ("--resampling", "learner", "resampling", str, "multinomial, systematic, stratified or residual"),
-    ("--epsilon", "both", "epsilon", float, "perceptual noise (teacher and learner)"),
-    ("--criterion", "run", "criterion", str, "active criterion: mi or entropy"),
-    ("--action-choice", "run", "action_choice", str, "boltzmann, greedy or epsilon_greedy"),
-    ("--action-temperature", "run", "action_temperature", float, "Boltzmann temperature of the robot's actions"),
-    ("--metric-every", "run", "metric_every", int, "compute the metrics every n steps"),
-    ("--batch-runs", "run", "batch_runs", int, "runs vectorised together per device (default: fit the cache)"),
-]
+def _learning_options() -> list[tuple[str, str, str, type, str]]:
+    """``(flag, target, field, type, help)`` of every config field that carries help text.
+
+    Built from the fields' metadata (``birl_jax.learner.config.option``), so a new
+    option is one field there. ``target`` is ``"learner"`` (``LearnerConfig``),
+    ``"run"`` (``RunConfig``) or ``"both"``: ``--epsilon`` sets the learner's noise
+    and the simulated teacher's.
+    """
+    import dataclasses
+
+    from birl_jax.experiment import RunConfig
+    from birl_jax.learner import LearnerConfig
+
+    options = []
+    for target, cls in (("learner", LearnerConfig), ("run", RunConfig)):
+        for field in dataclasses.fields(cls):
+            if "help" in field.metadata:
+                kind = "both" if field.name in _SHARED_WITH_TEACHER else target
+                options.append((f"--{field.name.replace('_', '-')}", kind, field.name, field.metadata["type"],
+                                field.metadata["help"]))
+    return options
+
+
+_SHARED_WITH_TEACHER = {"epsilon": "teacher_epsilon"}  # learner field -> the RunConfig field it also sets
 _OTHER_FILE_KEYS = {"task", "size", "n", "n_classes", "profile", "profiles", "strategy", "strategies", "runs",
                     "steps", "seed", "chunk_runs", "first_run"}
 
 
 def _add_learning_options(parser) -> None:
-    for flag, _, field, kind, help_text in _OPTIONS:
+    for flag, _, field, kind, help_text in _learning_options():
         parser.add_argument(flag, dest=field, type=kind, default=None, help=help_text)
     parser.add_argument("--config", default=None, help="a TOML file of these options (flags override it)")
 
@@ -208,7 +213,7 @@ def _file_options(path) -> dict:
     except tomllib.TOMLDecodeError as err:
         raise UsageError(f"--config: {path} is not valid TOML: {err}") from None
     options = {key.replace("-", "_"): value for key, value in raw.items()}
-    allowed = {field for _, _, field, _, _ in _OPTIONS} | _OTHER_FILE_KEYS
+    allowed = {field for _, _, field, _, _ in _learning_options()} | _OTHER_FILE_KEYS
     unknown = sorted(set(options) - allowed)
     if unknown:
         raise UsageError(f"--config: unknown option(s) {', '.join(unknown)} in {path}; "
@@ -233,21 +238,20 @@ def _run_config(options: dict, steps: int, **learner_overrides):
     from birl_jax.learner import LearnerConfig
 
     learner_fields, run_fields = dict(learner_overrides), {}
-    for _, target, field, kind, _ in _OPTIONS:
+    for _, target, field, kind, _ in _learning_options():
         if field in options:
             value = options[field]
-            if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            if kind is float and is_integer(value):
                 value = float(value)
             if target in ("learner", "both"):
                 learner_fields[field] = value
             if target == "run":
                 run_fields[field] = value
             if target == "both":
-                run_fields["teacher_epsilon"] = value
+                run_fields[_SHARED_WITH_TEACHER[field]] = value
     try:
         learner = dataclasses.replace(LearnerConfig(), **learner_fields)
         config = RunConfig(learner=learner, steps=steps, **run_fields)
-        config.validate()
     except (ValueError, TypeError) as err:
         message = re.sub(r"(?:LearnerConfig|RunConfig)\.(\w+)", lambda m: "--" + m.group(1).replace("_", "-"),
                          str(err))
@@ -270,11 +274,8 @@ def _parse_list(text, field: str, kind, allowed=None) -> list:
     return values
 
 
-def _positive(options: dict, field: str) -> int:
-    value = options.get(field)
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise UsageError(f"--{field.replace('_', '-')}: must be an integer >= 1, got {value!r}")
-    return value
+def _integer(options: dict, field: str, low: int = 1) -> int:
+    return require_integer(f"--{field.replace('_', '-')}:", options.get(field), low=low, error=UsageError)
 
 
 def _task_from_options(options: dict):
@@ -307,12 +308,12 @@ def _cmd_run(args) -> int:
     options = _resolve(args, {"task": "object_collecting", "profile": 3, "strategy": "active", "steps": 200,
                               "seed": 0, "print_every": 20})
     task = _task_from_options(options)
-    if options["profile"] not in range(1, 9):
+    if options["profile"] not in range(1, NUM_PROFILES + 1):
         raise UsageError(f"--profile: must be in 1..8, got {options['profile']!r}")
     if options["strategy"] not in STRATEGIES:
         raise UsageError(f"--strategy: {options['strategy']!r} is not allowed; allowed: {', '.join(STRATEGIES)}")
-    steps = _positive(options, "steps")
-    every = _positive(options, "print_every")
+    steps = _integer(options, "steps")
+    every = _integer(options, "print_every")
     config = dataclasses.replace(_run_config(options, steps), strategy=options["strategy"])
     start = time.perf_counter()
     runner = make_runner(task, config)
@@ -341,17 +342,15 @@ def _cmd_sweep(args) -> int:
                               "strategies": "active,random", "runs": 16, "steps": 200, "seed": 0, "first_run": 0})
     if options.get("out") is None:
         raise UsageError("--out: the output folder is required")
-    profiles = _parse_list(options["profiles"], "profiles", int, range(1, 9))
+    profiles = _parse_list(options["profiles"], "profiles", int, range(1, NUM_PROFILES + 1))
     strategies = _parse_list(options["strategies"], "strategies", str, STRATEGIES)
     for field, values in (("profiles", profiles), ("strategies", strategies)):
         if len(set(values)) != len(values):
             raise UsageError(f"--{field}: each value at most once, got {options[field]!r}")
-    runs, steps = _positive(options, "runs"), _positive(options, "steps")
-    chunk = None if options.get("chunk_runs") is None else _positive(options, "chunk_runs")
+    runs, steps = _integer(options, "runs"), _integer(options, "steps")
+    chunk = None if options.get("chunk_runs") is None else _integer(options, "chunk_runs")
     for field in ("seed", "first_run"):
-        value = options[field]
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise UsageError(f"--{field.replace('_', '-')}: must be an integer >= 0, got {value!r}")
+        _integer(options, field, low=0)
     config = _run_config(options, steps)
     _start_distributed(args)
     task = _task_from_options(options)
@@ -460,10 +459,7 @@ def _add_task_options(parser, default) -> None:
                         help="object classes (object task)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="birl-jax", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-
+def _add_solve_command(sub) -> None:
     solve = sub.add_parser("solve", help="solve a task for one hypothesis, print its optimal values")
     _add_task_options(solve, "object_collecting")
     solve.add_argument("--hypothesis", default=None, help="a hypothesis label; default: drawn from the prior")
@@ -473,9 +469,11 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument("--top", type=_non_negative_int, default=5)
     solve.set_defaults(handler=_cmd_solve)
 
+
+def _add_simulate_command(sub) -> None:
     simulate = sub.add_parser("simulate", help="write a simulated session log with its truth")
     _add_task_options(simulate, "chain")
-    simulate.add_argument("--profile", type=int, choices=range(1, 9), default=None,
+    simulate.add_argument("--profile", type=int, choices=range(1, NUM_PROFILES + 1), default=None,
                           help="a pure teacher of this Table I profile (default 3)")
     simulate.add_argument("--mixture", default=None, help="8 comma-separated profile weights")
     simulate.add_argument("--unknown", type=_non_negative_int, default=2, help="number of unknown words")
@@ -488,6 +486,8 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--out", required=True, help="the session log to write (JSON Lines)")
     simulate.set_defaults(handler=_cmd_simulate)
 
+
+def _add_replay_command(sub) -> None:
     replay = sub.add_parser("replay", help="the posterior after a logged session")
     replay.add_argument("log", help="a session log (JSON Lines)")
     replay.add_argument("--method", default="exact", help="exact (enumeration) or particles (the learner)")
@@ -496,6 +496,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_learning_options(replay)
     replay.set_defaults(handler=_cmd_replay)
 
+
+def _add_run_command(sub) -> None:
     run = sub.add_parser("run", help="one learning run; prints its metrics every 20 steps")
     _add_task_options(run, None)
     run.add_argument("--profile", type=int, default=None, help="the teacher's Table I profile, 1..8 (default 3)")
@@ -507,6 +509,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_learning_options(run)
     run.set_defaults(handler=_cmd_run)
 
+
+def _add_sweep_command(sub) -> None:
     sweep = sub.add_parser("sweep", help="runs x conditions, written to DIR/metrics.npz")
     _add_task_options(sweep, None)
     sweep.add_argument("--profiles", default=None, help="comma-separated profiles 1..8 (default all)")
@@ -528,6 +532,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_learning_options(sweep)
     sweep.set_defaults(handler=_cmd_sweep)
 
+
+def _add_plot_command(sub) -> None:
     plot = sub.add_parser("plot", help="the paper's Figure 2 (one condition) or 3 (active vs random) of a sweep")
     plot.add_argument("dir", help="a sweep's output folder")
     plot.add_argument("--out", required=True, help="the PNG to write")
@@ -536,15 +542,27 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--strategy", default=None, help="Figure 2's strategy (default: the first)")
     plot.set_defaults(handler=_cmd_plot)
 
+
+def _add_summary_command(sub) -> None:
     summary = sub.add_parser("summary", help="Markdown tables of a sweep's metrics (mean ± std) at chosen steps")
     summary.add_argument("dir", help="a sweep's output folder")
     summary.add_argument("--steps", default="50,100,200", help="comma-separated steps (default 50,100,200)")
     summary.set_defaults(handler=_cmd_summary)
 
+
+def _add_merge_command(sub) -> None:
     merge = sub.add_parser("merge", help="combine sweeps over disjoint run ranges (their configs must agree)")
     merge.add_argument("dirs", nargs="+", help="finished sweep folders")
     merge.add_argument("--out", required=True, help="the merged sweep's folder")
     merge.set_defaults(handler=_cmd_merge)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="birl-jax", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add in (_add_solve_command, _add_simulate_command, _add_replay_command, _add_run_command, _add_sweep_command,
+                _add_plot_command, _add_summary_command, _add_merge_command):
+        add(sub)
     return parser
 
 

@@ -37,12 +37,27 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from birl_jax.acquisition import ACTION_CHOICES, CRITERIA, STRATEGIES, choose_action, choose_query
+from birl_jax.feedback import NUM_PROFILES
 from birl_jax.learner import LearnerConfig, make_learner
+from birl_jax.learner.config import option
 from birl_jax.metrics import METRIC_NAMES, make_truth, run_metrics
 from birl_jax.teacher import Teacher
+from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
 
-__all__ = ["RunConfig", "Runner", "default_batch_runs", "describe", "make_runner", "particle_posterior",
-           "run_batch", "run_key", "run_local", "run_state_bytes"]
+__all__ = ["RunConfig", "Runner", "default_batch_runs", "describe", "make_run", "make_runner", "run_batch",
+           "run_key", "run_local", "run_state_bytes"]
+
+
+def __getattr__(name: str):
+    if name == "particle_posterior":  # moved to birl_jax.replay; importable from here as before
+        import warnings
+
+        from birl_jax.replay import particle_posterior
+
+        warnings.warn("birl_jax.experiment.particle_posterior moved to birl_jax.replay.particle_posterior",
+                      DeprecationWarning, stacklevel=2)
+        return particle_posterior
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,33 +81,31 @@ class RunConfig:
     learner: LearnerConfig = LearnerConfig()
     steps: int = 200
     strategy: str = "active"
-    criterion: str = "mi"
-    action_choice: str = "boltzmann"
-    action_temperature: float = 10.0
+    criterion: str = option("mi", "active criterion: mi or entropy", str)
+    action_choice: str = option("boltzmann", "boltzmann, greedy or epsilon_greedy", str)
+    action_temperature: float = option(10.0, "Boltzmann temperature of the robot's actions", float)
     action_epsilon: float = 0.1
     teacher_epsilon: float = 0.1
-    metric_every: int = 1
-    batch_runs: int | None = None
+    metric_every: int = option(1, "compute the metrics every n steps", int)
+    batch_runs: int | None = option(None, "runs vectorised together per device (default: fit the cache)", int)
+
+    def __post_init__(self):
+        self.validate()
 
     def validate(self) -> None:
+        """Raise ValueError naming the first bad field and what is allowed."""
+        name = "RunConfig.{}".format
         self.learner.validate()
-        if isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1:
-            raise ValueError(f"RunConfig.steps must be an integer >= 1, got {self.steps!r}")
-        if isinstance(self.metric_every, bool) or not isinstance(self.metric_every, int) or self.metric_every < 1:
-            raise ValueError(f"RunConfig.metric_every must be an integer >= 1, got {self.metric_every!r}")
-        if self.batch_runs is not None and (isinstance(self.batch_runs, bool) or not isinstance(self.batch_runs, int)
-                                            or self.batch_runs < 1):
-            raise ValueError(f"RunConfig.batch_runs must be an integer >= 1 (or None), got {self.batch_runs!r}")
-        for name, allowed in (("strategy", STRATEGIES), ("criterion", tuple(CRITERIA)),
-                              ("action_choice", ACTION_CHOICES)):
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"RunConfig.{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
-        if not 0.0 <= self.teacher_epsilon <= 1.0:
-            raise ValueError(f"RunConfig.teacher_epsilon must be in [0, 1], got {self.teacher_epsilon!r}")
-        if not self.action_temperature > 0:
-            raise ValueError(f"RunConfig.action_temperature must be > 0, got {self.action_temperature!r}")
-        if not 0.0 <= self.action_epsilon <= 1.0:
-            raise ValueError(f"RunConfig.action_epsilon must be in [0, 1], got {self.action_epsilon!r}")
+        require_integer(name("steps"), self.steps, low=1)
+        require_integer(name("metric_every"), self.metric_every, low=1)
+        if self.batch_runs is not None:
+            require_integer(name("batch_runs"), self.batch_runs, low=1)
+        for field, allowed in (("strategy", STRATEGIES), ("criterion", tuple(CRITERIA)),
+                               ("action_choice", ACTION_CHOICES)):
+            require_choice(name(field), getattr(self, field), allowed)
+        require_interval(name("teacher_epsilon"), self.teacher_epsilon, 0.0, 1.0)
+        require_positive(name("action_temperature"), self.action_temperature)
+        require_interval(name("action_epsilon"), self.action_epsilon, 0.0, 1.0)
 
 
 def run_key(seed: int, run_index) -> jax.Array:
@@ -148,7 +161,7 @@ def default_batch_runs(task, config: RunConfig, device=None) -> int:
 
 @dataclasses.dataclass(frozen=True)
 class Runner:
-    """A compiled batch of runs: ``program(key_data[R, 2], mixtures[R, 8]) -> (metrics, log)``.
+    """A compiled batch of runs: ``program(key_data[R, 2], mixtures[R, 8]) -> (metrics, log, info)``.
 
     ``R`` must be a multiple of ``multiple = batch_runs * devices``; ``run_batch``
     pads. ``mesh`` is the one-axis device mesh ``("runs",)`` the runs are sharded on.
@@ -164,25 +177,18 @@ class Runner:
         return self.batch_runs * self.mesh.size
 
 
-def make_runner(task, config: RunConfig, devices=None) -> Runner:
-    """Build the program of a batch of runs, sharded over ``devices`` (default: all, of every process).
+def make_run(task, learner, config: RunConfig) -> Callable:
+    """One run as a pure function: ``run(key_data[2], mixture[8]) -> (metrics, log, info)``.
 
-    ``config.batch_runs=None`` is resolved by ``default_batch_runs``; the
-    returned ``Runner.config`` holds the value used. The program returns a dict
-    of metric arrays ``[R, steps + 1]`` (index 0 before any feedback) and the
-    interaction log ``(states, actions, utterances)``, each ``[R, steps]``.
+    ``config`` is resolved (``learner.config.max_steps == config.steps``). The
+    run draws its true task, then scans ``config.steps`` steps of: query,
+    action, the teacher's utterance, the learner's step, the metrics when due.
+    ``metrics[name]`` is ``[steps + 1]``, each log part and ``info[name]`` ``[steps]``.
     """
-    config.validate()
-    if config.batch_runs is None:
-        config = dataclasses.replace(config, batch_runs=default_batch_runs(task, config))
-    learner_config = dataclasses.replace(config.learner, max_steps=config.steps)
-    config = dataclasses.replace(config, learner=learner_config)
-    learner = make_learner(task, learner_config)
     vocabulary = learner.vocabulary
     true_table = jnp.arange(vocabulary.num_unknown, dtype=jnp.int32) % vocabulary.num_meanings
     true_meanings = vocabulary.full_meanings(true_table)
-    tie_tol = learner_config.tie_tol
-    width = config.batch_runs
+    tie_tol = learner.config.tie_tol
 
     def metrics_of(state, truth):
         return run_metrics(task, truth, learner.mean_reward(state, task), learner.mixture_mean(state),
@@ -210,14 +216,20 @@ def make_runner(task, config: RunConfig, devices=None) -> Runner:
             a = choose_action(action_key, config.action_choice, q_values[:, x, :], weights,
                               temperature=config.action_temperature, epsilon=config.action_epsilon)
             g = teacher.respond(teacher_key, x, a)
-            state, _ = learner.step(learner_key, state, x, a, g)
+            state, info = learner.step(learner_key, state, x, a, g)
             due = ((t + 1) % config.metric_every == 0) | (t + 1 == config.steps)
             metrics = jax.lax.cond(due, metrics_of, nan_metrics, state, truth)
-            return state, (metrics, (x, a, g))
+            return state, (metrics, (x, a, g), info)
 
-        _, (metrics, log) = jax.lax.scan(body, state, jnp.arange(config.steps))
+        _, (metrics, log, info) = jax.lax.scan(body, state, jnp.arange(config.steps))
         metrics = {name: jnp.concatenate([first[name][None], metrics[name]]) for name in METRIC_NAMES}
-        return metrics, log
+        return metrics, log, info._asdict()
+
+    return one_run
+
+
+def _in_groups(one_run: Callable, width: int) -> Callable:
+    """``one_run`` over a device's runs: ``lax.map`` over groups of ``width``, ``vmap`` inside a group."""
 
     def on_one_device(key_data, mixtures):
         groups = key_data.shape[0] // width
@@ -225,11 +237,27 @@ def make_runner(task, config: RunConfig, devices=None) -> Runner:
         out = jax.lax.map(lambda group: jax.vmap(one_run)(*group), grouped)
         return jax.tree.map(lambda x: x.reshape(groups * width, *x.shape[2:]), out)
 
+    return on_one_device
+
+
+def make_runner(task, config: RunConfig, devices=None) -> Runner:
+    """Build the program of a batch of runs, sharded over ``devices`` (default: all, of every process).
+
+    ``config.batch_runs=None`` is resolved by ``default_batch_runs``; the
+    returned ``Runner.config`` holds the value used. The program returns a dict
+    of metric arrays ``[R, steps + 1]`` (index 0 before any feedback), the
+    interaction log ``(states, actions, utterances)``, each ``[R, steps]``, and
+    the learner's step diagnostics (``StepInfo`` fields -> ``[R, steps]``).
+    """
+    if config.batch_runs is None:
+        config = dataclasses.replace(config, batch_runs=default_batch_runs(task, config))
+    config = dataclasses.replace(config, learner=dataclasses.replace(config.learner, max_steps=config.steps))
+    one_run = make_run(task, make_learner(task, config.learner), config)
     mesh = Mesh(np.asarray(jax.devices() if devices is None else devices), ("runs",))
     runs = PartitionSpec("runs")
-    program = jax.jit(jax.shard_map(on_one_device, mesh=mesh, in_specs=(runs, runs), out_specs=runs,
-                                     check_vma=False))  # no collectives: each device runs its own runs
-    return Runner(program, mesh, width, config)
+    program = jax.jit(jax.shard_map(_in_groups(one_run, config.batch_runs), mesh=mesh, in_specs=(runs, runs),
+                                     out_specs=runs, check_vma=False))  # no collectives: each device its own runs
+    return Runner(program, mesh, config.batch_runs, config)
 
 
 def describe(config: RunConfig) -> dict[str, Any]:
@@ -253,40 +281,44 @@ def _local_rows(array: jax.Array) -> tuple[np.ndarray, np.ndarray]:
     return rows, np.concatenate([np.asarray(shard.data) for shard in shards])
 
 
-def run_local(runner: Runner, seed: int, run_indices, mixture):
-    """The runs of a batch that this process's devices compute: ``(rows, metrics, log)``.
+def run_local(runner: Runner, seed: int, run_indices, mixture, *, with_info: bool = False):
+    """The runs of a batch that this process's devices compute: ``(rows, metrics, log[, info])``.
 
     ``rows`` are positions in ``run_indices`` (all of them on one process);
-    ``metrics[name]`` is ``[len(rows), steps + 1]`` and each log part
-    ``[len(rows), steps]``, in the order of ``rows``. The batch is padded to
-    ``runner.multiple`` runs; padding rows are dropped.
+    ``metrics[name]`` is ``[len(rows), steps + 1]``, each log part and (with
+    ``with_info``) each ``info[name]`` (``StepInfo`` fields) ``[len(rows), steps]``,
+    in the order of ``rows``. The batch is padded to ``runner.multiple`` runs;
+    padding rows are dropped.
     """
     run_indices = np.asarray(run_indices, np.int32).reshape(-1)
     count = run_indices.shape[0]
     padded = -(-count // runner.multiple) * runner.multiple
     indices = np.concatenate([run_indices, np.full(padded - count, run_indices[-1], np.int32)])
     key_data = np.asarray(jax.random.key_data(jax.vmap(lambda r: run_key(seed, r))(jnp.asarray(indices))))
-    mixtures = np.broadcast_to(np.asarray(mixture, np.float32), (count, 8))
-    mixtures = np.concatenate([mixtures, np.broadcast_to(mixtures[-1:], (padded - count, 8))])
-    metrics, log = runner.program(_global_array(runner, key_data), _global_array(runner, mixtures))
+    mixtures = np.broadcast_to(np.asarray(mixture, np.float32), (count, NUM_PROFILES))
+    mixtures = np.concatenate([mixtures, np.broadcast_to(mixtures[-1:], (padded - count, NUM_PROFILES))])
+    metrics, log, info = runner.program(_global_array(runner, key_data), _global_array(runner, mixtures))
     rows, _ = _local_rows(log[0])
     real = rows < count
 
     def local(array):
         return _local_rows(array)[1][real]
 
-    return rows[real], {name: local(value) for name, value in metrics.items()}, tuple(local(part) for part in log)
+    out = (rows[real], {name: local(value) for name, value in metrics.items()}, tuple(local(part) for part in log))
+    return (*out, {name: local(value) for name, value in info.items()}) if with_info else out
 
 
-def run_batch(runner: Runner, seed: int, run_indices, mixture, *, with_log: bool = False):
+def run_batch(runner: Runner, seed: int, run_indices, mixture, *, with_log: bool = False, with_info: bool = False):
     """Metrics ``[R, steps + 1]`` of the given run indices under one teacher mixture (``[8]`` or ``[R, 8]``).
 
     On several processes, the rows another process computed are NaN (log:
-    -1); ``run_local`` returns only this process's rows. With ``with_log``,
-    returns ``(metrics, log)``.
+    -1); ``run_local`` returns only this process's rows. With ``with_log``
+    and/or ``with_info``, returns ``(metrics, log)``, ``(metrics, info)`` or
+    ``(metrics, log, info)``: ``log`` the ``(states, actions, utterances)``
+    and ``info`` the learner's ``StepInfo`` fields, each ``[R, steps]``.
     """
     count = np.asarray(run_indices).size
-    rows, metrics, log = run_local(runner, seed, run_indices, mixture)
+    rows, metrics, log, info = run_local(runner, seed, run_indices, mixture, with_info=True)
 
     def full(values, fill):
         out = np.full((count, *values.shape[1:]), fill, values.dtype)
@@ -294,58 +326,7 @@ def run_batch(runner: Runner, seed: int, run_indices, mixture, *, with_log: bool
         return out
 
     metrics = {name: full(value, np.nan) for name, value in metrics.items()}
-    if with_log:
-        return metrics, tuple(full(part, -1) for part in log)
-    return metrics
-
-
-def particle_posterior(session, config: LearnerConfig, seed: int = 0) -> dict[str, Any]:
-    """The particle learner's posterior after a logged session, as the replay JSON.
-
-    The learner uses the log's vocabulary, epsilon and eta; with
-    ``init_key, steps_key = split(key(seed))``, step t uses ``fold_in(steps_key, t)``. Keys: ``task`` (hypothesis label -> probability),
-    ``profiles`` (posterior-mean weight of each Table I profile), ``meanings``
-    (unknown utterance -> meaning -> probability), ``log_evidence`` (the sum of
-    the learner's one-step predictive log-probabilities).
-    """
-    task, vocabulary = session.task, session.vocabulary
-    steps = max(session.num_steps, 1)
-    config = dataclasses.replace(config, vocabulary=vocabulary, epsilon=session.epsilon, eta=session.eta,
-                                 max_steps=steps)
-    learner = make_learner(task, config)
-    init_key, steps_key = jax.random.split(jax.random.key(seed))
-
-    @jax.jit
-    def replay(states, actions, utterances):
-        state = learner.init(init_key)
-
-        def body(state, inputs):
-            t, x, a, g = inputs
-            state, _ = learner.step(jax.random.fold_in(steps_key, t), state, x, a, g)
-            return state, None
-
-        xs = (jnp.arange(states.shape[0]), states, actions, utterances)
-        state, _ = jax.lax.scan(body, state, xs)
-        return (learner.slot_weights(state), state.rewards.hypotheses, learner.mixture_mean(state),
-                learner.meaning_marginals(state), state.log_evidence)
-
-    arrays = [jnp.asarray(a, jnp.int32) for a in (session.states, session.actions, session.utterances)]
-    weights, hypotheses, mixture, meanings, log_evidence = replay(*arrays)
-    weights = np.asarray(weights, np.float64)
-    task_marginal: dict[str, float] = {}
-    if task.num_hypotheses <= 10_000:  # list every hypothesis, as the exact method does
-        every = task.all_hypotheses()
-        for i in range(task.num_hypotheses):
-            task_marginal[task.label(jax.tree.map(lambda x, i=i: x[i], every))] = 0.0
-    for i in np.nonzero(weights > 0)[0]:
-        label = task.label(jax.tree.map(lambda x, i=i: x[i], hypotheses))
-        task_marginal[label] = task_marginal.get(label, 0.0) + float(weights[i])
-    return {
-        "task": task_marginal,
-        "profiles": [float(p) for p in np.asarray(mixture)],
-        "meanings": {
-            word: {name: float(p) for name, p in zip(vocabulary.meanings, row)}
-            for word, row in zip(vocabulary.unknown_utterances, np.asarray(meanings))
-        },
-        "log_evidence": float(log_evidence),
-    }
+    extra = (tuple(full(part, -1) for part in log),) if with_log else ()
+    extra += ({name: full(value, False if value.dtype == bool else np.nan) for name, value in info.items()},
+              ) if with_info else ()
+    return (metrics, *extra) if extra else metrics

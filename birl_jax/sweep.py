@@ -7,9 +7,13 @@ A sweep runs every (profile, strategy) condition over runs
   ``identity`` fields (everything that changes a number) are what ``resume``
   and ``merge`` compare.
 - ``chunks/c{condition:03d}_r{lo:06d}-{hi:06d}.npz``: the metrics of runs
-  ``lo .. hi - 1`` of one condition, each written atomically (a temporary file,
-  then a rename) as soon as it is computed, so a sweep killed at any moment
-  loses at most the chunks in flight.
+  ``lo .. hi - 1`` of one condition (``[runs, steps + 1]`` each), their
+  interaction logs (``log_states``, ``log_actions``, ``log_utterances``) and
+  the learner's step diagnostics (``info_`` + each ``StepInfo`` field, e.g.
+  ``info_ess_reward``), each ``[runs, steps]``; each file written atomically (a
+  temporary file, then a rename) as soon as it is computed, so a sweep killed
+  at any moment loses at most the chunks in flight. ``read_diagnostics``
+  assembles the logs and diagnostics, so a lock-in can be studied without a rerun.
 - ``metrics.npz`` (one array ``[conditions, runs, steps + 1]`` per metric) and
   ``conditions.json``, assembled from the chunk files at the end, so a resumed
   sweep and an uninterrupted one write the same bytes.
@@ -34,10 +38,14 @@ import jax
 import numpy as np
 
 from birl_jax.experiment import RunConfig, describe, make_runner, run_local
+from birl_jax.learner import StepInfo
 from birl_jax.metrics import METRIC_NAMES
 from birl_jax.teacher import pure_mixture
 
-__all__ = ["SweepError", "differing_fields", "merge_sweeps", "read_sweep", "run_sweep", "sweep_identity"]
+__all__ = ["LOG_NAMES", "SweepError", "differing_fields", "merge_sweeps", "read_chunks", "read_diagnostics",
+           "read_sweep", "run_sweep", "sweep_identity"]
+
+LOG_NAMES = ("log_states", "log_actions", "log_utterances")
 
 # config.json keys that describe the machine or the invocation, not the numbers.
 _NOT_IDENTITY = ("chunk_runs", "versions", "device", "devices", "processes", "wall_time_s", "resumed",
@@ -160,6 +168,35 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
     identity = {"task": task.spec, "profiles": [int(p) for p in profiles],
                 "strategies": list(strategies), "first_run": first_run, "runs": runs,
                 "steps": config.steps, "seed": seed, "run_config": describe(config)}
+    stored, chunk_runs = _check_folder(out, identity, resume, chunk_runs, multiple)
+    document = {**identity, "chunk_runs": chunk_runs, **_machine()}
+    start_time = time.perf_counter()
+    _prepare_folder(out, document if stored is None else None)
+    pending = _pending_chunks(out, len(conditions), first_run, runs, chunk_runs)
+    total, finished = runs * len(conditions), runs * len(conditions) - sum(hi - lo for _, lo, hi in pending)
+    if progress is not None and jax.process_index() == 0:
+        progress(finished, total)
+    for c, lo, hi in pending:
+        chunk_start = time.perf_counter()
+        rows, metrics, log, info = run_local(runners[conditions[c]["strategy"]], seed, np.arange(lo, hi),
+                                             pure_mixture(conditions[c]["profile"]), with_info=True)
+        per_run = {**metrics, **dict(zip(LOG_NAMES, log)), **{f"info_{name}": value for name, value in info.items()}}
+        _write_chunks(out, c, lo, rows, per_run, time.perf_counter() - chunk_start)
+        finished += hi - lo
+        if progress is not None and jax.process_index() == 0:
+            progress(finished, total)
+    _sync("birl_jax.sweep.computed")
+
+    result = read_chunks(out, len(conditions), first_run, runs, config.steps)
+    if jax.process_index() == 0:
+        _write_sweep(out, result, conditions, {**document, "wall_time_s": round(time.perf_counter() - start_time, 1),
+                                               "resumed": stored is not None})
+    _sync("birl_jax.sweep.written")
+    return result, conditions
+
+
+def _check_folder(out: str, identity: dict, resume: bool, chunk_runs: int | None, multiple: int):
+    """``(stored config or None, chunk_runs)``; refuses a sweep folder without ``resume`` or of another identity."""
     config_path = os.path.join(out, "config.json")
     stored = None
     if os.path.exists(config_path):
@@ -178,21 +215,27 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
         chunk_runs = stored.get("chunk_runs")
     if chunk_runs is None:
         chunk_runs = multiple * -(-16 // multiple)
-    document = {**identity, "chunk_runs": chunk_runs, **_machine()}
-    start_time = time.perf_counter()
+    return stored, chunk_runs
+
+
+def _prepare_folder(out: str, document: dict | None) -> None:
+    """Make ``out/chunks``, drop torn temporary files, write ``config.json`` (when ``document``), on process 0."""
     _sync("birl_jax.sweep.checked")  # every process has read the folder before process 0 writes to it
     if jax.process_index() == 0:
         os.makedirs(os.path.join(out, "chunks"), exist_ok=True)
         for name in os.listdir(os.path.join(out, "chunks")):
             if ".tmp" in name:  # a write cut short by a kill
                 os.remove(os.path.join(out, "chunks", name))
-        if stored is None:
-            _atomic_write(config_path, lambda f: json.dump(document, f, indent=1))
+        if document is not None:
+            _atomic_write(os.path.join(out, "config.json"), lambda f: json.dump(document, f, indent=1))
     _sync("birl_jax.sweep.start")
 
+
+def _pending_chunks(out: str, num_conditions: int, first_run: int, runs: int, chunk_runs: int):
+    """The ``(condition, lo, hi)`` chunks without a file, run range by run range, the same on every process."""
     done = _finished_runs(out)
     ranges = [(lo, min(lo + chunk_runs, first_run + runs)) for lo in range(first_run, first_run + runs, chunk_runs)]
-    work = [(c, lo, hi) for lo, hi in ranges for c in range(len(conditions))]
+    work = [(c, lo, hi) for lo, hi in ranges for c in range(num_conditions)]
     pending = [(c, lo, hi) for c, lo, hi in work if not set(range(lo, hi)) <= done.get(c, set())]
     if jax.process_count() > 1:  # every process must run the same programs in the same order
         from jax.experimental import multihost_utils
@@ -200,30 +243,17 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
         multihost_utils.assert_equal(np.asarray([len(pending), sum(lo for _, lo, _ in pending)]),
                                      "processes see different finished chunks in the shared folder")
     _sync("birl_jax.sweep.planned")
-    total, finished = runs * len(conditions), runs * len(conditions) - sum(hi - lo for _, lo, hi in pending)
-    if progress is not None and jax.process_index() == 0:
-        progress(finished, total)
-    for c, lo, hi in pending:
-        runner = runners[conditions[c]["strategy"]]
-        chunk_start = time.perf_counter()
-        rows, metrics, _ = run_local(runner, seed, np.arange(lo, hi), pure_mixture(conditions[c]["profile"]))
-        seconds = time.perf_counter() - chunk_start
-        for a, b in _contiguous(rows):
-            arrays = {name: value[(rows >= a) & (rows < b)] for name, value in metrics.items()}
-            arrays.update(run_indices=np.arange(lo + a, lo + b), condition=np.int32(c), seconds=np.float64(seconds))
-            _atomic_write(_chunk_path(out, c, lo + a, lo + b), lambda f, arrays=arrays: np.savez(f, **arrays),
-                          binary=True)
-        finished += hi - lo
-        if progress is not None and jax.process_index() == 0:
-            progress(finished, total)
-    _sync("birl_jax.sweep.computed")
+    return pending
 
-    result = read_chunks(out, len(conditions), first_run, runs, config.steps)
-    if jax.process_index() == 0:
-        _write_sweep(out, result, conditions, {**document, "wall_time_s": round(time.perf_counter() - start_time, 1),
-                                               "resumed": stored is not None})
-    _sync("birl_jax.sweep.written")
-    return result, conditions
+
+def _write_chunks(out: str, condition: int, lo: int, rows: np.ndarray, per_run: dict, seconds: float) -> None:
+    """One chunk file per contiguous range of the rows this process computed (``rows`` relative to ``lo``)."""
+    for a, b in _contiguous(rows):
+        arrays = {name: value[(rows >= a) & (rows < b)] for name, value in per_run.items()}
+        arrays.update(run_indices=np.arange(lo + a, lo + b), condition=np.int32(condition),
+                      seconds=np.float64(seconds))
+        _atomic_write(_chunk_path(out, condition, lo + a, lo + b), lambda f, arrays=arrays: np.savez(f, **arrays),
+                      binary=True)
 
 
 def _write_sweep(out: str, metrics: dict[str, np.ndarray], conditions: list[dict], config: dict) -> None:
@@ -233,9 +263,13 @@ def _write_sweep(out: str, metrics: dict[str, np.ndarray], conditions: list[dict
     _atomic_write(os.path.join(out, "config.json"), lambda f: json.dump(config, f, indent=1))
 
 
-def read_chunks(out: str, num_conditions: int, first_run: int, runs: int, steps: int) -> dict[str, np.ndarray]:
-    """Assemble the chunk files of a sweep into ``[conditions, runs, steps + 1]`` arrays."""
-    result = {name: np.full((num_conditions, runs, steps + 1), np.nan, np.float32) for name in METRIC_NAMES}
+def read_chunks(out: str, num_conditions: int, first_run: int, runs: int, steps: int,
+                names: Sequence[str] = METRIC_NAMES) -> dict[str, np.ndarray]:
+    """Assemble the chunk files of a sweep into ``[conditions, runs, width]`` arrays, one per name.
+
+    ``width`` is ``steps + 1`` for the metrics, ``steps`` for the logs and diagnostics.
+    """
+    result: dict[str, np.ndarray] = {}
     filled = np.zeros((num_conditions, runs), bool)
     folder = os.path.join(out, "chunks")
     for name in sorted(os.listdir(folder)):
@@ -246,14 +280,39 @@ def read_chunks(out: str, num_conditions: int, first_run: int, runs: int, steps:
             c = int(chunk["condition"])
             rows = chunk["run_indices"] - first_run
             keep = (rows >= 0) & (rows < runs)
-            for metric in METRIC_NAMES:
-                result[metric][c, rows[keep]] = chunk[metric][keep]
+            missing = [key for key in names if key not in chunk.files]
+            if missing:
+                raise SweepError(f"{out}: chunk {name} has no {', '.join(missing)} (written by an older version)")
+            for key in names:
+                value = chunk[key]
+                if value.shape[1] not in (steps, steps + 1):
+                    raise SweepError(f"{out}: chunk {name} holds {value.shape[1]} steps of {key}, not {steps}")
+                if key not in result:
+                    fill = np.nan if np.issubdtype(value.dtype, np.floating) else 0
+                    result[key] = np.full((num_conditions, runs, *value.shape[1:]), fill, value.dtype)
+                result[key][c, rows[keep]] = value[keep]
             filled[c, rows[keep]] = True
     if not filled.all():
         c, r = np.argwhere(~filled)[0]
         raise SweepError(f"{out}: {int((~filled).sum())} (condition, run) pairs have no chunk file, "
                          f"e.g. condition {c} run {first_run + r}; rerun with --resume")
     return result
+
+
+def read_diagnostics(folder: str) -> dict[str, np.ndarray]:
+    """A sweep's interaction logs and learner diagnostics from its chunk files, each ``[conditions, runs, steps]``.
+
+    Keys: ``log_states``, ``log_actions``, ``log_utterances`` and ``info_`` + each
+    ``StepInfo`` field (``info_log_predictive``, ``info_ess_reward``, ...).
+    """
+    try:
+        with open(os.path.join(folder, "config.json")) as f:
+            config = json.load(f)
+    except (OSError, ValueError) as err:
+        raise SweepError(f"cannot read a sweep in {folder}: {err}") from None
+    num_conditions = len(config["profiles"]) * len(config["strategies"])
+    names = (*LOG_NAMES, *(f"info_{name}" for name in StepInfo._fields))
+    return read_chunks(folder, num_conditions, config["first_run"], config["runs"], config["steps"], names)
 
 
 def read_sweep(folder: str, with_config: bool = True) -> tuple[dict[str, np.ndarray], list[dict], dict | None]:

@@ -10,10 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from birl_jax.exact import exact_posterior
-from birl_jax.experiment import RunConfig, make_runner, particle_posterior, run_batch
+from birl_jax.experiment import RunConfig, make_runner, run_batch
 from birl_jax.language import default_vocabulary
 from birl_jax.learner import LearnerConfig, make_learner
 from birl_jax.particles import normalize
+from birl_jax.replay import particle_posterior
 from birl_jax.session import simulate_session
 from birl_jax.tasks import chain, grid, object_collecting
 from birl_jax.teacher import pure_mixture

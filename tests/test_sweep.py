@@ -16,10 +16,10 @@ import pytest
 
 from birl_jax.cli import main
 from birl_jax.experiment import RunConfig, _cache_bytes, default_batch_runs, run_state_bytes
-from birl_jax.learner import LearnerConfig, make_learner
+from birl_jax.learner import LearnerConfig, StepInfo, make_learner
 from birl_jax.metrics import METRIC_NAMES
 from birl_jax.progress import Progress, format_duration
-from birl_jax.sweep import differing_fields, sweep_identity
+from birl_jax.sweep import LOG_NAMES, differing_fields, read_diagnostics, sweep_identity
 from birl_jax.tasks import chain, object_collecting
 
 TINY = ["--n-reward", "20", "--reward-moves", "4", "--n-tables", "16", "--n-unknown", "2"]
@@ -61,6 +61,31 @@ def test_sweep_writes_chunks_then_the_contract_files(reference):
     assert config["chunk_runs"] == 2 and config["first_run"] == 0 and config["run_config"]["batch_runs"] == 2
     assert config["resumed"] is False and config["wall_time_s"] > 0
     assert not [name for name in os.listdir(reference) if ".tmp" in name]
+
+
+def test_chunks_keep_the_logs_and_step_diagnostics(reference):
+    """So a run's lock-in can be studied without a rerun: one array per StepInfo field and log part."""
+    diagnostics = read_diagnostics(reference)
+    assert sorted(diagnostics) == sorted([*LOG_NAMES, *(f"info_{name}" for name in StepInfo._fields)])
+    for name, value in diagnostics.items():
+        assert value.shape == (2, 4, 40), name
+    assert diagnostics["info_resampled_reward"].dtype == bool
+    assert np.all(np.isfinite(diagnostics["info_log_predictive"])) and np.all(diagnostics["info_log_predictive"] < 0)
+    assert np.all((diagnostics["info_ess_reward"] >= 1) & (diagnostics["info_ess_reward"] <= 20 + 1e-3))
+    for rate in ("accept_reward", "accept_mixture", "accept_tables"):
+        assert np.all((diagnostics[f"info_{rate}"] >= 0) & (diagnostics[f"info_{rate}"] <= 1)), rate
+    assert np.all((diagnostics["log_states"] >= 0) & (diagnostics["log_states"] < 5))
+    with np.load(os.path.join(reference, "chunks", "c001_r000002-000004.npz")) as chunk:
+        np.testing.assert_array_equal(chunk["info_ess_reward"], diagnostics["info_ess_reward"][1, 2:4])
+    # the same numbers as the runner gives directly
+    config = RunConfig(learner=LearnerConfig(n_reward=20, reward_moves=4, n_tables=16, n_unknown=2), steps=40,
+                       strategy="random", batch_runs=2)
+    from birl_jax.experiment import make_runner, run_batch
+
+    _, log, info = run_batch(make_runner(chain(5), config), 1, [2, 3], np.eye(8, dtype=np.float32)[2],
+                             with_log=True, with_info=True)
+    np.testing.assert_array_equal(info["ess_reward"], diagnostics["info_ess_reward"][1, 2:4])
+    np.testing.assert_array_equal(log[1], diagnostics["log_actions"][1, 2:4])
 
 
 def test_killed_sweep_resumes_to_the_same_metrics(reference, tmp_path):

@@ -1,0 +1,70 @@
+"""Replaying a logged session through the particle learner: its posterior as the replay JSON.
+
+``birl_jax.exact`` gives the same summary by enumeration (the oracle);
+``birl-jax replay LOG --method particles`` prints this one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from birl_jax.learner import LearnerConfig, make_learner
+
+__all__ = ["particle_posterior"]
+
+
+def particle_posterior(session, config: LearnerConfig, seed: int = 0) -> dict[str, Any]:
+    """The particle learner's posterior after a logged session, as the replay JSON.
+
+    The learner uses the log's vocabulary, epsilon and eta; with
+    ``init_key, steps_key = split(key(seed))``, step t uses ``fold_in(steps_key, t)``. Keys: ``task`` (hypothesis label -> probability),
+    ``profiles`` (posterior-mean weight of each Table I profile), ``meanings``
+    (unknown utterance -> meaning -> probability), ``log_evidence`` (the sum of
+    the learner's one-step predictive log-probabilities).
+    """
+    task, vocabulary = session.task, session.vocabulary
+    steps = max(session.num_steps, 1)
+    config = dataclasses.replace(config, vocabulary=vocabulary, epsilon=session.epsilon, eta=session.eta,
+                                 max_steps=steps)
+    learner = make_learner(task, config)
+    init_key, steps_key = jax.random.split(jax.random.key(seed))
+
+    @jax.jit
+    def replay(states, actions, utterances):
+        state = learner.init(init_key)
+
+        def body(state, inputs):
+            t, x, a, g = inputs
+            state, _ = learner.step(jax.random.fold_in(steps_key, t), state, x, a, g)
+            return state, None
+
+        xs = (jnp.arange(states.shape[0]), states, actions, utterances)
+        state, _ = jax.lax.scan(body, state, xs)
+        return (learner.slot_weights(state), state.rewards.hypotheses, learner.mixture_mean(state),
+                learner.meaning_marginals(state), state.log_evidence)
+
+    arrays = [jnp.asarray(a, jnp.int32) for a in (session.states, session.actions, session.utterances)]
+    weights, hypotheses, mixture, meanings, log_evidence = replay(*arrays)
+    weights = np.asarray(weights, np.float64)
+    task_marginal: dict[str, float] = {}
+    if task.num_hypotheses <= 10_000:  # list every hypothesis, as the exact method does
+        every = task.all_hypotheses()
+        for i in range(task.num_hypotheses):
+            task_marginal[task.label(jax.tree.map(lambda x, i=i: x[i], every))] = 0.0
+    for i in np.nonzero(weights > 0)[0]:
+        label = task.label(jax.tree.map(lambda x, i=i: x[i], hypotheses))
+        task_marginal[label] = task_marginal.get(label, 0.0) + float(weights[i])
+    return {
+        "task": task_marginal,
+        "profiles": [float(p) for p in np.asarray(mixture)],
+        "meanings": {
+            word: {name: float(p) for name, p in zip(vocabulary.meanings, row)}
+            for word, row in zip(vocabulary.unknown_utterances, np.asarray(meanings))
+        },
+        "log_evidence": float(log_evidence),
+    }

@@ -1,0 +1,75 @@
+"""The active criteria and the run metrics against numbers worked out by hand."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from birl_jax.acquisition import choose_query, entropy, mutual_information
+from birl_jax.metrics import make_truth, run_metrics
+from birl_jax.tasks import chain
+from birl_jax.teacher import pure_mixture
+
+LN2 = math.log(2)
+
+# Optimal-action masks [N particles, Q query states, A = 3 actions] and the particles' weights.
+MASKS = np.asarray([
+    [[1, 0, 0], [1, 1, 0], [1, 0, 0]],
+    [[0, 1, 1], [1, 1, 0], [1, 0, 0]],
+    [[0, 1, 1], [1, 1, 0], [0, 0, 1]],
+], bool)
+
+
+@pytest.mark.parametrize("weights, mi, ent", [
+    # state 0: pi_1 = (1, 0, 0), pi_2 = pi_3 = (0, 1/2, 1/2); with weights (1/2, 1/4, 1/4) the mean is
+    # (1/2, 1/4, 1/4): H = 1.5 ln 2, sum_i w_i H(pi_i) = 0.5 ln 2, so MI = ln 2.
+    # state 1: the same tie {0, 1} in every particle: MI 0, entropy ln 2.
+    # state 2: (1, 0, 0) with weight 3/4 against (0, 0, 1): MI = H = H(3/4) (deterministic policies).
+    ((0.5, 0.25, 0.25), (LN2, 0.0, -(0.75 * math.log(0.75) + 0.25 * math.log(0.25))),
+     (1.5 * LN2, LN2, -(0.75 * math.log(0.75) + 0.25 * math.log(0.25)))),
+    # one particle holds all the weight: no disagreement anywhere; the entropy is that particle's own.
+    ((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (LN2, LN2, 0.0)),
+])
+def test_criteria_by_hand(weights, mi, ent):
+    w = jnp.asarray(weights, jnp.float32)
+    np.testing.assert_allclose(mutual_information(jnp.asarray(MASKS), w), mi, atol=1e-6)
+    np.testing.assert_allclose(entropy(jnp.asarray(MASKS), w), ent, atol=1e-6)
+
+
+def test_active_query_asks_where_the_particles_disagree():
+    """The masks above as Q-values (1 on optimal actions): MI is highest at query state 0; the entropy
+    criterion asks at its own argmax (with equal weights: state 0, ln 3, over state 1's shared tie, ln 2)."""
+    q_values = jnp.asarray(MASKS, jnp.float32)  # [N, S = Q, A]
+    states = jnp.arange(3, dtype=jnp.int32)
+    w = jnp.asarray((0.5, 0.25, 0.25), jnp.float32)
+    picks = {int(choose_query(jax.random.key(k), "active", states, q_values, w)) for k in range(20)}
+    assert picks == {0}
+    flat = jnp.asarray((1 / 3, 1 / 3, 1 / 3), jnp.float32)
+    np.testing.assert_allclose(entropy(jnp.asarray(MASKS), flat), [math.log(3), LN2, math.log(3) - 2 / 3 * LN2],
+                               atol=1e-6)
+    picks = {int(choose_query(jax.random.key(k), "active", states, q_values, flat, criterion="entropy"))
+             for k in range(20)}
+    assert picks == {0}
+
+
+def test_run_metrics_by_hand_on_a_chain():
+    """chain(5), gamma 0.9, the goal is state 4. The truth scores 0; believing the goal is state 0 sends the
+    robot left everywhere: V^pi = (0, 0, 0, 0, 1) against V* = 10 * 0.9**(4 - s), a loss of 39.951 / 5."""
+    task = chain(5)
+    table = jnp.asarray([0, 3], jnp.int32)
+    truth = make_truth(task, task.reward(task.hypothesis(4)), pure_mixture(3), table)
+    marginals = jnp.asarray([[0.1, 0.6, 0.1, 0.1, 0.05, 0.05], [0.0, 0.1, 0.2, 0.6, 0.1, 0.0]])  # argmax 1, 3
+    mixture = jnp.asarray([0.1, 0.0, 0.7, 0.0, 0.2, 0.0, 0.0, 0.0])
+    at_truth = run_metrics(task, truth, task.reward(task.hypothesis(4)), mixture, marginals)
+    assert float(at_truth["policy_loss"]) == pytest.approx(0.0, abs=1e-5)
+    assert float(at_truth["wrong_action_fraction"]) == 0.0
+    assert float(at_truth["true_profile_weight"]) == pytest.approx(0.7)
+    assert float(at_truth["mixture_tv"]) == pytest.approx(0.3)
+    assert float(at_truth["symbols_correct"]) == 1.0  # word 0 means 0 but reads 1; word 1 means 3 and reads 3
+    # profile 3 expresses action names and WRONG: meaning 3 (CORRECT, with A = 3 actions) is not expressible
+    assert float(at_truth["identifiable_symbols_correct"]) == 0.0
+    wrong = run_metrics(task, truth, task.reward(task.hypothesis(0)), mixture, marginals)
+    assert float(wrong["policy_loss"]) == pytest.approx((6.561 + 7.29 + 8.1 + 9 + 9) / 5, rel=1e-4)
+    assert float(wrong["wrong_action_fraction"]) == 1.0
