@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from birl_jax.mdp import DEFAULT_TIE_TOL, optimal_action_mask
+from birl_jax.mdp import DEFAULT_TIE_TOL, optimal_action_mask, sum_over_actions
 
 __all__ = [
     "NUM_PROFILES",
@@ -75,7 +75,7 @@ def action_model(q_values: jax.Array, action, eta=None, tie_tol: float = DEFAULT
     action = jnp.asarray(action)
     if eta is None:
         mask = optimal_action_mask(q_values, tie_tol).astype(jnp.float32)
-        named = mask / jnp.sum(mask, axis=-1, keepdims=True)
+        named = mask / sum_over_actions(mask)[..., None]
         picked = jnp.take_along_axis(mask, jnp.broadcast_to(action, mask.shape[:-1])[..., None], axis=-1)
         return named, picked[..., 0]
     named = jax.nn.softmax(eta * q_values, axis=-1)

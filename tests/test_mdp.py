@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from birl_jax.mdp import (
@@ -255,3 +255,52 @@ def test_mdp_is_a_pytree_that_vmaps():
     for i, g in enumerate([0.5, 0.9]):
         expected = numpy_value_iteration(mdp.dense_transitions(), R, g)
         np.testing.assert_allclose(batched[i], expected, atol=1e-4)
+
+
+@settings(max_examples=15)
+@given(seed=st.integers(0, 10_000), soft=st.booleans())
+def test_shared_successor_rows_give_the_same_bits(seed, soft):
+    """Rows shared between (state, action) pairs are summed in the same order: bit-identical values."""
+    rng = np.random.default_rng(seed)
+    next_state, next_prob = random_mdp_arrays(rng, 7, 3, 3)
+    next_state[:3, 1], next_prob[:3, 1] = next_state[4, 2], next_prob[4, 2]  # some shared rows
+    next_prob[5, 0] = [1.0, 0.0, 0.0]  # a deterministic pair
+    plain, shared = FiniteMDP(next_state, next_prob, 0.9), FiniteMDP(next_state, next_prob, 0.9, share_rows=True)
+    assert shared.row_state.shape[0] < 7 * 3 and plain.row_state is None
+    R = jnp.asarray(rng.normal(size=(4, 7, 3)), jnp.float32)
+    temperature = 0.5 if soft else None
+    np.testing.assert_array_equal(value_iteration(plain, R, max_iters=30, temperature=temperature)[0],
+                                  value_iteration(shared, R, max_iters=30, temperature=temperature)[0])
+    policy = greedy_policy(R)
+    np.testing.assert_array_equal(policy_evaluation(plain, R, policy, max_iters=30),
+                                  policy_evaluation(shared, R, policy, max_iters=30))
+
+
+def test_object_task_shares_its_move_rows(object_task):
+    """The 4096 (state, move) pairs of the 8 x 8 task lead to 256 distributions (cell moved to, object held)."""
+    assert object_task.mdp.row_state.shape == (256, 4)
+    expected = object_task.mdp.next_state[..., :, None]
+    index = np.asarray(object_task.mdp.expectation_index)
+    rows = np.asarray(object_task.mdp.row_state)
+    for s, a in [(0, 0), (517, 3), (1023, 1), (77, 5), (300, 6)]:
+        if index[s, a] < object_task.num_states:
+            assert index[s, a] == int(expected[s, a, 0, 0])
+        else:
+            np.testing.assert_array_equal(rows[index[s, a] - object_task.num_states],
+                                          np.asarray(object_task.mdp.next_state[s, a]))
+
+
+def test_policy_evaluation_to_a_tolerance_and_warm_started():
+    mdp, rng = _random_mdp(11, num_states=8)
+    R = jnp.asarray(rng.normal(size=(8, 3)), jnp.float32)
+    policy = jnp.asarray(rng.dirichlet(np.ones(3), size=8), jnp.float32)
+    exact = policy_evaluation(mdp, R, policy, max_iters=2000)
+    tol = 1e-5
+    approx = policy_evaluation(mdp, R, policy, max_iters=2000, tol=tol)
+    assert np.abs(np.asarray(approx - exact)).max() <= tol * 0.9 / (1 - 0.9) + 1e-6
+    warm = policy_evaluation(mdp, R, policy, max_iters=1, tol=tol, init_values=exact)  # one sweep suffices
+    np.testing.assert_allclose(warm, exact, atol=1e-5)
+    with pytest.raises(ValueError, match="policy_evaluation: tol"):
+        policy_evaluation(mdp, R, policy, tol=-1.0)
+    with pytest.raises(ValueError, match="policy_evaluation: init_values"):
+        policy_evaluation(mdp, R, policy, tol=tol, init_values=jnp.zeros(3))
