@@ -1,66 +1,101 @@
 """Choosing where to ask (query states) and what to do there (the robot's action).
 
-A *criterion* is one function ``(masks[N, Q, A], slot_weights[N]) -> scores[Q]``
-of the reward particles' optimal-action sets at the Q query states; the
-active strategy asks where the score is highest (ties broken uniformly at
-random), the random strategy uniformly. A new criterion is one function added
-to ``CRITERIA``.
+A *criterion* is one function ``(cache: QueryCache, slot_weights[N]) -> scores[Q]``
+of the reward slots' uniform optimal-action policies at the Q query states
+(``QueryCache``: the policies ``pi_i(. | x)`` and their entropies); the active
+strategy asks where the score is highest (ties broken uniformly at random), the
+random strategy uniformly. A new criterion is one function added to ``CRITERIA``.
 
 - ``mutual_information`` (default): ``H(sum_i w_i pi_i) - sum_i w_i H(pi_i)``
   with ``pi_i`` uniform over ``A*(x, R_i)``. A tie shared by every particle
   scores 0.
 - ``entropy``: the paper-literal ``H(sum_i w_i pi_i)``; it also rewards
   genuine ties, which MODEL.md records as no better than random.
+
+The learner keeps each slot's ``QueryCache`` rows with its Q values and
+updates them only where a move writes a slot, so a step's criterion is two
+weighted sums over the slots (``birl_jax.learner``).
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
-from birl_jax.mdp import DEFAULT_TIE_TOL, optimal_action_mask
+from birl_jax.mdp import DEFAULT_TIE_TOL, optimal_action_mask, sum_over_actions
 
-__all__ = ["ACTION_CHOICES", "CRITERIA", "STRATEGIES", "choose_action", "choose_query", "entropy",
-           "mutual_information"]
+__all__ = ["ACTION_CHOICES", "CRITERIA", "STRATEGIES", "QueryCache", "choose_action", "choose_query", "entropy",
+           "mutual_information", "query_cache"]
+
+
+class QueryCache(NamedTuple):
+    """What the active criteria need of each reward slot at the query states."""
+
+    policies: jax.Array  # [N, Q, A] float32, uniform over each slot's optimal actions
+    entropies: jax.Array  # [N, Q] float32, the entropy of each of those policies
 
 
 def _entropy(p: jax.Array) -> jax.Array:
-    return -jnp.sum(jnp.where(p > 0, p * jnp.log(jnp.where(p > 0, p, 1.0)), 0.0), axis=-1)
+    return -sum_over_actions(jnp.where(p > 0, p * jnp.log(jnp.where(p > 0, p, 1.0)), 0.0))
 
 
 def _uniform_over(masks: jax.Array) -> jax.Array:
     masks = masks.astype(jnp.float32)
-    return masks / jnp.sum(masks, axis=-1, keepdims=True)
+    return masks / sum_over_actions(masks)[..., None]
+
+
+def policy_cache(masks: jax.Array) -> QueryCache:
+    """The cache of optimal-action masks ``[N, Q, A]``."""
+    policies = _uniform_over(masks)
+    return QueryCache(policies, _entropy(policies))
+
+
+def query_cache(q_values: jax.Array, query_states: jax.Array, tie_tol: float = DEFAULT_TIE_TOL) -> QueryCache:
+    """The cache of slots' Q-values ``[N, S, A]`` at the query states ``[Q]``."""
+    return policy_cache(optimal_action_mask(q_values[:, query_states, :], tie_tol))
+
+
+def cached_entropy(cache: QueryCache, slot_weights: jax.Array) -> jax.Array:
+    """Entropy of the posterior-mean optimal-action distribution at each query state: ``[Q]``."""
+    return _entropy(jnp.einsum("n,nqa->qa", slot_weights, cache.policies))
+
+
+def cached_mutual_information(cache: QueryCache, slot_weights: jax.Array) -> jax.Array:
+    """Mutual information between the optimal action and the reward particle: ``[Q]``."""
+    return cached_entropy(cache, slot_weights) - slot_weights @ cache.entropies
 
 
 def entropy(masks: jax.Array, slot_weights: jax.Array) -> jax.Array:
     """Entropy of the posterior-mean optimal-action distribution: ``[N, Q, A]``, ``[N]`` -> ``[Q]``."""
-    return _entropy(jnp.einsum("n,nqa->qa", slot_weights, _uniform_over(masks)))
+    return cached_entropy(policy_cache(masks), slot_weights)
 
 
 def mutual_information(masks: jax.Array, slot_weights: jax.Array) -> jax.Array:
-    """Mutual information between the optimal action and the reward particle: ``[Q]``."""
-    policies = _uniform_over(masks)
-    return entropy(masks, slot_weights) - slot_weights @ _entropy(policies)
+    """Mutual information between the optimal action and the reward particle: ``[N, Q, A]``, ``[N]`` -> ``[Q]``."""
+    return cached_mutual_information(policy_cache(masks), slot_weights)
 
 
-CRITERIA = {"mi": mutual_information, "entropy": entropy}
+CRITERIA = {"mi": cached_mutual_information, "entropy": cached_entropy}
 STRATEGIES = ("active", "random")
 ACTION_CHOICES = ("boltzmann", "greedy", "epsilon_greedy")
 
 
 def choose_query(rng_key, strategy: str, query_states, q_values, slot_weights, *, criterion: str = "mi",
-                 tie_tol: float = DEFAULT_TIE_TOL):
+                 tie_tol: float = DEFAULT_TIE_TOL, cache: QueryCache | None = None):
     """A query state (int32 ``[]``).
 
     Args:
       strategy: ``"active"`` or ``"random"``.
       query_states: ``[Q]`` the task's query states.
       q_values: ``[N, S, A]`` the reward slots' Q-values; slot_weights ``[N]``.
+      cache: the slots' ``QueryCache`` if kept (else computed from ``q_values``).
     """
     if strategy == "random":
         return query_states[jax.random.randint(rng_key, (), 0, query_states.shape[0])]
-    scores = CRITERIA[criterion](optimal_action_mask(q_values[:, query_states, :], tie_tol), slot_weights)
+    cache = query_cache(q_values, query_states, tie_tol) if cache is None else cache
+    scores = CRITERIA[criterion](cache, slot_weights)
     best = scores >= jnp.max(scores) - 1e-6
     return query_states[jax.random.categorical(rng_key, jnp.where(best, 0.0, -jnp.inf))]
 

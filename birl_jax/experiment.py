@@ -29,7 +29,7 @@ import glob
 import math
 import re
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -38,14 +38,21 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from birl_jax.acquisition import ACTION_CHOICES, CRITERIA, STRATEGIES, choose_action, choose_query
 from birl_jax.feedback import NUM_PROFILES
-from birl_jax.learner import LearnerConfig, make_learner
+from birl_jax.learner import Learner, LearnerConfig, LearnerState, make_learner
 from birl_jax.learner.config import option
-from birl_jax.metrics import METRIC_NAMES, make_truth, run_metrics
+from birl_jax.metrics import (
+    METRIC_NAMES,
+    MetricValues,
+    Truth,
+    initial_metric_values,
+    make_truth,
+    warm_run_metrics,
+)
 from birl_jax.teacher import Teacher
 from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
 
-__all__ = ["RunConfig", "Runner", "default_batch_runs", "describe", "make_run", "make_runner", "run_batch",
-           "run_key", "run_local", "run_state_bytes"]
+__all__ = ["RunCarry", "RunConfig", "RunContext", "RunSteps", "Runner", "default_batch_runs", "describe", "make_run",
+           "make_run_steps", "make_runner", "run_batch", "run_key", "run_local", "run_state_bytes"]
 
 
 def __getattr__(name: str):
@@ -177,51 +184,98 @@ class Runner:
         return self.batch_runs * self.mesh.size
 
 
-def make_run(task, learner, config: RunConfig) -> Callable:
-    """One run as a pure function: ``run(key_data[2], mixture[8]) -> (metrics, log, info)``.
+class RunContext(NamedTuple):
+    """What a run's steps read but never change: its truth, its teacher, its steps' key."""
 
-    ``config`` is resolved (``learner.config.max_steps == config.steps``). The
-    run draws its true task, then scans ``config.steps`` steps of: query,
-    action, the teacher's utterance, the learner's step, the metrics when due.
-    ``metrics[name]`` is ``[steps + 1]``, each log part and ``info[name]`` ``[steps]``.
+    truth: Truth
+    teacher: Teacher
+    steps_key: jax.Array
+
+
+class RunCarry(NamedTuple):
+    """What a run's steps pass on: the learner's state and the metrics' warm start."""
+
+    state: LearnerState
+    metric_values: MetricValues
+
+
+class RunSteps(NamedTuple):
+    """One run as pure pieces (see ``make_run_steps``).
+
+    ``start(key_data[2], mixture[8]) -> (context, carry, first_metrics)``;
+    ``step(context, carry, t) -> (carry, (metrics, (x, a, g), info))``;
+    ``metrics(context, carry) -> ({name: []}, MetricValues)``.
+    """
+
+    start: Callable
+    step: Callable
+    metrics: Callable
+    learner: Learner
+    config: RunConfig
+
+
+def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
+    """The pieces of one run: draw its truth, then per step query, act, hear the teacher, learn, measure.
+
+    The metrics are ``metrics.warm_run_metrics``: each solve starts from the
+    last measured step's values and stops at its tolerance.
     """
     vocabulary = learner.vocabulary
     true_table = jnp.arange(vocabulary.num_unknown, dtype=jnp.int32) % vocabulary.num_meanings
     true_meanings = vocabulary.full_meanings(true_table)
     tie_tol = learner.config.tie_tol
 
-    def metrics_of(state, truth):
-        return run_metrics(task, truth, learner.mean_reward(state, task), learner.mixture_mean(state),
-                           learner.meaning_marginals(state), tie_tol=tie_tol)
+    def metrics_of(context, carry):
+        state = carry.state
+        return warm_run_metrics(task, context.truth, learner.mean_reward(state, task), learner.mixture_mean(state),
+                                learner.meaning_marginals(state), carry.metric_values, tie_tol=tie_tol)
 
-    def nan_metrics(state, truth):
-        del state, truth
-        return {name: jnp.float32(jnp.nan) for name in METRIC_NAMES}
+    def nan_metrics(context, carry):
+        del context
+        return {name: jnp.float32(jnp.nan) for name in METRIC_NAMES}, carry.metric_values
 
-    def one_run(key_data, mixture):
-        key = jax.random.wrap_key_data(key_data)
-        hypothesis_key, init_key, steps_key = jax.random.split(key, 3)
+    def start(key_data, mixture):
+        hypothesis_key, init_key, steps_key = jax.random.split(jax.random.wrap_key_data(key_data), 3)
         hypothesis = jax.tree.map(lambda x: x[0], task.sample_hypotheses(hypothesis_key, 1))
         truth = make_truth(task, task.reward(hypothesis), mixture, true_table, tie_tol=tie_tol)
         teacher = Teacher(truth.optimal_mask, truth.mixture, true_meanings, jnp.float32(config.teacher_epsilon))
-        state = learner.init(init_key)
-        first = metrics_of(state, truth)
+        context = RunContext(truth, teacher, steps_key)
+        carry = RunCarry(learner.init(init_key), initial_metric_values(task))
+        first, values = metrics_of(context, carry)
+        return context, carry._replace(metric_values=values), first
 
-        def body(state, t):
-            query_key, action_key, teacher_key, learner_key = jax.random.split(jax.random.fold_in(steps_key, t), 4)
-            weights = learner.slot_weights(state)
-            q_values = state.rewards.q_values
-            x = choose_query(query_key, config.strategy, task.query_states, q_values, weights,
-                             criterion=config.criterion, tie_tol=tie_tol)
-            a = choose_action(action_key, config.action_choice, q_values[:, x, :], weights,
-                              temperature=config.action_temperature, epsilon=config.action_epsilon)
-            g = teacher.respond(teacher_key, x, a)
-            state, info = learner.step(learner_key, state, x, a, g)
-            due = ((t + 1) % config.metric_every == 0) | (t + 1 == config.steps)
-            metrics = jax.lax.cond(due, metrics_of, nan_metrics, state, truth)
-            return state, (metrics, (x, a, g), info)
+    def step(context, carry, t):
+        query_key, action_key, teacher_key, learner_key = jax.random.split(jax.random.fold_in(context.steps_key, t), 4)
+        state = carry.state
+        weights = learner.slot_weights(state)
+        q_values = state.rewards.q_values
+        x = choose_query(query_key, config.strategy, task.query_states, q_values, weights,
+                         criterion=config.criterion, tie_tol=tie_tol, cache=state.rewards.queries)
+        a = choose_action(action_key, config.action_choice, q_values[:, x, :], weights,
+                          temperature=config.action_temperature, epsilon=config.action_epsilon)
+        g = context.teacher.respond(teacher_key, x, a)
+        state, info = learner.step(learner_key, state, x, a, g)
+        due = ((t + 1) % config.metric_every == 0) | (t + 1 == config.steps)
+        carry = carry._replace(state=state)
+        metrics, values = jax.lax.cond(due, metrics_of, nan_metrics, context, carry)
+        return carry._replace(metric_values=values), (metrics, (x, a, g), info)
 
-        _, (metrics, log, info) = jax.lax.scan(body, state, jnp.arange(config.steps))
+    return RunSteps(start, step, metrics_of, learner, config)
+
+
+def make_run(task, learner: Learner, config: RunConfig) -> Callable:
+    """One run as a pure function: ``run(key_data[2], mixture[8]) -> (metrics, log, info)``.
+
+    ``config`` is resolved (``learner.config.max_steps == config.steps``); the
+    run is ``make_run_steps``' start, then a ``lax.scan`` of its step.
+    ``metrics[name]`` is ``[steps + 1]``, each log part and ``info[name]`` ``[steps]``.
+    """
+    pieces = make_run_steps(task, learner, config)
+
+    def one_run(key_data, mixture):
+        context, carry, first = pieces.start(key_data, mixture)
+        _, (metrics, log, info) = jax.lax.scan(lambda c, t: pieces.step(context, c, t), carry,
+                                               jnp.arange(config.steps))
         metrics = {name: jnp.concatenate([first[name][None], metrics[name]]) for name in METRIC_NAMES}
         return metrics, log, info._asdict()
 

@@ -28,7 +28,8 @@ from birl_jax.mdp import (
     value_iteration,
 )
 
-__all__ = ["METRIC_NAMES", "Truth", "expressible_meanings", "make_truth", "run_metrics"]
+__all__ = ["METRIC_NAMES", "MetricValues", "Truth", "expressible_meanings", "initial_metric_values", "make_truth",
+           "run_metrics", "warm_run_metrics"]
 
 METRIC_NAMES = (
     "policy_loss",
@@ -72,18 +73,15 @@ def make_truth(task, reward, mixture, table, *, solve_iters: int = 400, eval_ite
     return Truth(reward, mask, values, mixture, table, identifiable)
 
 
-def run_metrics(task, truth: Truth, mean_reward, mixture_mean, meaning_marginals, *, solve_iters: int = 200,
-                eval_iters: int = 1000, tie_tol: float = DEFAULT_TIE_TOL) -> dict[str, jax.Array]:
-    """The six metrics of one run at one step (scalars).
+class MetricValues(NamedTuple):
+    """What the next step's metrics start from (their warm start)."""
 
-    Args:
-      mean_reward: ``[S, A]`` the posterior-mean reward.
-      mixture_mean: ``[8]`` the posterior-mean mixture.
-      meaning_marginals: ``[n_unknown, F]``.
-    """
-    q, _ = value_iteration(task.mdp, mean_reward, max_iters=solve_iters)
-    policy = greedy_policy(q, tie_tol)
-    values = policy_evaluation(task.mdp, truth.reward, policy, max_iters=eval_iters)
+    mean_values: jax.Array  # [S] float32, optimal values of the posterior-mean reward
+    policy_values: jax.Array  # [S] float32, V^pi of its greedy policy under the true reward
+
+
+def _scores(truth: Truth, policy, values, mixture_mean, meaning_marginals) -> dict[str, jax.Array]:
+    """The six metrics from the greedy policy ``[S, A]`` and its true values ``[S]``."""
     wrong = jnp.any((policy > 0) & ~truth.optimal_mask, axis=-1)
     correct_symbols = jnp.argmax(meaning_marginals, axis=-1) == truth.table
     return {
@@ -96,4 +94,47 @@ def run_metrics(task, truth: Truth, mean_reward, mixture_mean, meaning_marginals
     }
 
 
+def run_metrics(task, truth: Truth, mean_reward, mixture_mean, meaning_marginals, *, solve_iters: int = 200,
+                eval_iters: int = 1000, tie_tol: float = DEFAULT_TIE_TOL) -> dict[str, jax.Array]:
+    """The six metrics of one run at one step (scalars), solved from scratch with fixed iteration counts.
 
+    Args:
+      mean_reward: ``[S, A]`` the posterior-mean reward.
+      mixture_mean: ``[8]`` the posterior-mean mixture.
+      meaning_marginals: ``[n_unknown, F]``.
+    """
+    q, _ = value_iteration(task.mdp, mean_reward, max_iters=solve_iters)
+    policy = greedy_policy(q, tie_tol)
+    values = policy_evaluation(task.mdp, truth.reward, policy, max_iters=eval_iters)
+    return _scores(truth, policy, values, mixture_mean, meaning_marginals)
+
+
+def initial_metric_values(task) -> MetricValues:
+    """Zeros: the first step's metrics solve from scratch."""
+    zeros = jnp.zeros(task.num_states, jnp.float32)
+    return MetricValues(zeros, zeros)
+
+
+def warm_run_metrics(task, truth: Truth, mean_reward, mixture_mean, meaning_marginals, previous: MetricValues, *,
+                     solve_tol: float = 1e-5, max_iters: int = 1000,
+                     tie_tol: float = DEFAULT_TIE_TOL) -> tuple[dict[str, jax.Array], MetricValues]:
+    """``run_metrics`` warm-started from the previous step's values and solved to tolerances.
+
+    The posterior-mean reward moves a little per step and its greedy policy
+    often not at all, so both solves start next to their answer: value
+    iteration stops at a Bellman residual of ``solve_tol`` (a value error of at
+    most ``solve_tol * gamma / (1 - gamma)``, which moves an optimal-action set
+    only where two actions are that close to a tie), policy evaluation once its
+    residual stops shrinking (float32 rounding: what the 1000 sweeps of
+    ``run_metrics`` reach), each within ``max_iters`` sweeps. An unchanged
+    policy takes two sweeps.
+
+    Returns:
+      ``(metrics, the values the next step starts from)``.
+    """
+    q, _ = value_iteration(task.mdp, mean_reward, max_iters=max_iters, tol=solve_tol,
+                           init_values=previous.mean_values)
+    policy = greedy_policy(q, tie_tol)
+    values = policy_evaluation(task.mdp, truth.reward, policy, max_iters=max_iters, tol=0.0,
+                               init_values=previous.policy_values, stop_on_stall=True)
+    return _scores(truth, policy, values, mixture_mean, meaning_marginals), MetricValues(q.max(-1), values)

@@ -110,6 +110,10 @@ class Task:
         """Rewards of a batch of hypotheses: leading axes ``[...]`` -> ``R[..., S, A]``."""
         raise NotImplementedError
 
+    def mean_reward(self, hypotheses, weights: jax.Array) -> jax.Array:
+        """``sum_n w_n R_n``: hypotheses ``[N]``, weights ``[N]`` -> ``[S, A]`` (tasks may do it without ``[N, S, A]``)."""
+        return jnp.einsum("n,nsa->sa", weights, self.reward(hypotheses))
+
     def mutate(self, rng_key, hypotheses):
         """A small random move of each hypothesis (a symmetric proposal)."""
         raise NotImplementedError
@@ -267,7 +271,7 @@ class _ObjectCollectingTask(Task):
         next_prob[:, 5, 0] = 1.0
         next_state[:, 6, 0] = np.where(held > 0, self.state_index(cell, visible, 0), states)
         next_prob[:, 6, 0] = 1.0
-        self.mdp = FiniteMDP(next_state, next_prob, float(gamma))
+        self.mdp = FiniteMDP(next_state, next_prob, float(gamma), share_rows=True)
         self.query_states = jnp.arange(num_states, dtype=jnp.int32)
 
     def state_index(self, cell, visible, held):
@@ -298,6 +302,25 @@ class _ObjectCollectingTask(Task):
         collect_penalty = -jnp.sum(wrongly_collected, axis=-1).astype(jnp.float32)
         zeros = jnp.zeros_like(release)
         return jnp.stack([zeros] * 5 + [collect_penalty, release], axis=-1)
+
+    def mean_reward(self, hypotheses, weights: jax.Array) -> jax.Array:
+        """``sum_n w_n R_n`` from the weighted marginals ``P(collect_k, dest_k = c)`` and ``P(not collect_k)``.
+
+        The reward is linear in the indicators ``[collect_k and dest_k = c]`` and
+        ``[not collect_k]``, so their weighted means give the mean reward without
+        the ``[N, S, A]`` rewards of every hypothesis (31 MB at full size).
+        """
+        collect = jnp.asarray(hypotheses.collect, jnp.float32)  # [N, C]
+        cells = jax.nn.one_hot(jnp.asarray(hypotheses.dest, jnp.int32), self.size * self.size)  # [N, C, cells]
+        deliver = jnp.einsum("n,nc,ncx->cx", weights, collect, cells)  # P(collect_k, dest_k = x)
+        keep_away = weights @ (1.0 - collect)  # [C], P(not collect_k)
+        cell, visible, held = (jnp.asarray(x) for x in (self._cell, self._visible, self._held))
+        classes = jnp.arange(self.n_classes)
+        release = jnp.sum(jnp.where(held[:, None] == classes + 1, deliver[:, cell].T, 0.0), axis=-1)
+        penalty = -jnp.sum(jnp.where((visible[:, None] == classes + 1) & (held[:, None] == 0), keep_away, 0.0),
+                           axis=-1)
+        zeros = jnp.zeros_like(release)
+        return jnp.stack([zeros] * 5 + [penalty, release], axis=-1)
 
     def mutate(self, rng_key, hypotheses):
         """Flip one collect flag (half the time) or move one delivery cell.

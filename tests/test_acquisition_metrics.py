@@ -73,3 +73,39 @@ def test_run_metrics_by_hand_on_a_chain():
     wrong = run_metrics(task, truth, task.reward(task.hypothesis(0)), mixture, marginals)
     assert float(wrong["policy_loss"]) == pytest.approx((6.561 + 7.29 + 8.1 + 9 + 9) / 5, rel=1e-4)
     assert float(wrong["wrong_action_fraction"]) == 1.0
+
+
+def test_warm_metrics_equal_the_from_scratch_ones_along_a_run():
+    """The run's metrics (warm-started, to tolerances) against ``run_metrics`` solved from scratch to
+    convergence, at several steps of a real run. Values of order 10 carry float32 rounding of about
+    ulp / (1 - gamma) = 2e-5 from any fixed-point iteration, hence the absolute tolerance beside 1e-4."""
+    import dataclasses
+
+    from birl_jax.experiment import RunConfig, make_run_steps, run_key
+    from birl_jax.learner import LearnerConfig, make_learner
+    from birl_jax.tasks import object_collecting
+
+    task = object_collecting(size=3, n_classes=2)
+    config = RunConfig(learner=LearnerConfig(n_reward=60, reward_moves=15, n_tables=32, n_unknown=3), steps=30)
+    config = dataclasses.replace(config, learner=dataclasses.replace(config.learner, max_steps=config.steps))
+    pieces = make_run_steps(task, make_learner(task, config.learner), config)
+    learner = pieces.learner
+    step = jax.jit(pieces.step)
+    checked = 0
+    for run in range(2):
+        context, carry, first = jax.jit(pieces.start)(jax.random.key_data(run_key(0, run)),
+                                                      jnp.asarray(pure_mixture(5)))
+        for t in range(config.steps):
+            carry, (metrics, _, _) = step(context, carry, t)
+            if t + 1 not in (1, 3, 10, 20, 30):
+                continue
+            state = carry.state
+            scratch = run_metrics(task, context.truth, learner.mean_reward(state, task), learner.mixture_mean(state),
+                                  learner.meaning_marginals(state), solve_iters=1500, eval_iters=1500)
+            for name, value in scratch.items():
+                if name == "policy_loss":
+                    np.testing.assert_allclose(metrics[name], value, rtol=1e-4, atol=1e-4)
+                else:
+                    assert float(metrics[name]) == float(value), (run, t, name)
+            checked += 1
+    assert checked == 10

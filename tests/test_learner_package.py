@@ -229,7 +229,8 @@ def test_reward_moves_write_only_free_slots(always):
     learner = make_learner(TASK, CONFIG)
     state = learner.init(jax.random.key(0))
     history = state.history.append(2, 1, 0)
-    rewards = moves.record_features(spec, state.rewards, history)
+    rewards, newest = moves.record_features(spec, state.rewards, history)
+    np.testing.assert_array_equal(newest.p_correct[:, 0], rewards.features.p_correct[:, 0])
     referenced = set(np.asarray(rewards.slot).tolist())
     score = (lambda f: jnp.full(f.p_correct.shape[0], 1e9)) if always else (lambda f: jnp.full(f.p_correct.shape[0],
                                                                                                     -jnp.inf))
@@ -285,3 +286,63 @@ def test_named_keys_drop_none_the_old_index_keys_used():
         if m > n:
             np.testing.assert_array_equal(jax.random.key_data(jax.random.split(key, m)[:n]),
                                           jax.random.key_data(jax.random.split(key, n)))
+
+
+@settings(max_examples=10)
+@given(seed=st.integers(0, 10_000))
+def test_mixture_likelihoods_equal_the_per_profile_sum(seed):
+    rng = np.random.default_rng(seed)
+    named = jnp.asarray(rng.dirichlet(np.ones(3), size=(5, 7)), jnp.float32)
+    p_correct = jnp.asarray(rng.integers(0, 2, size=(5, 7)) * rng.random((5, 7)), jnp.float32)
+    features = scoring.Features(named, p_correct)
+    emission = jnp.asarray(rng.random((NUM_PROFILES, 7, 6)), jnp.float32)
+    mixture = jnp.asarray(rng.dirichlet(np.ones(NUM_PROFILES)), jnp.float32)
+    expected = scoring.profile_likelihoods_each(features, emission) @ mixture
+    np.testing.assert_allclose(scoring.mixture_likelihoods(features, emission, mixture), expected, rtol=1e-5)
+
+
+def test_query_cache_follows_the_slots_a_move_writes():
+    """The cached criterion inputs always equal those computed afresh from each slot's Q."""
+    from birl_jax.acquisition import query_cache
+
+    learner = make_learner(TASK, dataclasses.replace(CONFIG, coupling="mean", table_moves=1))
+    step = jax.jit(learner.step)
+    state = learner.init(jax.random.key(3))
+    accepted = 0.0
+    for t, (x, a, g) in enumerate([(0, 1, 3), (2, 2, 5), (4, 0, 0), (1, 1, 1), (3, 0, 2)]):
+        state, info = step(jax.random.key(t), state, x, a, g)
+        accepted += float(info.accept_reward)
+    assert accepted > 0  # some moves were accepted: slots were written
+    fresh = query_cache(state.rewards.q_values, TASK.query_states, CONFIG.tie_tol)
+    np.testing.assert_array_equal(state.rewards.queries.policies, fresh.policies)
+    np.testing.assert_array_equal(state.rewards.queries.entropies, fresh.entropies)
+
+
+@pytest.mark.parametrize("count, capacity, block", [(0, 6, 4), (1, 6, 4), (5, 6, 4), (6, 6, 4), (6, 6, 32), (9, 10, 3)])
+def test_blocked_scoring_equals_the_whole_history(count, capacity, block):
+    """Only the filled blocks are scored; the last block is shifted back into the buffers and its repeated
+    steps are masked out: the same sums as scoring the whole history at once."""
+    rng = np.random.default_rng(count + 10 * capacity + 100 * block)
+    spec = resolve(TASK, LearnerConfig(n_reward=4, reward_moves=1, n_unknown=1))
+    q = jnp.asarray(np.round(rng.normal(size=(5, 5, 3)), 1), jnp.float32)
+    history = _history(rng, spec.vocabulary, steps=capacity, filled=count)
+    features = scoring.history_features(q, history, None, 1e-4)
+    filled = scoring.filled_history_features(q, history, None, 1e-4, block)
+    valid = np.arange(capacity) < count
+    np.testing.assert_array_equal(np.asarray(filled.named)[:, valid], np.asarray(features.named)[:, valid])
+    weights = jnp.asarray(rng.dirichlet(np.ones(5)), jnp.float32)
+    pbar = scoring.profile_meaning_average(features, weights)
+    np.testing.assert_allclose(np.asarray(scoring.filled_profile_meaning_average(features, weights, history, block))[valid],
+                               np.asarray(pbar)[valid], rtol=1e-6)
+    tables = jnp.asarray(rng.integers(0, 6, (4, 1)), jnp.int32)
+    np.testing.assert_allclose(scoring.table_log_lik(spec.vocabulary, tables, history, pbar, 0.1, block),
+                               scoring.table_log_lik(spec.vocabulary, tables, history, pbar, 0.1), rtol=1e-5, atol=1e-6)
+    emission = scoring.emission_at_steps(jnp.broadcast_to(spec.vocabulary.emission_probs(tables[0], 0.1),
+                                                          (NUM_PROFILES, 6, spec.vocabulary.num_utterances)), history)
+    mixture = jnp.asarray(rng.dirichlet(np.ones(NUM_PROFILES)), jnp.float32)
+    blocked = C.plugin_reward_scores(dataclasses.replace(spec, config=dataclasses.replace(spec.config,
+                                                                                          history_block=block)),
+                                     features, history, mixture, spec.vocabulary.emission_probs(tables, 0.1)[0][None]
+                                     .repeat(NUM_PROFILES, 0))
+    whole = scoring.masked_log_sum(scoring.mixture_likelihoods(features, emission, mixture), jnp.asarray(valid))
+    np.testing.assert_allclose(blocked, whole, rtol=1e-5, atol=1e-6)

@@ -111,7 +111,7 @@ class Learner(NamedTuple):
 
     def mean_reward(self, state: LearnerState, task) -> jax.Array:
         """``[S, A]`` posterior-mean reward."""
-        return jnp.einsum("n,nsa->sa", self.slot_weights(state), task.reward(state.rewards.hypotheses))
+        return task.mean_reward(state.rewards.hypotheses, self.slot_weights(state))
 
 
 _KERNELS = {"history": history.build_kernel, "table2": table2.build_kernel}

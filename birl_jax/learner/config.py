@@ -61,6 +61,9 @@ class LearnerConfig:
       tie_tol: tolerance of the optimal-action sets.
       mixture_concentration: concentration of the Dirichlet proposal around a mixture.
       max_joint: largest ``N * 8 * tables * max_steps`` for the joint coupling.
+      history_block: the history is scored in blocks of this many steps, only the filled
+        ones (a loop with a dynamic trip count), so a step's cost follows the filled
+        history, not the capacity ``max_steps``.
     """
 
     n_reward: int = option(1000, "reward particles", int)
@@ -84,6 +87,7 @@ class LearnerConfig:
     tie_tol: float = DEFAULT_TIE_TOL
     mixture_concentration: float = 50.0
     max_joint: int = 50_000_000
+    history_block: int = option(32, "history steps scored per block: a step's cost follows the filled history", int)
 
     def __post_init__(self):
         self.validate()
@@ -96,7 +100,7 @@ class LearnerConfig:
     def validate(self) -> None:
         """Raise ValueError naming the first bad field and what is allowed."""
         name = "LearnerConfig.{}".format
-        for field in ("n_reward", "n_mixture", "n_tables", "max_steps", "vi_iters", "max_joint"):
+        for field in ("n_reward", "n_mixture", "n_tables", "max_steps", "vi_iters", "max_joint", "history_block"):
             require_integer(name(field), getattr(self, field), low=1)
         require_integer(name("reward_moves"), self.reward_moves, 0, self.n_reward, none_ok=True,
                         bounds=f"in [0, n_reward = {self.n_reward}]")

@@ -34,11 +34,12 @@ from birl_jax.learner.config import LearnerSpec
 from birl_jax.learner.moves import propose_mixtures, propose_tables, reweight_resample_move
 from birl_jax.learner.scoring import (
     emission_at_steps,
-    history_features,
+    feature_steps,
+    filled_log_sum,
+    filled_profile_meaning_average,
     joint_log_lik,
     masked_log_sum,
-    profile_likelihoods_each,
-    profile_meaning_average,
+    mixture_likelihoods,
     table_log_lik,
     valid_steps,
 )
@@ -75,7 +76,8 @@ class Coupling(NamedTuple):
     mixture: Callable  # (MixtureFilter) -> [8]
     emission: Callable  # (TableFilter) -> [F, U]
     score_rewards: Callable  # (Features, History, mixture[8], profile_emission[8, F, U]) -> [N]
-    log_predictive: Callable  # (RewardFilter, increment[P], History, mixture, profile_emission) -> []
+    log_predictive: Callable  # (weights[N], log_weights[P] before the step, newest Features, increment[P],
+    #                             History, mixture, profile_emission) -> []
     update_protocol: Callable  # (ProtocolKeys, Features, slot_weights[N], History, MixtureFilter,
     #                              TableFilter, profile_emission) -> ProtocolUpdate
 
@@ -121,10 +123,15 @@ def mean_emission(spec: LearnerSpec, tables: TableFilter) -> jax.Array:
 
 
 def plugin_reward_scores(spec: LearnerSpec, features: Features, history: History, mixture, profile_emission):
-    """``[N]``: ``log prod_t sum_k M_k sum_f p_k(f | x_t, a_t, R_s) E_k(f, g_t)`` under the plug-ins."""
-    del spec
-    lik = profile_likelihoods_each(features, emission_at_steps(profile_emission, history)) @ mixture
-    return masked_log_sum(lik, valid_steps(history))
+    """``[N]``: ``log prod_t sum_k M_k sum_f p_k(f | x_t, a_t, R_s) E_k(f, g_t)`` under the plug-ins
+    (the filled steps only, ``history_block`` at a time)."""
+    emission = emission_at_steps(profile_emission, history)  # [8, T, F]
+
+    def likelihoods(start, size):  # [N, size]
+        emission_steps = jax.lax.dynamic_slice_in_dim(emission, start, size, axis=1)
+        return mixture_likelihoods(feature_steps(features, start, size), emission_steps, mixture)
+
+    return filled_log_sum(likelihoods, history, spec.config.history_block, features.p_correct.shape[:1])
 
 
 def joint_reward_scores(spec: LearnerSpec, features: Features, history: History, mixture, profile_emission):
@@ -134,20 +141,21 @@ def joint_reward_scores(spec: LearnerSpec, features: Features, history: History,
     return jax.nn.logsumexp(joint, axis=(1, 2)) - math.log(NUM_PROFILES * spec.num_tables)
 
 
-def plugin_log_predictive(spec: LearnerSpec, coupling_weights: Callable, rewards: RewardFilter, increment,
-                          history: History, mixture, profile_emission):
-    """``log p(g_t | past)`` under the factorised posterior: the reward plug-in times the newest step's likelihood."""
-    del increment
+def plugin_log_predictive(weights, log_weights, newest: Features, increment, history: History, mixture,
+                          profile_emission):
+    """``log p(g_t | past)`` under the factorised posterior: the reward plug-in ``weights[N]`` (before the step)
+    times the newest step's likelihood, from its action models ``newest: Features[N, 1, ...]``."""
+    del log_weights, increment
     now = History(*(b[None, history.count - 1] for b in history[:3]), jnp.int32(1))
-    feats_now = history_features(rewards.q_values, now, spec.config.eta, spec.config.tie_tol)
-    lik_now = profile_likelihoods_each(feats_now, emission_at_steps(profile_emission, now))[:, 0] @ mixture
-    return jnp.log(coupling_weights(rewards) @ lik_now)
+    lik_now = mixture_likelihoods(newest, emission_at_steps(profile_emission, now), mixture)[:, 0]
+    return jnp.log(weights @ lik_now)
 
 
-def joint_log_predictive(rewards: RewardFilter, increment, history: History, mixture, profile_emission):
+def joint_log_predictive(weights, log_weights, newest: Features, increment, history: History, mixture,
+                         profile_emission):
     """``log p(g_t | past)`` exactly up to the reward particles: ``log sum_i w_i exp(increment_i)``."""
-    del history, mixture, profile_emission
-    return jax.nn.logsumexp(normalize(rewards.log_weights) + increment)
+    del weights, newest, history, mixture, profile_emission
+    return jax.nn.logsumexp(normalize(log_weights) + increment)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -183,14 +191,15 @@ def pairs_update(spec: LearnerSpec, keys: ProtocolKeys, features: Features, weig
                  mixtures: MixtureFilter, tables: TableFilter, profile_emission) -> ProtocolUpdate:
     """Profiles and tables together: each table carries the exact posterior over the 8 profiles."""
     del profile_emission
-    vocabulary, epsilon = spec.vocabulary, spec.config.epsilon
-    pbar = profile_meaning_average(features, weights)  # [T, 8, F]
+    vocabulary, epsilon, block = spec.vocabulary, spec.config.epsilon, spec.config.history_block
+    pbar = filled_profile_meaning_average(features, weights, history, block)  # [T, 8, F]
 
     def table_scores(t):
-        return jax.nn.logsumexp(table_log_lik(vocabulary, t, history, pbar, epsilon), axis=1) - math.log(NUM_PROFILES)
+        pairs = table_log_lik(vocabulary, t, history, pbar, epsilon, block)
+        return jax.nn.logsumexp(pairs, axis=1) - math.log(NUM_PROFILES)
 
     tables, ess_g, accept_g = _move_tables(spec, keys.tables, tables, table_scores)
-    pair = table_log_lik(vocabulary, tables.tables, history, pbar, epsilon)  # [P_g, 8]
+    pair = table_log_lik(vocabulary, tables.tables, history, pbar, epsilon, block)  # [P_g, 8]
     conditional = jnp.exp(pair - jax.nn.logsumexp(pair, axis=1, keepdims=True))
     posterior = jnp.exp(normalize(tables.log_weights))[:, None] * conditional  # [P_g, 8]
     mixtures = mixtures._replace(log_weights=jnp.log(posterior.sum(0)), log_lik=jnp.log(posterior.sum(0)))
@@ -204,7 +213,7 @@ def separate_update(spec: LearnerSpec, plugins: Coupling, keys: ProtocolKeys, fe
                     history: History, mixtures: MixtureFilter, tables: TableFilter, profile_emission) -> ProtocolUpdate:
     """Separate filters, each under the plug-in (mean or MAP) of the others."""
     config = spec.config
-    pbar = profile_meaning_average(features, weights)  # [T, 8, F]
+    pbar = filled_profile_meaning_average(features, weights, history, config.history_block)  # [T, 8, F]
     emission = profile_emission[0]
     profile_lik = jnp.einsum("tkf,tf->tk", pbar, emission_at_steps(emission, history))
     valid = valid_steps(history)
@@ -222,7 +231,8 @@ def separate_update(spec: LearnerSpec, plugins: Coupling, keys: ProtocolKeys, fe
             functools.partial(propose_mixtures, concentration=config.mixture_concentration), config.mixture_moves)
     meanings_q = jnp.einsum("tkf,k->tf", pbar, plugins.mixture(mixtures))
     tables, ess_g, accept_g = _move_tables(
-        spec, keys.tables, tables, lambda t: table_log_lik(spec.vocabulary, t, history, meanings_q, config.epsilon))
+        spec, keys.tables, tables,
+        lambda t: table_log_lik(spec.vocabulary, t, history, meanings_q, config.epsilon, config.history_block))
     profile_emission = jnp.broadcast_to(plugins.emission(tables), profile_emission.shape)
     return ProtocolUpdate(mixtures, tables, profile_emission, ess_m, ess_g, accept_m, accept_g)
 
@@ -237,6 +247,6 @@ def make_coupling(spec: LearnerSpec) -> Coupling:
     if spec.coupling == "joint":
         return Coupling(*plugins, bind(joint_reward_scores, spec), joint_log_predictive, bind(joint_update, spec))
     partial_coupling = Coupling(*plugins, bind(plugin_reward_scores, spec),
-                                bind(plugin_log_predictive, spec, plugins[0]), None)
+                                plugin_log_predictive, None)
     update = bind(pairs_update, spec) if spec.pairs else bind(separate_update, spec, partial_coupling)
     return partial_coupling._replace(update_protocol=update)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import functools
 
 import jax
+import jax.numpy as jnp
 
 from birl_jax.learner.config import LearnerSpec
 from birl_jax.learner.coupling import Coupling, ProtocolKeys
@@ -30,18 +31,18 @@ def reweight_rewards(rng_key, spec: LearnerSpec, coupling: Coupling, rewards: Re
     """Re-score every slot on the whole history, reweight the particles by the change, resample on low ESS.
 
     Returns:
-      ``(rewards, log_predictive, ess, resampled)``: the log predictive of the
-      newest utterance and the ESS are taken before resampling.
+      ``(rewards, increment[P], ess, resampled)``: each particle's change of
+      score (its incremental log-weight) and the ESS, before resampling.
     """
     scores = coupling.score_rewards(rewards.features, history, mixture, profile_emission)
     increment = scores[rewards.slot] - rewards.log_lik[rewards.slot]
     log_w = rewards.log_weights + increment
-    predictive = coupling.log_predictive(rewards, increment, history, mixture, profile_emission)
     ess = effective_sample_size(log_w)
     ancestors, log_w, resampled = resample_if_needed(rng_key, log_w, spec.config.ess_threshold,
                                                      spec.config.resampling)
     rewards = rewards._replace(slot=rewards.slot[ancestors], log_weights=log_w, log_lik=scores)
-    return rewards, predictive, ess, resampled
+    return rewards, increment, ess, resampled
+
 
 
 def build_kernel(spec: LearnerSpec, coupling: Coupling):
@@ -51,12 +52,15 @@ def build_kernel(spec: LearnerSpec, coupling: Coupling):
         resample_key, move_key, mixture_resample_key, mixture_move_key, table_key = jax.random.split(rng_key, 5)
         history = state.history.append(x, a, g)
         mixture = coupling.mixture(state.mixtures)
-        rewards = record_features(spec, state.rewards, history)
-        rewards, predictive, ess_reward, resampled = reweight_rewards(
+        rewards, newest = record_features(spec, state.rewards, history)
+        rewards, increment, ess_reward, resampled = reweight_rewards(
             resample_key, spec, coupling, rewards, history, mixture, state.profile_emission)
+        predictive = coupling.log_predictive(coupling.reward_weights(state.rewards), state.rewards.log_weights,
+                                             newest, increment, history, mixture, state.profile_emission)
         score = functools.partial(coupling.score_rewards, history=history, mixture=mixture,
                                   profile_emission=state.profile_emission)
-        rewards, accept_reward = move_rewards(move_key, spec, rewards, history, score)
+        rewards, accept_reward = move_rewards(move_key, spec, rewards, history, score,
+                                              allowed=jnp.isfinite(predictive))
         protocol = coupling.update_protocol(
             ProtocolKeys(mixture_resample_key, mixture_move_key, table_key), rewards.features,
             coupling.reward_weights(rewards), history, state.mixtures, state.tables, state.profile_emission)

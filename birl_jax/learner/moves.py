@@ -16,9 +16,10 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import gammaln
 
+from birl_jax.acquisition import query_cache
 from birl_jax.feedback import action_model
 from birl_jax.learner.config import LearnerSpec
-from birl_jax.learner.scoring import history_features
+from birl_jax.learner.scoring import filled_history_features
 from birl_jax.learner.state import Features, History, RewardFilter
 from birl_jax.mdp import value_iteration
 from birl_jax.particles import effective_sample_size, resample_if_needed
@@ -34,13 +35,20 @@ def solve(spec: LearnerSpec, hypotheses, init_values=None) -> jax.Array:
     return q
 
 
-def record_features(spec: LearnerSpec, rewards: RewardFilter, history: History) -> RewardFilter:
-    """Add the newest history step's action models to every slot's cache."""
+def record_features(spec: LearnerSpec, rewards: RewardFilter, history: History) -> tuple[RewardFilter, Features]:
+    """Add the newest history step's action models to every slot's cache.
+
+    Returns:
+      ``(rewards, the newest step's Features[N, 1, ...])``: whoever needs the
+      newest step's action models takes them from here, not from the slots' Q.
+    """
     i = history.count - 1
     named, p_correct = action_model(rewards.q_values[:, history.states[i], :], history.actions[i], spec.config.eta,
                                     spec.config.tie_tol)
     cache = rewards.features
-    return rewards._replace(features=Features(cache.named.at[:, i].set(named), cache.p_correct.at[:, i].set(p_correct)))
+    rewards = rewards._replace(features=Features(cache.named.at[:, i].set(named),
+                                                 cache.p_correct.at[:, i].set(p_correct)))
+    return rewards, Features(named[:, None], p_correct[:, None])
 
 
 def metropolis_accept(rng_key, log_target_new, log_target_old, log_proposal_ratio=0.0) -> jax.Array:
@@ -51,13 +59,18 @@ def metropolis_accept(rng_key, log_target_new, log_target_old, log_proposal_rati
 
 
 def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: History,
-                 score: Callable[[Features], jax.Array], *, accept_all: bool = False) -> tuple[RewardFilter, jax.Array]:
-    """Move ``reward_moves`` particles: propose, solve, score, write into free slots, accept.
+                 score: Callable[[Features], jax.Array], *, accept_all: bool = False,
+                 allowed: jax.Array | bool = True) -> tuple[RewardFilter, jax.Array]:
+    """Move ``reward_moves`` particles: propose, solve, score, accept, write the accepted into free slots.
 
     Args:
       score: maps the proposals' history features ``[M, T, ...]`` to their log targets ``[M]``.
       accept_all: accept every proposal (the jitter of ``table2``), else Metropolis-Hastings
         against the parents' ``log_lik``.
+      allowed: ``[]`` bool, no move at all where False (the history step passes "the newest
+        utterance had a finite predictive probability"). Besides its meaning, this makes every
+        read of the slot caches earlier in the step lead to their in-place writes here; XLA
+        copies a carried cache whole (31 MB of Q at full size) when a read of it does not.
 
     Returns:
       ``(rewards, acceptance rate)``.
@@ -71,17 +84,24 @@ def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: His
     proposals = spec.task.mutate(mutate_key, jax.tree.map(lambda x: x[parents], rewards.hypotheses))
     warm = rewards.q_values[parents].max(-1) if config.warm_start else None
     q_new = solve(spec, proposals, warm)
-    features_new = history_features(q_new, history, config.eta, config.tie_tol)
+    features_new = filled_history_features(q_new, history, config.eta, config.tie_tol, config.history_block)
     score_new = score(features_new)
     counts = jnp.bincount(rewards.slot, length=spec.num_slots)
     free = jnp.nonzero(counts == 0, size=num_moves, fill_value=0)[0]
     accept = jnp.ones(num_moves, bool) if accept_all else metropolis_accept(
         accept_key, score_new, rewards.log_lik[parents])
+    accept = accept & allowed
+    written = jnp.where(accept, free, spec.num_slots)  # rejected proposals are dropped, not written
+
+    def write(all_, new):
+        return all_.at[written].set(new, mode="drop")
+
     moved = RewardFilter(
-        hypotheses=jax.tree.map(lambda all_, new: all_.at[free].set(new), rewards.hypotheses, proposals),
-        q_values=rewards.q_values.at[free].set(q_new),
-        features=jax.tree.map(lambda all_, new: all_.at[free].set(new), rewards.features, features_new),
-        log_lik=rewards.log_lik.at[free].set(score_new),
+        hypotheses=jax.tree.map(write, rewards.hypotheses, proposals),
+        q_values=write(rewards.q_values, q_new),
+        features=jax.tree.map(write, rewards.features, features_new),
+        queries=jax.tree.map(write, rewards.queries, query_cache(q_new, spec.task.query_states, config.tie_tol)),
+        log_lik=write(rewards.log_lik, score_new),
         slot=rewards.slot.at[movers].set(jnp.where(accept, free, parents)),
         log_weights=rewards.log_weights,
     )

@@ -7,6 +7,7 @@ import math
 import jax
 import jax.numpy as jnp
 
+from birl_jax.acquisition import query_cache
 from birl_jax.feedback import NUM_PROFILES
 from birl_jax.learner.config import LearnerSpec
 from birl_jax.learner.moves import solve
@@ -25,11 +26,13 @@ def init_state(spec: LearnerSpec, rng_key) -> LearnerState:
     config, task, vocabulary = spec.config, spec.task, spec.vocabulary
     reward_key, mixture_key, table_key = jax.random.split(rng_key, 3)
     hypotheses = task.sample_hypotheses(reward_key, spec.num_slots)
+    q_values = solve(spec, hypotheses)
     rewards = RewardFilter(
         hypotheses=hypotheses,
-        q_values=solve(spec, hypotheses),
+        q_values=q_values,
         features=Features(jnp.zeros((spec.num_slots, config.max_steps, task.num_actions)),
                           jnp.zeros((spec.num_slots, config.max_steps))),
+        queries=query_cache(q_values, task.query_states, config.tie_tol),
         log_lik=jnp.zeros(spec.num_slots),
         slot=jnp.arange(config.n_reward, dtype=jnp.int32),
         log_weights=jnp.full(config.n_reward, -math.log(config.n_reward), jnp.float32),

@@ -13,6 +13,8 @@ probability one.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import jax
 import jax.numpy as jnp
 
@@ -30,9 +32,15 @@ from birl_jax.learner.state import Features, History
 
 __all__ = [
     "emission_at_steps",
+    "feature_steps",
+    "filled_history_features",
+    "filled_log_sum",
+    "filled_profile_meaning_average",
+    "filled_steps",
     "history_features",
     "joint_log_lik",
     "masked_log_sum",
+    "mixture_likelihoods",
     "profile_likelihoods",
     "profile_likelihoods_each",
     "profile_meaning_average",
@@ -76,6 +84,33 @@ def profile_likelihoods_each(features: Features, emission_at_g: jax.Array) -> ja
     return jnp.moveaxis(p * on_correct + (1 - p) * on_wrong, 0, -1)
 
 
+def mixture_likelihoods(features: Features, emission_at_g: jax.Array, mixture: jax.Array) -> jax.Array:
+    """``sum_k M_k p(g_t | slot, profile k, E_k)``: ``emission_at_g[8, T, F]``, ``mixture[8]`` -> ``[N, T]``.
+
+    The same as ``profile_likelihoods_each(...) @ mixture`` without its
+    ``[8, N, T, 4]`` stack: the likelihood is linear in the profiles, so the
+    mixture is summed into the emissions first. After a correct action the
+    profiles that name an action contribute ``named . sum_k M_k E_k[:A]`` and
+    the others ``sum_k M_k E_k[f_k]`` (likewise after a wrong one):
+
+        lik = p (named . c_name + c_fixed) + (1 - p) (named . w_name + w_fixed)
+    """
+    num_actions = features.named.shape[-1]
+    weighted = mixture[:, None, None] * emission_at_g  # [8, T, F]
+
+    def parts(column):  # (name part [T, A], fixed part [T]) of the responses in PROFILE_TABLE[:, column]
+        responses = PROFILE_TABLE[:, column]
+        names = [k for k in range(NUM_PROFILES) if responses[k] == NAME_ACTION]
+        fixed = [weighted[k, :, num_actions + responses[k] - 1] for k in range(NUM_PROFILES) if k not in names]
+        zeros = jnp.zeros(weighted.shape[1:2])
+        return jnp.sum(weighted[jnp.asarray(names), :, :num_actions], axis=0), sum(fixed, zeros)
+
+    (c_name, c_fixed), (w_name, w_fixed) = parts(0), parts(1)
+    named = jnp.einsum("nta,tca->ntc", features.named, jnp.stack([c_name, w_name], axis=1))  # [N, T, 2]
+    p = features.p_correct
+    return p * (named[..., 0] + c_fixed) + (1 - p) * (named[..., 1] + w_fixed)
+
+
 def profile_meaning_average(features: Features, slot_weights: jax.Array) -> jax.Array:
     """``pbar[t, k, f] = sum_s w_s p_k(f | x_t, a_t, R_s)``: ``[T, 8, F]``."""
     p = features.p_correct  # [N, T]
@@ -110,21 +145,92 @@ def emission_at_steps(emission: jax.Array, history: History) -> jax.Array:
     return jnp.swapaxes(jnp.take(emission, history.utterances, axis=-1), -1, -2)
 
 
-def table_log_lik(vocabulary: Vocabulary, tables, history: History, meanings_q, epsilon) -> jax.Array:
+def _blocks(history: History, block: int):
+    """``(capacity T, block size, number of blocks holding filled steps)``."""
+    capacity = history.states.shape[0]
+    size = min(block, capacity)
+    return capacity, size, (history.count + size - 1) // size
+
+
+def filled_log_sum(likelihoods: Callable, history: History, block: int, shape) -> jax.Array:
+    """``sum_t log p_t`` over the filled steps only, ``block`` steps at a time.
+
+    ``likelihoods(start, size) -> [*shape, size]`` gives steps ``start ..
+    start + size - 1``. A loop with a dynamic trip count, ``ceil(count / block)``,
+    so the cost follows the filled history, not the capacity; the last block is
+    shifted back to fit the buffers, its steps already summed masked out.
+    """
+    capacity, size, num_blocks = _blocks(history, block)
+
+    def add_block(i, total):
+        start = jnp.minimum(i * size, capacity - size)
+        steps = start + jnp.arange(size)
+        return total + masked_log_sum(likelihoods(start, size), (steps >= i * size) & (steps < history.count))
+
+    return jax.lax.fori_loop(0, num_blocks, add_block, jnp.zeros(shape, jnp.float32))
+
+
+def filled_steps(values: Callable, history: History, block: int, out, axis: int):
+    """``out`` (a pytree of ``[..., T, ...]`` buffers) with its filled steps along ``axis`` set to
+    ``values(start, size)``, block by block (whole blocks: the last may also set a few unfilled steps,
+    which every score masks out); the blocks past ``history.count`` keep ``out``'s values."""
+    capacity, size, num_blocks = _blocks(history, block)
+
+    def set_block(i, buffers):
+        start = jnp.minimum(i * size, capacity - size)
+        return jax.tree.map(lambda buffer, new: jax.lax.dynamic_update_slice_in_dim(buffer, new, start, axis),
+                            buffers, values(start, size))
+
+    return jax.lax.fori_loop(0, num_blocks, set_block, out)
+
+
+def feature_steps(features: Features, start, size: int) -> Features:
+    """Steps ``start .. start + size - 1`` of the slots' cached features."""
+    return jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, size, axis=1), features)
+
+
+def filled_history_features(q_values: jax.Array, history: History, eta, tie_tol: float, block: int) -> Features:
+    """``history_features`` on the filled blocks only (zeros past them): ``[N, T, ...]``."""
+    num, capacity, num_actions = q_values.shape[0], history.states.shape[0], q_values.shape[-1]
+    zeros = Features(jnp.zeros((num, capacity, num_actions)), jnp.zeros((num, capacity)))
+    return filled_steps(lambda start, size: history_features(q_values, history.steps(start, size), eta, tie_tol),
+                        history, block, zeros, axis=1)
+
+
+def filled_profile_meaning_average(features: Features, slot_weights: jax.Array, history: History,
+                                   block: int) -> jax.Array:
+    """``profile_meaning_average`` on the filled blocks only (zeros past them): ``[T, 8, F]``."""
+    capacity, num_actions = features.named.shape[1:]
+    zeros = jnp.zeros((capacity, NUM_PROFILES, num_actions + 3))
+    return filled_steps(lambda start, size: profile_meaning_average(feature_steps(features, start, size),
+                                                                    slot_weights),
+                        history, block, zeros, axis=0)
+
+
+def table_log_lik(vocabulary: Vocabulary, tables, history: History, meanings_q, epsilon,
+                  block: int | None = None) -> jax.Array:
     """Whole-history log-likelihood of each table: ``[P_g, ...]``.
 
     ``p(g_t | m) = (1 - e) q_t(m(g_t)) / |{g : m(g) = m(g_t)}| + e / U`` with
     ``meanings_q[T, ..., F]`` the predictive meaning distribution at each step
-    (extra axes, e.g. one per profile, carry through).
+    (extra axes, e.g. one per profile, carry through). With ``block``, only the
+    filled steps are scored, block by block (``filled_log_sum``).
     """
     full = vocabulary.full_meanings(tables)  # [P_g, U]
     counts = jnp.sum(jax.nn.one_hot(full, vocabulary.num_meanings), axis=1)  # [P_g, F]
-    meaning_of_g = full[:, history.utterances]  # [P_g, T]
-    q = jnp.moveaxis(meanings_q, -1, 0)[meaning_of_g, jnp.arange(meaning_of_g.shape[1])[None, :]]  # [P_g, T, ...]
-    c = jnp.take_along_axis(counts, meaning_of_g, axis=1)
-    c = c.reshape(c.shape + (1,) * (q.ndim - 2))
-    lik = (1 - epsilon) * q / c + epsilon / vocabulary.num_utterances
-    return masked_log_sum(jnp.moveaxis(lik, 1, -1), valid_steps(history))
+
+    def likelihoods(start, size):  # [P_g, ..., size]
+        meaning_of_g = full[:, jax.lax.dynamic_slice_in_dim(history.utterances, start, size)]  # [P_g, size]
+        q_steps = jnp.moveaxis(jax.lax.dynamic_slice_in_dim(meanings_q, start, size), -1, 0)  # [F, size, ...]
+        q = q_steps[meaning_of_g, jnp.arange(size)[None, :]]  # [P_g, size, ...]
+        c = jnp.take_along_axis(counts, meaning_of_g, axis=1)
+        c = c.reshape(c.shape + (1,) * (q.ndim - 2))
+        lik = (1 - epsilon) * q / c + epsilon / vocabulary.num_utterances
+        return jnp.moveaxis(lik, 1, -1)
+
+    if block is None:
+        return masked_log_sum(likelihoods(0, history.states.shape[0]), valid_steps(history))
+    return filled_log_sum(likelihoods, history, block, (full.shape[0], *meanings_q.shape[1:-1]))
 
 
 def joint_log_lik(vocabulary: Vocabulary, tables: jax.Array, features: Features, history: History,

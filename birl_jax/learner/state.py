@@ -12,6 +12,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from birl_jax.acquisition import QueryCache
 from birl_jax.particles import normalize
 
 __all__ = ["Features", "History", "LearnerState", "MixtureFilter", "RewardFilter", "StepInfo", "TableFilter",
@@ -25,6 +26,10 @@ class History(NamedTuple):
     actions: jax.Array  # [T] int32
     utterances: jax.Array  # [T] int32
     count: jax.Array  # [] int32, steps filled
+
+    def steps(self, start, size: int) -> History:
+        """Steps ``start .. start + size - 1`` of the buffers (``count`` kept)."""
+        return History(*(jax.lax.dynamic_slice_in_dim(b, start, size) for b in self[:3]), self.count)
 
     def append(self, state, action, utterance) -> History:
         """The history with one more step (once full, the last step is overwritten)."""
@@ -47,6 +52,7 @@ class RewardFilter(NamedTuple):
     hypotheses: Any  # pytree, leaves [N, ...]
     q_values: jax.Array  # [N, S, A] float32
     features: Features  # cached action models at the history steps
+    queries: QueryCache  # cached optimal-action policies at the query states (for the active criteria)
     log_lik: jax.Array  # [N] float32, whole-history score under the current coupling
     slot: jax.Array  # [P] int32, each particle's slot
     log_weights: jax.Array  # [P] float32

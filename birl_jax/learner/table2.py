@@ -77,8 +77,7 @@ def build_kernel(spec: LearnerSpec, coupling: Coupling):
         emission = coupling.emission(state.tables)  # the table plug-in's p(g | f)
         meaning = jax.random.categorical(meaning_key, jnp.log(emission[:, g]))  # f_t ~ p(f | g_t)
         observed = jax.nn.one_hot(meaning, spec.num_meanings)[None, :]  # an "emission" that saw exactly f_t
-        rewards = record_features(spec, state.rewards, history)
-        feats = history_features(rewards.q_values, now, spec.config.eta, spec.config.tie_tol)
+        rewards, feats = record_features(spec, state.rewards, history)
         mixture = coupling.mixture(state.mixtures)
         lik_now = profile_likelihoods(feats, emission_at_steps(emission, now))[:, 0] @ mixture
         predictive = jnp.log(coupling.reward_weights(rewards) @ lik_now)
