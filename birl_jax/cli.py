@@ -11,6 +11,7 @@ Subcommands:
 - ``merge``: combine sweeps over disjoint run ranges.
 - ``summary``: Markdown tables of a sweep's metrics at chosen steps.
 - ``plot``: Figure 2 or 3 of the paper from a sweep's folder.
+- ``bench``: the engine's jit micro-benchmarks (whole runs, value iteration, the step piece by piece).
 
 Every option is validated before any JAX work starts; a bad value exits with
 status 2 and a message naming the option and what is allowed.
@@ -191,12 +192,15 @@ def _learning_options() -> list[tuple[str, str, str, type, str]]:
 
 _SHARED_WITH_TEACHER = {"epsilon": "teacher_epsilon"}  # learner field -> the RunConfig field it also sets
 _OTHER_FILE_KEYS = {"task", "size", "n", "n_classes", "profile", "profiles", "strategy", "strategies", "runs",
-                    "steps", "seed", "chunk_runs", "first_run"}
+                    "steps", "seed", "chunk_runs", "first_run", "repeats"}
 
 
 def _add_learning_options(parser) -> None:
     for flag, _, field, kind, help_text in _learning_options():
         parser.add_argument(flag, dest=field, type=kind, default=None, help=help_text)
+    parser.add_argument("--cpu-devices", dest="cpu_devices", type=_positive_int, default=None,
+                        help="on CPU, split the cores into this many JAX devices, so that runs go in parallel "
+                             "(default: one per core available)")
     parser.add_argument("--config", default=None, help="a TOML file of these options (flags override it)")
 
 
@@ -226,7 +230,8 @@ def _resolve(args, defaults: dict) -> dict:
     resolved = dict(defaults)
     resolved.update(_file_options(getattr(args, "config", None)))
     for key, value in vars(args).items():
-        if value is not None and key not in ("config", "handler", "command", "resume", "distributed"):
+        if value is not None and key not in ("config", "handler", "command", "resume", "distributed",
+                                                  "cpu_devices"):
             resolved[key] = value
     return resolved
 
@@ -307,6 +312,7 @@ def _cmd_run(args) -> int:
 
     options = _resolve(args, {"task": "object_collecting", "profile": 3, "strategy": "active", "steps": 200,
                               "seed": 0, "print_every": 20})
+    _use_cpu_devices(args.cpu_devices)  # before anything starts JAX (the task's arrays do)
     task = _task_from_options(options)
     if options["profile"] not in range(1, NUM_PROFILES + 1):
         raise UsageError(f"--profile: must be in 1..8, got {options['profile']!r}")
@@ -352,6 +358,7 @@ def _cmd_sweep(args) -> int:
     for field in ("seed", "first_run"):
         _integer(options, field, low=0)
     config = _run_config(options, steps)
+    _use_cpu_devices(args.cpu_devices)
     _start_distributed(args)
     task = _task_from_options(options)
 
@@ -369,6 +376,74 @@ def _cmd_sweep(args) -> int:
     if jax.process_index() == 0:
         shape = next(iter(metrics.values())).shape
         print(f"wrote {options['out']}/metrics.npz ({shape[0]} conditions x {shape[1]} runs x {shape[2]} steps)")
+    return 0
+
+
+def _use_cpu_devices(count: int | None) -> None:
+    """Split the CPU into ``count`` JAX devices (default: one per core this process may use), before JAX starts.
+
+    Independent runs then go in parallel, one per core (XLA's own threading
+    does little for the learner's many small operations; measured 1.6x on 2
+    cores). Results do not depend on it (a run's bits are the same on any number
+    of devices). Left alone where ``XLA_FLAGS`` or ``JAX_NUM_CPU_DEVICES`` set
+    the count, or where JAX has already started in this process.
+    """
+    import os
+
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", "") or \
+            "JAX_NUM_CPU_DEVICES" in os.environ:
+        return
+    import jax
+
+    try:
+        jax.config.update("jax_num_cpu_devices", count or len(os.sched_getaffinity(0)))
+    except RuntimeError:
+        if count is not None and count != jax.local_device_count("cpu"):
+            raise UsageError(f"--cpu-devices: JAX has already started in this process with "
+                             f"{jax.local_device_count('cpu')} CPU devices") from None
+
+
+def _cmd_bench(args) -> int:
+    import platform
+
+    options = _resolve(args, {"task": "object_collecting", "steps": 300, "runs": 2, "n_reward": 1000,
+                              "repeats": 3})
+    steps, runs, repeats = (_integer(options, field) for field in ("steps", "runs", "repeats"))
+    if steps < 10:
+        raise UsageError(f"--steps: must be an integer >= 10 (the profile is taken at 10 filled), got {steps}")
+    config = _run_config(options, steps)
+    _use_cpu_devices(args.cpu_devices)
+    task = _task_from_options(options)
+
+    import jax
+
+    from birl_jax.bench import (
+        profile_step,
+        read_bandwidth,
+        roof_fraction,
+        summary_rows,
+        value_iteration_rate,
+        whole_runs,
+    )
+
+    compile_s, rate = whole_runs(task, config, runs)
+    backups = value_iteration_rate(task, config.learner.n_reward, repeats=repeats)
+    roof = roof_fraction(task, backups, read_bandwidth(repeats))
+    filled = sorted({10, steps // 2, steps})
+    profile = profile_step(task, config, filled=filled, repeats=repeats)
+    result = {"seed_steps_per_s": rate, "compile_s": compile_s, "vi_backups_per_s": backups, "roof_fraction": roof,
+              "pieces": profile[steps], "pieces_by_history": {str(c): profile[c] for c in filled},
+              "device": str(jax.devices()[0]), "devices": jax.device_count(), "jax": jax.__version__,
+              "machine": platform.machine()}
+    if args.json:
+        print(json.dumps(result, allow_nan=False))
+        return 0
+    print(f"birl-jax bench: {task!r}, {config.learner.n_reward} reward particles, {runs} runs x {steps} steps, "
+          f"on {jax.device_count()} x {jax.devices()[0]} (jax {jax.__version__})")
+    print(f"whole runs: compile {compile_s:.1f} s, steady state {rate:.2f} seed-steps/s")
+    print(f"value iteration: {backups / 1e9:.2f} G backups/s, {100 * roof:.0f} % of the memory roof")
+    print("the step piece by piece (one run; ms per step; pieces overlap, see birl_jax.bench):")
+    print("\n".join(summary_rows(profile)))
     return 0
 
 
@@ -557,11 +632,22 @@ def _add_merge_command(sub) -> None:
     merge.set_defaults(handler=_cmd_merge)
 
 
+def _add_bench_command(sub) -> None:
+    bench = sub.add_parser("bench", help="the engine's jit micro-benchmarks: whole runs, value iteration, the step")
+    _add_task_options(bench, None)
+    bench.add_argument("--runs", type=int, default=None, help="runs of the whole-run timing (default 2)")
+    bench.add_argument("--steps", type=int, default=None, help="steps per run (default 300)")
+    bench.add_argument("--repeats", type=int, default=None, help="timed calls per measurement (default 3)")
+    bench.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_learning_options(bench)
+    bench.set_defaults(handler=_cmd_bench)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="birl-jax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_add_solve_command, _add_simulate_command, _add_replay_command, _add_run_command, _add_sweep_command,
-                _add_plot_command, _add_summary_command, _add_merge_command):
+                _add_plot_command, _add_summary_command, _add_merge_command, _add_bench_command):
         add(sub)
     return parser
 

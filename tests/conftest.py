@@ -7,6 +7,9 @@ import pytest
 from hypothesis import HealthCheck, settings
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# One CPU device in the tests (and their subprocesses) unless a test asks for more: the CLI would otherwise
+# split the CPU into one device per core (--cpu-devices), whichever test first starts JAX.
+os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")
 # Many tests (and the subprocesses and notebook kernel they start, which inherit the environment) compile
 # the same programs: JAX's persistent cache turns the repeats into disk reads. Same program, same bits.
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",

@@ -1,10 +1,18 @@
-"""Sweeps give the same bits as the fixtures recorded before the learner became a package.
+"""Sweeps give the same bits as the recorded fixtures: refactors must not move a number.
 
 Each case is a ``birl-jax sweep`` command line covering one path of the learner
-(scheme, coupling, mixture prior). Its ``metrics.npz`` was recorded with the
-code of commit 23dee14 (the one-closure learner) by running this file::
+(scheme, coupling, mixture prior). Its ``metrics.npz`` is recorded by running
+this file::
 
     python tests/test_bit_identity.py record
+
+History of the fixtures: first recorded with commit 23dee14 (the one-closure
+learner); the learner package reproduced them bit for bit. The performance
+work then changed the arithmetic on purpose, not the model or the sampler
+(the mixture summed into the emissions before the per-slot products, the
+metrics warm-started and solved to tolerances, the object task's mean reward
+from its marginals, sums over the action axis unrolled), so the fixtures were
+re-recorded after it; see benchmarks/README.md.
 
 Bit identity holds for one platform: XLA compiles for the host CPU and JAX's
 version fixes its random streams and lowering. The fixture stores both; on
@@ -92,6 +100,8 @@ def test_sweep_is_bit_identical_to_the_recorded_fixture(name, tmp_path):
 
 if __name__ == "__main__":  # python tests/test_bit_identity.py record [NAME ...]
     import tempfile
+
+    os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")  # as in the tests (tests/conftest.py)
 
     if sys.argv[1:2] != ["record"]:
         sys.exit("usage: python tests/test_bit_identity.py record [NAME ...]")

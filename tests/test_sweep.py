@@ -30,6 +30,8 @@ SWEEP = ["sweep", "--task", "chain", "--profiles", "3", "--strategies", "active,
 def _subprocess(args, env_extra=None, **kwargs):
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     env.update(env_extra or {})
+    if "XLA_FLAGS" in env:  # the test's own device count, not conftest's one device
+        env.pop("JAX_NUM_CPU_DEVICES", None)
     return subprocess.Popen([sys.executable, "-m", "birl_jax.cli", *args], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, **kwargs)
 

@@ -1,0 +1,69 @@
+"""Whole sweeps at full size, this tree against another (e.g. a worktree of an old commit), side by side.
+
+Usage::
+
+    git worktree add /tmp/old 23dee14
+    python benchmarks/bench_sweep.py --old-tree /tmp/old [--runs 2] [--long 300] [--short 30]
+
+Runs ``birl-jax sweep --task object_collecting --profiles 3 --strategies active
+--runs R --steps N --n-reward 1000 --seed 0 --batch-runs 1`` in a fresh process
+for each tree at ``--short`` and ``--long`` steps. The difference of the two wall
+times over the ``R * (long - short)`` extra seed-steps is the steady-state rate
+(start-up and compilation cancel); the short sweep's wall time bounds the
+compilation. Trees alternate (old short, new short, old long, new long) so that
+a change in the machine's speed hits both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def sweep_seconds(tree: Path, steps: int, runs: int, n_reward: int, out: str) -> float:
+    """Wall seconds of one sweep, run by the package in ``tree``."""
+    command = [sys.executable, "-m", "birl_jax.cli", "sweep", "--task", "object_collecting", "--profiles", "3",
+               "--strategies", "active", "--runs", str(runs), "--steps", str(steps), "--n-reward", str(n_reward),
+               "--seed", "0", "--batch-runs", "1", "--out", out]
+    env = {**os.environ, "PYTHONPATH": str(tree), "JAX_ENABLE_COMPILATION_CACHE": "false"}
+    start = time.perf_counter()
+    subprocess.run(command, cwd=tree, env=env, check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--old-tree", required=True, help="the tree to compare with (a git worktree)")
+    parser.add_argument("--runs", type=int, default=2)
+    parser.add_argument("--short", type=int, default=30)
+    parser.add_argument("--long", type=int, default=300)
+    parser.add_argument("--n-reward", type=int, default=1000)
+    args = parser.parse_args()
+    trees = {"old": Path(args.old_tree).resolve(), "new": ROOT}
+    seconds: dict[tuple[str, int], float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for steps in (args.short, args.long):
+            for name, tree in trees.items():
+                seconds[name, steps] = sweep_seconds(tree, steps, args.runs, args.n_reward,
+                                                     os.path.join(tmp, f"{name}{steps}"))
+                print(f"{name} tree, {steps} steps: {seconds[name, steps]:.1f} s", flush=True)
+    extra = args.runs * (args.long - args.short)
+    rate = {name: extra / (seconds[name, args.long] - seconds[name, args.short]) for name in trees}
+    print(f"\n| tree | wall s at {args.short} steps | wall s at {args.long} steps | steady seed-steps/s |")
+    print("|---|---|---|---|")
+    for name in trees:
+        print(f"| {name} | {seconds[name, args.short]:.1f} | {seconds[name, args.long]:.1f} | {rate[name]:.2f} |")
+    print(f"\nspeed-up (new / old steady state): {rate['new'] / rate['old']:.1f}x; "
+          f"the short sweep (compilation and {args.runs * args.short} seed-steps): "
+          f"{seconds['new', args.short] / seconds['old', args.short]:.2f}x the old one's wall time")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,35 @@
+"""``birl-jax bench``: its JSON contract on a tiny task (timings are measured, never asserted)."""
+
+import json
+
+from birl_jax.bench import PIECES
+from birl_jax.cli import main
+
+TINY = ["--task", "chain", "--n-reward", "16", "--reward-moves", "4", "--n-unknown", "2", "--steps", "12",
+        "--runs", "1", "--repeats", "1"]
+
+
+def test_bench_json_has_the_contract_keys(capsys):
+    assert main(["bench", *TINY, "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    for key in ("seed_steps_per_s", "compile_s", "vi_backups_per_s", "roof_fraction"):
+        assert isinstance(result[key], float) and result[key] > 0, key
+    assert sorted(result["pieces"]) == sorted(PIECES)
+    assert all(seconds > 0 for seconds in result["pieces"].values())
+    assert sorted(result["pieces_by_history"]) == ["10", "12", "6"]
+
+
+def test_bench_refuses_bad_values(capsys):
+    assert main(["bench", "--task", "chain", "--steps", "5"]) == 2
+    assert "--steps: must be an integer >= 10" in capsys.readouterr().err
+    assert main(["bench", "--task", "chain", "--runs", "0"]) == 2
+    assert "--runs: must be an integer >= 1" in capsys.readouterr().err
+
+
+def test_cpu_devices_is_refused_once_jax_has_started_with_another_count(capsys, monkeypatch):
+    import jax
+
+    jax.devices()  # started, with one CPU device (tests/conftest.py)
+    monkeypatch.delenv("JAX_NUM_CPU_DEVICES")
+    assert main(["bench", *TINY, "--cpu-devices", "3"]) == 2
+    assert "--cpu-devices: JAX has already started in this process with 1 CPU devices" in capsys.readouterr().err
