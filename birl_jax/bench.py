@@ -25,9 +25,10 @@ from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from birl_jax.acquisition import choose_action, choose_query
-from birl_jax.experiment import RunConfig, make_run_steps, make_runner, run_key
+from birl_jax.experiment import RunConfig, make_run_steps, make_runner, program_inputs, run_key
 from birl_jax.learner import make_learner
 from birl_jax.learner.config import resolve
 from birl_jax.learner.coupling import ProtocolKeys, make_coupling
@@ -77,11 +78,9 @@ def value_iteration_rate(task, num_particles: int, iters: int = 100, repeats: in
 def whole_runs(task, config: RunConfig, runs: int, repeats: int = 1, profile: int = 3) -> tuple[float, float]:
     """``(compile seconds, seed-steps per second)`` of the sweep's program over ``runs`` runs."""
     runner = make_runner(task, config)
-    padded = -(-runs // runner.multiple) * runner.multiple
-    key_data = jax.random.key_data(jax.vmap(lambda r: run_key(0, r))(jnp.arange(padded)))
-    mixtures = jnp.broadcast_to(jnp.asarray(pure_mixture(profile)), (padded, 8))
-    compile_s, seconds = median_seconds(runner.program, key_data, mixtures, repeats=repeats)
-    return compile_s, padded * runner.config.steps / seconds
+    inputs, _ = program_inputs(runner, 0, np.arange(runs), pure_mixture(profile))
+    compile_s, seconds = median_seconds(runner.program, *inputs, repeats=repeats)
+    return compile_s, inputs[0].shape[0] * runner.config.steps / seconds  # padded runs are computed too
 
 
 def _pieces(task, steps):
@@ -156,15 +155,20 @@ def profile_step(task, config: RunConfig, filled: Sequence[int] = (10, 150, 300)
     context, carry, _ = jax.jit(steps.start)(jax.random.key_data(run_key(0, 0)), jnp.asarray(pure_mixture(profile)))
 
     @jax.jit
-    def advance(context, carry, ts):
-        return jax.lax.scan(lambda c, t: (steps.step(context, c, t)[0], None), carry, ts)[0]
+    def advance(context, carry, start, stop):  # dynamic bounds: one compilation for every stretch
+        return jax.lax.fori_loop(start, stop, lambda t, c: steps.step(context, c, t)[0], carry)
 
     out, done = {}, 0
     for count in sorted(filled):
-        carry = advance(context, carry, jnp.arange(done, count))
+        before = advance(context, carry, done, count - 1)
+        carry = advance(context, before, count - 1, count)
         done = count
         t = jnp.int32(count)
         out[count] = {name: median_seconds(fn, context, carry, t, repeats=repeats)[1] for name, fn in pieces.items()}
+        # the metrics start from the previous step's values, as in a run (not from this state's own answer)
+        out[count]["metrics"] = median_seconds(pieces["metrics"], context,
+                                               carry._replace(metric_values=before.metric_values), t,
+                                               repeats=repeats)[1]
     return out
 
 

@@ -52,7 +52,8 @@ from birl_jax.teacher import Teacher
 from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
 
 __all__ = ["RunCarry", "RunConfig", "RunContext", "RunSteps", "Runner", "default_batch_runs", "describe", "make_run",
-           "make_run_steps", "make_runner", "run_batch", "run_key", "run_local", "run_state_bytes"]
+           "make_run_steps", "make_runner", "program_inputs", "run_batch", "run_key", "run_local",
+           "run_state_bytes"]
 
 
 def __getattr__(name: str):
@@ -335,6 +336,22 @@ def _local_rows(array: jax.Array) -> tuple[np.ndarray, np.ndarray]:
     return rows, np.concatenate([np.asarray(shard.data) for shard in shards])
 
 
+def program_inputs(runner: Runner, seed: int, run_indices, mixture) -> tuple[tuple[jax.Array, jax.Array], int]:
+    """``((key_data[R', 2], mixtures[R', 8]), R)``: the runner program's arguments for the given runs.
+
+    The batch is padded to ``R'``, a multiple of ``runner.multiple``, with
+    copies of its last run; both arrays are sharded over the runner's mesh.
+    """
+    run_indices = np.asarray(run_indices, np.int32).reshape(-1)
+    count = run_indices.shape[0]
+    padded = -(-count // runner.multiple) * runner.multiple
+    indices = np.concatenate([run_indices, np.full(padded - count, run_indices[-1], np.int32)])
+    key_data = np.asarray(jax.random.key_data(jax.vmap(lambda r: run_key(seed, r))(jnp.asarray(indices))))
+    mixtures = np.broadcast_to(np.asarray(mixture, np.float32), (count, NUM_PROFILES))
+    mixtures = np.concatenate([mixtures, np.broadcast_to(mixtures[-1:], (padded - count, NUM_PROFILES))])
+    return (_global_array(runner, key_data), _global_array(runner, mixtures)), count
+
+
 def run_local(runner: Runner, seed: int, run_indices, mixture, *, with_info: bool = False):
     """The runs of a batch that this process's devices compute: ``(rows, metrics, log[, info])``.
 
@@ -344,14 +361,8 @@ def run_local(runner: Runner, seed: int, run_indices, mixture, *, with_info: boo
     in the order of ``rows``. The batch is padded to ``runner.multiple`` runs;
     padding rows are dropped.
     """
-    run_indices = np.asarray(run_indices, np.int32).reshape(-1)
-    count = run_indices.shape[0]
-    padded = -(-count // runner.multiple) * runner.multiple
-    indices = np.concatenate([run_indices, np.full(padded - count, run_indices[-1], np.int32)])
-    key_data = np.asarray(jax.random.key_data(jax.vmap(lambda r: run_key(seed, r))(jnp.asarray(indices))))
-    mixtures = np.broadcast_to(np.asarray(mixture, np.float32), (count, NUM_PROFILES))
-    mixtures = np.concatenate([mixtures, np.broadcast_to(mixtures[-1:], (padded - count, NUM_PROFILES))])
-    metrics, log, info = runner.program(_global_array(runner, key_data), _global_array(runner, mixtures))
+    inputs, count = program_inputs(runner, seed, run_indices, mixture)
+    metrics, log, info = runner.program(*inputs)
     rows, _ = _local_rows(log[0])
     real = rows < count
 

@@ -157,8 +157,7 @@ def _shared_successor_rows(next_state: np.ndarray, next_prob: np.ndarray):
     deterministic = (flat_prob[:, 0] == 1.0) & np.all(flat_prob[:, 1:] == 0.0, axis=1)
     stochastic = np.flatnonzero(~deterministic)
     keys = np.concatenate([flat_state[stochastic], flat_prob[stochastic].view(np.int32).astype(np.int64)], axis=1)
-    unique, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-    del unique
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
     index = flat_state[:, 0].copy()
     index[stochastic] = num_states + inverse.reshape(-1)
     rows = stochastic[first]
@@ -174,27 +173,20 @@ def _to_asb(R: jax.Array) -> tuple[jax.Array, tuple]:
     return jnp.transpose(flat, (2, 1, 0)), batch_shape
 
 
-def _expectations(mdp: FiniteMDP, values: jax.Array) -> jax.Array:
-    """``[S + D, B]``: the values themselves, then each shared successor row's expectation."""
-    total = None
-    for k in range(mdp.num_successors):
-        term = mdp.row_prob[:, k, None] * values[mdp.row_state[:, k]]
-        total = term if total is None else total + term
-    return values if total is None else jnp.concatenate([values, total], axis=0)
+def _expectation(prob: jax.Array, state: jax.Array, values: jax.Array) -> jax.Array:
+    """``sum_k prob[:, k] V[state[:, k]]`` over successor lists ``[rows, K]``: ``values[S, B]`` -> ``[rows, B]``."""
+    total = prob[:, 0, None] * values[state[:, 0]]
+    for k in range(1, state.shape[1]):
+        total = total + prob[:, k, None] * values[state[:, k]]
+    return total
 
 
 def _expected_next(mdp: FiniteMDP, values: jax.Array) -> list[jax.Array]:
     """``E[V(next(s, a))]`` for every s, a list over actions: ``values[S, B]`` -> ``[S, B]`` each."""
-    if mdp.row_state is None:  # per (state, action): sum_k p_k V[next_k]
-        out = []
-        for a in range(mdp.num_actions):
-            terms = [mdp.next_prob[:, a, k, None] * values[mdp.next_state[:, a, k]] for k in range(mdp.num_successors)]
-            total = terms[0]
-            for term in terms[1:]:
-                total = total + term
-            out.append(total)
-        return out
-    table = _expectations(mdp, values)
+    if mdp.row_state is None:  # per (state, action)
+        return [_expectation(mdp.next_prob[:, a], mdp.next_state[:, a], values) for a in range(mdp.num_actions)]
+    # the values themselves (deterministic pairs), then each shared row's expectation: [S + D, B]
+    table = jnp.concatenate([values, _expectation(mdp.row_prob, mdp.row_state, values)], axis=0)
     return [table[mdp.expectation_index[:, a]] for a in range(mdp.num_actions)]
 
 

@@ -93,7 +93,7 @@ def test_warm_metrics_equal_the_from_scratch_ones_along_a_run():
     step = jax.jit(pieces.step)
     checked = 0
     for run in range(2):
-        context, carry, first = jax.jit(pieces.start)(jax.random.key_data(run_key(0, run)),
+        context, carry, _ = jax.jit(pieces.start)(jax.random.key_data(run_key(0, run)),
                                                       jnp.asarray(pure_mixture(5)))
         for t in range(config.steps):
             carry, (metrics, _, _) = step(context, carry, t)

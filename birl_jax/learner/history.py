@@ -44,7 +44,6 @@ def reweight_rewards(rng_key, spec: LearnerSpec, coupling: Coupling, rewards: Re
     return rewards, increment, ess, resampled
 
 
-
 def build_kernel(spec: LearnerSpec, coupling: Coupling):
     """``step(rng_key, state, x, a, g) -> (state, StepInfo)`` of the history scheme."""
 
