@@ -33,7 +33,7 @@ from birl_jax.learner import make_learner
 from birl_jax.learner.config import resolve
 from birl_jax.learner.coupling import ProtocolKeys, make_coupling
 from birl_jax.learner.history import reweight_rewards
-from birl_jax.learner.moves import move_rewards, record_features, solve
+from birl_jax.learner.moves import move_rewards, record_features, solve_or_reuse
 from birl_jax.learner.scoring import filled_history_features
 from birl_jax.mdp import value_iteration
 from birl_jax.teacher import pure_mixture
@@ -138,7 +138,8 @@ def _pieces(task, steps):
         return lambda context, carry, t: fn(context, carry.state, t)
 
     learner_pieces = (query, action, teacher, lambda c, s, t: rescored(c, s, t)[2:],
-                      lambda c, s, t: solve(spec, proposals(c, s, t)), proposal_scores, moves, protocol)
+                      lambda c, s, t: solve_or_reuse(spec, proposals(c, s, t), s.rewards), proposal_scores, moves,
+                      protocol)
     return dict(zip(PIECES, (*map(on_state, learner_pieces), lambda c, carry, t: steps.metrics(c, carry),
                              steps.step)))
 

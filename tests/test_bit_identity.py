@@ -12,7 +12,10 @@ work then changed the arithmetic on purpose, not the model or the sampler
 (the mixture summed into the emissions before the per-slot products, the
 metrics warm-started and solved to tolerances, the object task's mean reward
 from its marginals, sums over the action axis unrolled), so the fixtures were
-re-recorded after it; see benchmarks/README.md.
+re-recorded after it; see benchmarks/README.md. They were re-recorded once more
+when the features became time-major and the tables were scored from
+per-utterance sums (sums taken in another order), and rejected proposals began
+to be kept in free slots for reuse (which free slot a move writes changed).
 
 Bit identity holds for one platform: XLA compiles for the host CPU and JAX's
 version fixes its random streams and lowering. The fixture stores both; on

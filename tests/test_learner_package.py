@@ -230,11 +230,11 @@ def test_reward_moves_write_only_free_slots(always):
     state = learner.init(jax.random.key(0))
     history = state.history.append(2, 1, 0)
     rewards, newest = moves.record_features(spec, state.rewards, history)
-    np.testing.assert_array_equal(newest.p_correct[:, 0], rewards.features.p_correct[:, 0])
+    np.testing.assert_array_equal(newest.p_correct[0], rewards.features.p_correct[0])
     referenced = set(np.asarray(rewards.slot).tolist())
-    score = (lambda f: jnp.full(f.p_correct.shape[0], 1e9)) if always else (lambda f: jnp.full(f.p_correct.shape[0],
-                                                                                                    -jnp.inf))
-    moved, rate = moves.move_rewards(jax.random.key(1), spec, rewards, history, score)
+    score = (lambda f: jnp.full(f.p_correct.shape[-1], 1e9)) if always else (lambda f: jnp.full(f.p_correct.shape[-1],
+                                                                                                     -jnp.inf))
+    moved, rate, _ = moves.move_rewards(jax.random.key(1), spec, rewards, history, score)
     assert float(rate) == (1.0 if always else 0.0)
     for slot in referenced:  # a slot some particle referred to is never overwritten
         np.testing.assert_array_equal(moved.q_values[slot], rewards.q_values[slot])
@@ -243,8 +243,8 @@ def test_reward_moves_write_only_free_slots(always):
     for slot in new_slots:  # an accepted proposal's slot holds its hypothesis, solved, and its features
         hypothesis = jax.tree.map(lambda x, slot=slot: x[slot : slot + 1], moved.hypotheses)
         np.testing.assert_allclose(moved.q_values[slot], moves.solve(spec, hypothesis)[0], rtol=1e-6)
-        assert float(moved.features.p_correct[slot, 0]) == float(
-            action_model(moved.q_values[slot, 2], 1)[1])
+        assert float(moved.features.p_correct[0, slot]) == float(action_model(moved.q_values[slot, 2], 1)[1])
+        np.testing.assert_array_equal(moved.features.named[0, :, slot], action_model(moved.q_values[slot, 2], 1)[0])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -292,12 +292,12 @@ def test_named_keys_drop_none_the_old_index_keys_used():
 @given(seed=st.integers(0, 10_000))
 def test_mixture_likelihoods_equal_the_per_profile_sum(seed):
     rng = np.random.default_rng(seed)
-    named = jnp.asarray(rng.dirichlet(np.ones(3), size=(5, 7)), jnp.float32)
-    p_correct = jnp.asarray(rng.integers(0, 2, size=(5, 7)) * rng.random((5, 7)), jnp.float32)
+    named = jnp.asarray(np.moveaxis(rng.dirichlet(np.ones(3), size=(7, 5)), -1, 1), jnp.float32)  # [T, A, N]
+    p_correct = jnp.asarray(rng.integers(0, 2, size=(7, 5)) * rng.random((7, 5)), jnp.float32)
     features = scoring.Features(named, p_correct)
     emission = jnp.asarray(rng.random((NUM_PROFILES, 7, 6)), jnp.float32)
     mixture = jnp.asarray(rng.dirichlet(np.ones(NUM_PROFILES)), jnp.float32)
-    expected = scoring.profile_likelihoods_each(features, emission) @ mixture
+    expected = jnp.einsum("tkn,k->tn", scoring.profile_likelihoods_each(features, emission), mixture)
     np.testing.assert_allclose(scoring.mixture_likelihoods(features, emission, mixture), expected, rtol=1e-5)
 
 
@@ -329,7 +329,8 @@ def test_blocked_scoring_equals_the_whole_history(count, capacity, block):
     features = scoring.history_features(q, history, None, 1e-4)
     filled = scoring.filled_history_features(q, history, None, 1e-4, block)
     valid = np.arange(capacity) < count
-    np.testing.assert_array_equal(np.asarray(filled.named)[:, valid], np.asarray(features.named)[:, valid])
+    np.testing.assert_array_equal(np.asarray(filled.named)[valid], np.asarray(features.named)[valid])
+    np.testing.assert_array_equal(np.asarray(filled.p_correct)[valid], np.asarray(features.p_correct)[valid])
     weights = jnp.asarray(rng.dirichlet(np.ones(5)), jnp.float32)
     pbar = scoring.profile_meaning_average(features, weights)
     np.testing.assert_allclose(np.asarray(scoring.filled_profile_meaning_average(features, weights, history, block))[valid],
@@ -346,3 +347,74 @@ def test_blocked_scoring_equals_the_whole_history(count, capacity, block):
                                      .repeat(NUM_PROFILES, 0))
     whole = scoring.masked_log_sum(scoring.mixture_likelihoods(features, emission, mixture), jnp.asarray(valid))
     np.testing.assert_allclose(blocked, whole, rtol=1e-5, atol=1e-6)
+
+
+# ----------------------------------------------------------------------------------------------
+# The table scores from per-utterance terms, and the reuse of solved proposals
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), epsilon=st.sampled_from([0.0, 0.1]), extra_synonyms=st.integers(0, 2),
+       block=st.sampled_from([None, 2, 5]))
+def test_table_scores_from_utterance_terms_equal_the_per_step_sum(seed, epsilon, extra_synonyms, block):
+    """``sum_u terms[u, m(u), c]`` is ``sum_t log p(g_t | m)`` step by step (float64 by hand), for vocabularies
+    with several known synonyms of a meaning, and ``-inf`` (never NaN) where some step has probability 0."""
+    from birl_jax.language import Vocabulary
+
+    rng = np.random.default_rng(seed)
+    actions = ("left", "right", "stay")
+    pairs = [(a, a) for a in actions] + [("ok", "CORRECT"), ("error", "WRONG"), ("", "NONE")]
+    pairs += [(f"syn{i}", "CORRECT") for i in range(extra_synonyms)] + [("ba", None), ("ko", None)]
+    vocab = Vocabulary.from_pairs(pairs, actions)
+    steps = 7
+    q = rng.dirichlet(np.ones(vocab.num_meanings), size=(steps, 3))  # [T, 3 extra, F]
+    q[(rng.random(q.shape) < 0.3) & (q < q.max(-1, keepdims=True))] = 0.0  # with epsilon 0 some tables are impossible
+    q /= q.sum(-1, keepdims=True)  # a predictive distribution over meanings at each step
+    history = History(jnp.zeros(steps, jnp.int32), jnp.zeros(steps, jnp.int32),
+                      jnp.asarray(rng.integers(0, vocab.num_utterances, steps), jnp.int32), jnp.int32(6))
+    tables = jnp.asarray(rng.integers(0, vocab.num_meanings, (9, 2)), jnp.int32)
+    got = np.asarray(scoring.table_log_lik(vocab, tables, history, jnp.asarray(q, jnp.float32), epsilon, block))
+    assert not np.any(np.isnan(got))
+    for j in range(tables.shape[0]):
+        emission = np.asarray(vocab.emission_probs(tables[j], epsilon), np.float64)  # [F, U]
+        with np.errstate(divide="ignore"):
+            hand = sum(np.log(q[t] @ emission[:, int(history.utterances[t])]) for t in range(6))  # [3]
+        np.testing.assert_allclose(got[j], hand, rtol=1e-5, atol=1e-5)
+    assert scoring.max_synonyms(vocab) == 1 + extra_synonyms + 2
+
+
+def test_free_slots_are_unreferenced_distinct_and_turn_round():
+    slot = jnp.asarray([0, 0, 3, 5, 5, 7], jnp.int32)  # slots 1, 2, 4, 6, 8, 9 are free
+    np.testing.assert_array_equal(moves.free_slots(slot, 10, 3, offset=0), [1, 2, 4])
+    np.testing.assert_array_equal(moves.free_slots(slot, 10, 3, offset=5), [6, 8, 9])
+    np.testing.assert_array_equal(moves.free_slots(slot, 10, 4, offset=27), [8, 9, 1, 2])
+
+
+def test_solve_or_reuse_gives_each_proposal_its_own_solve():
+    """Proposals held by a slot take its Q, repeated proposals share one solve, and only the distinct misses
+    are solved: the same Q as solving every proposal afresh."""
+    spec = resolve(TASK, dataclasses.replace(CONFIG, n_reward=6, reward_moves=6))
+    state = make_learner(TASK, spec.config).init(jax.random.key(0))
+    slots = type(state.rewards.hypotheses)(jnp.asarray([0, 1, 2] * 4, jnp.int32))  # goals 3 and 4 held by no slot
+    rewards = state.rewards._replace(hypotheses=slots, q_values=moves.solve(spec, slots))
+    goals = [2, 3, 2, 3, 0, 4]
+    proposals = type(slots)(jnp.asarray(goals, jnp.int32))
+    q, num_solved = moves.solve_or_reuse(spec, proposals, rewards, chunks=3)
+    np.testing.assert_allclose(q, moves.solve(spec, proposals), rtol=1e-6, atol=1e-6)
+    assert int(num_solved) == 2
+
+
+def test_a_run_solves_fewer_value_iterations_once_it_concentrates():
+    """StepInfo.solved_reward counts the solves; late in a run most proposals reuse a slot's Q."""
+    task = chain(6)
+    config = LearnerConfig(n_reward=40, reward_moves=10, n_unknown=1, max_steps=60)
+    learner = make_learner(task, config)
+    step = jax.jit(learner.step)
+    state = learner.init(jax.random.key(0))
+    solved = []
+    for t in range(60):  # a teacher of profile 3 with goal 5: "right" is optimal everywhere but at the goal
+        x = t % 5
+        state, info = step(jax.random.key(t), state, x, 1, 1)  # the robot goes right, the teacher names "right"
+        solved.append(int(info.solved_reward))
+    assert all(0 <= s <= 10 for s in solved)
+    assert sum(solved[-20:]) < sum(solved[:20])

@@ -31,7 +31,7 @@ def test_profile_likelihoods_match_feedback_and_language():
             x, a, g = int(history.states[t]), int(history.actions[t]), int(history.utterances[t])
             probs = np.asarray(profile_meaning_probs(*action_model(q[s, x], a)))  # [8, F]
             expected = [probs[k] @ np.asarray(per_profile[k])[:, g] for k in range(8)]
-            np.testing.assert_allclose(got[s, t], expected, rtol=1e-5)
+            np.testing.assert_allclose(got[t, :, s], expected, rtol=1e-5)  # [T, 8, N]
 
 
 def test_profile_average_and_table_scores_by_brute_force():

@@ -40,7 +40,8 @@ from birl_jax.learner.scoring import (
     joint_log_lik,
     masked_log_sum,
     mixture_likelihoods,
-    table_log_lik,
+    table_log_lik_from_terms,
+    utterance_log_terms,
     valid_steps,
 )
 from birl_jax.learner.state import Features, History, MixtureFilter, RewardFilter, TableFilter, slot_weights
@@ -131,7 +132,7 @@ def plugin_reward_scores(spec: LearnerSpec, features: Features, history: History
         emission_steps = jax.lax.dynamic_slice_in_dim(emission, start, size, axis=1)
         return mixture_likelihoods(feature_steps(features, start, size), emission_steps, mixture)
 
-    return filled_log_sum(likelihoods, history, spec.config.history_block, features.p_correct.shape[:1])
+    return filled_log_sum(likelihoods, history, spec.config.history_block, features.p_correct.shape[-1:])
 
 
 def joint_reward_scores(spec: LearnerSpec, features: Features, history: History, mixture, profile_emission):
@@ -144,10 +145,10 @@ def joint_reward_scores(spec: LearnerSpec, features: Features, history: History,
 def plugin_log_predictive(weights, log_weights, newest: Features, increment, history: History, mixture,
                           profile_emission):
     """``log p(g_t | past)`` under the factorised posterior: the reward plug-in ``weights[N]`` (before the step)
-    times the newest step's likelihood, from its action models ``newest: Features[N, 1, ...]``."""
+    times the newest step's likelihood, from its action models ``newest: Features[1, ..., N]``."""
     del log_weights, increment
     now = History(*(b[None, history.count - 1] for b in history[:3]), jnp.int32(1))
-    lik_now = mixture_likelihoods(newest, emission_at_steps(profile_emission, now), mixture)[:, 0]
+    lik_now = mixture_likelihoods(newest, emission_at_steps(profile_emission, now), mixture)[0]
     return jnp.log(weights @ lik_now)
 
 
@@ -193,13 +194,14 @@ def pairs_update(spec: LearnerSpec, keys: ProtocolKeys, features: Features, weig
     del profile_emission
     vocabulary, epsilon, block = spec.vocabulary, spec.config.epsilon, spec.config.history_block
     pbar = filled_profile_meaning_average(features, weights, history, block)  # [T, 8, F]
+    terms = utterance_log_terms(vocabulary, history, pbar, epsilon, block)  # [U, F, C, 8]
 
     def table_scores(t):
-        pairs = table_log_lik(vocabulary, t, history, pbar, epsilon, block)
+        pairs = table_log_lik_from_terms(vocabulary, t, terms)
         return jax.nn.logsumexp(pairs, axis=1) - math.log(NUM_PROFILES)
 
     tables, ess_g, accept_g = _move_tables(spec, keys.tables, tables, table_scores)
-    pair = table_log_lik(vocabulary, tables.tables, history, pbar, epsilon, block)  # [P_g, 8]
+    pair = table_log_lik_from_terms(vocabulary, tables.tables, terms)  # [P_g, 8]
     conditional = jnp.exp(pair - jax.nn.logsumexp(pair, axis=1, keepdims=True))
     posterior = jnp.exp(normalize(tables.log_weights))[:, None] * conditional  # [P_g, 8]
     mixtures = mixtures._replace(log_weights=jnp.log(posterior.sum(0)), log_lik=jnp.log(posterior.sum(0)))
@@ -219,7 +221,7 @@ def separate_update(spec: LearnerSpec, plugins: Coupling, keys: ProtocolKeys, fe
     valid = valid_steps(history)
 
     def mixture_scores(m):
-        return masked_log_sum(m @ profile_lik.T, valid)
+        return masked_log_sum(profile_lik @ m.T, valid)
 
     if config.mixture_prior == "pure":  # the 8 profiles are enumerated: their posterior, exactly
         s = mixture_scores(mixtures.mixtures)
@@ -230,9 +232,9 @@ def separate_update(spec: LearnerSpec, plugins: Coupling, keys: ProtocolKeys, fe
             keys.mixture_resample, keys.mixture_move, spec, mixtures, mixture_scores,
             functools.partial(propose_mixtures, concentration=config.mixture_concentration), config.mixture_moves)
     meanings_q = jnp.einsum("tkf,k->tf", pbar, plugins.mixture(mixtures))
-    tables, ess_g, accept_g = _move_tables(
-        spec, keys.tables, tables,
-        lambda t: table_log_lik(spec.vocabulary, t, history, meanings_q, config.epsilon, config.history_block))
+    terms = utterance_log_terms(spec.vocabulary, history, meanings_q, config.epsilon, config.history_block)
+    tables, ess_g, accept_g = _move_tables(spec, keys.tables, tables,
+                                           lambda t: table_log_lik_from_terms(spec.vocabulary, t, terms))
     profile_emission = jnp.broadcast_to(plugins.emission(tables), profile_emission.shape)
     return ProtocolUpdate(mixtures, tables, profile_emission, ess_m, ess_g, accept_m, accept_g)
 

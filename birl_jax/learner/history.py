@@ -58,13 +58,13 @@ def build_kernel(spec: LearnerSpec, coupling: Coupling):
                                              newest, increment, history, mixture, state.profile_emission)
         score = functools.partial(coupling.score_rewards, history=history, mixture=mixture,
                                   profile_emission=state.profile_emission)
-        rewards, accept_reward = move_rewards(move_key, spec, rewards, history, score,
-                                              allowed=jnp.isfinite(predictive))
+        rewards, accept_reward, solved = move_rewards(move_key, spec, rewards, history, score,
+                                                      allowed=jnp.isfinite(predictive))
         protocol = coupling.update_protocol(
             ProtocolKeys(mixture_resample_key, mixture_move_key, table_key), rewards.features,
             coupling.reward_weights(rewards), history, state.mixtures, state.tables, state.profile_emission)
         info = StepInfo(predictive, ess_reward, protocol.ess_mixture, protocol.ess_tables, resampled,
-                        accept_reward, protocol.accept_mixture, protocol.accept_tables)
+                        accept_reward, protocol.accept_mixture, protocol.accept_tables, solved)
         new_state = LearnerState(rewards, protocol.mixtures, protocol.tables, history, protocol.profile_emission,
                                  state.log_evidence + predictive)
         return new_state, info

@@ -24,8 +24,8 @@ from birl_jax.learner.state import Features, History, RewardFilter
 from birl_jax.mdp import value_iteration
 from birl_jax.particles import effective_sample_size, resample_if_needed
 
-__all__ = ["metropolis_accept", "metropolis_sweeps", "move_rewards", "propose_mixtures", "propose_tables",
-           "record_features", "reweight_resample_move", "solve"]
+__all__ = ["free_slots", "hypothesis_rows", "metropolis_accept", "metropolis_sweeps", "move_rewards", "propose_mixtures",
+           "propose_tables", "record_features", "reweight_resample_move", "solve", "solve_or_reuse"]
 
 
 def solve(spec: LearnerSpec, hypotheses, init_values=None) -> jax.Array:
@@ -35,20 +35,62 @@ def solve(spec: LearnerSpec, hypotheses, init_values=None) -> jax.Array:
     return q
 
 
+def hypothesis_rows(hypotheses) -> jax.Array:
+    """Each hypothesis of a stack ``[M, ...]`` as one row of integers ``[M, L]`` (equal rows: equal hypotheses)."""
+    leaves = jax.tree.leaves(hypotheses)
+    return jnp.concatenate([jnp.asarray(x).reshape(x.shape[0], -1).astype(jnp.int32) for x in leaves], axis=1)
+
+
+def solve_or_reuse(spec: LearnerSpec, proposals, rewards: RewardFilter, chunks: int = 4) -> tuple[jax.Array, jax.Array]:
+    """``solve`` for proposals ``[M, ...]``, reusing the Q of any slot that holds the same hypothesis.
+
+    Exact: a proposal's Q is a function of its hypothesis alone (the cold-start
+    solve of ``vi_iters`` backups, one batch column per hypothesis), so a slot
+    holding the same hypothesis holds that Q, and proposals with the same
+    hypothesis share one solve. Only the distinct misses are solved, in
+    ``chunks`` chunks of ``ceil(M / chunks)`` columns, as many as they fill (a
+    loop with a dynamic trip count): once the posterior concentrates, local
+    proposals keep hitting the same neighbours and most of the solves go.
+
+    Returns:
+      ``(q[M, S, A], the number of hypotheses solved)``.
+    """
+    num = jax.tree.leaves(proposals)[0].shape[0]
+    rows = hypothesis_rows(proposals)  # [M, L]
+    in_slot = jnp.all(rows[:, None] == hypothesis_rows(rewards.hypotheses)[None], axis=-1)  # [M, N]
+    held, slot_of = jnp.any(in_slot, axis=1), jnp.argmax(in_slot, axis=1)
+    first = jnp.argmax(jnp.all(rows[:, None] == rows[None], axis=-1), axis=1)  # first proposal equal to each
+    needed = ~held & (first == jnp.arange(num))  # the distinct misses
+    order = jnp.nonzero(needed, size=num, fill_value=0)[0]  # their indices, compacted
+    rank = jnp.cumsum(needed) - 1  # each miss's position in ``order``
+    size = -(-num // chunks)
+    num_solved = jnp.sum(needed)
+
+    def solve_chunk(c, solved):  # the last chunk is shifted back into the buffer (a few solved twice)
+        start = jnp.minimum(c * size, num - size)
+        picked = jax.lax.dynamic_slice_in_dim(order, start, size)
+        q = solve(spec, jax.tree.map(lambda x: x[picked], proposals))
+        return jax.lax.dynamic_update_slice_in_dim(solved, q, start, 0)
+
+    shape = (num, *rewards.q_values.shape[1:])
+    solved = jax.lax.fori_loop(0, (num_solved + size - 1) // size, solve_chunk, jnp.zeros(shape, jnp.float32))
+    q = jnp.where(held[:, None, None], rewards.q_values[slot_of], solved[rank[first]])
+    return q, num_solved
+
+
 def record_features(spec: LearnerSpec, rewards: RewardFilter, history: History) -> tuple[RewardFilter, Features]:
     """Add the newest history step's action models to every slot's cache.
 
     Returns:
-      ``(rewards, the newest step's Features[N, 1, ...])``: whoever needs the
+      ``(rewards, the newest step's Features[1, ..., N])``: whoever needs the
       newest step's action models takes them from here, not from the slots' Q.
     """
     i = history.count - 1
     named, p_correct = action_model(rewards.q_values[:, history.states[i], :], history.actions[i], spec.config.eta,
                                     spec.config.tie_tol)
     cache = rewards.features
-    rewards = rewards._replace(features=Features(cache.named.at[:, i].set(named),
-                                                 cache.p_correct.at[:, i].set(p_correct)))
-    return rewards, Features(named[:, None], p_correct[:, None])
+    rewards = rewards._replace(features=Features(cache.named.at[i].set(named.T), cache.p_correct.at[i].set(p_correct)))
+    return rewards, Features(named.T[None], p_correct[None])
 
 
 def metropolis_accept(rng_key, log_target_new, log_target_old, log_proposal_ratio=0.0) -> jax.Array:
@@ -58,13 +100,24 @@ def metropolis_accept(rng_key, log_target_new, log_target_old, log_proposal_rati
     return jnp.log(u) < jnp.where(jnp.isnan(log_alpha), -jnp.inf, log_alpha)
 
 
+def free_slots(slot: jax.Array, num_slots: int, num: int, offset) -> jax.Array:
+    """``[num]`` slots no particle of ``slot[P]`` refers to, the first from ``offset`` on (mod ``num_slots``).
+
+    The offset turns round the slots step by step, so a rejected proposal written into a free slot stays
+    there for about ``(num_slots - referenced) / num`` steps before it is overwritten.
+    """
+    offset = jnp.asarray(offset, jnp.int32) % num_slots
+    unused = jnp.roll(jnp.bincount(slot, length=num_slots) == 0, -offset)
+    return (jnp.nonzero(unused, size=num, fill_value=0)[0] + offset) % num_slots
+
+
 def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: History,
                  score: Callable[[Features], jax.Array], *, accept_all: bool = False,
-                 allowed: jax.Array | bool = True) -> tuple[RewardFilter, jax.Array]:
-    """Move ``reward_moves`` particles: propose, solve, score, accept, write the accepted into free slots.
+                 allowed: jax.Array | bool = True) -> tuple[RewardFilter, jax.Array, jax.Array]:
+    """Move ``reward_moves`` particles: propose, solve (or reuse), score, accept, write into free slots.
 
     Args:
-      score: maps the proposals' history features ``[M, T, ...]`` to their log targets ``[M]``.
+      score: maps the proposals' history features ``Features[T, ..., M]`` to their log targets ``[M]``.
       accept_all: accept every proposal (the jitter of ``table2``), else Metropolis-Hastings
         against the parents' ``log_lik``.
       allowed: ``[]`` bool, no move at all where False (the history step passes "the newest
@@ -73,39 +126,45 @@ def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: His
         copies a carried cache whole (31 MB of Q at full size) when a read of it does not.
 
     Returns:
-      ``(rewards, acceptance rate)``.
+      ``(rewards, acceptance rate, number of value iterations solved)``.
     """
     config, num_moves = spec.config, spec.config.num_reward_moves
     if num_moves == 0:
-        return rewards, jnp.float32(0.0)
+        return rewards, jnp.float32(0.0), jnp.int32(0)
     pick_key, mutate_key, accept_key = jax.random.split(rng_key, 3)
     movers = jax.random.permutation(pick_key, config.n_reward)[:num_moves]
     parents = rewards.slot[movers]
     proposals = spec.task.mutate(mutate_key, jax.tree.map(lambda x: x[parents], rewards.hypotheses))
-    warm = rewards.q_values[parents].max(-1) if config.warm_start else None
-    q_new = solve(spec, proposals, warm)
+    if config.warm_start:  # the solve depends on the parent: nothing to reuse
+        q_new, num_solved = solve(spec, proposals, rewards.q_values[parents].max(-1)), jnp.int32(num_moves)
+    else:
+        q_new, num_solved = solve_or_reuse(spec, proposals, rewards)
     features_new = filled_history_features(q_new, history, config.eta, config.tie_tol, config.history_block)
     score_new = score(features_new)
-    counts = jnp.bincount(rewards.slot, length=spec.num_slots)
-    free = jnp.nonzero(counts == 0, size=num_moves, fill_value=0)[0]
+    free = free_slots(rewards.slot, spec.num_slots, num_moves, offset=history.count * num_moves)
     accept = jnp.ones(num_moves, bool) if accept_all else metropolis_accept(
         accept_key, score_new, rewards.log_lik[parents])
     accept = accept & allowed
-    written = jnp.where(accept, free, spec.num_slots)  # rejected proposals are dropped, not written
+    # Every proposal is written (the rejected ones into slots no particle refers to, where they wait to be
+    # reused by ``solve_or_reuse``); none where moves are not allowed.
+    written = jnp.where(allowed, free, spec.num_slots)
 
-    def write(all_, new):
+    def write(all_, new):  # slots on the leading axis
         return all_.at[written].set(new, mode="drop")
+
+    def write_last(all_, new):  # slots on the last axis (the time-major features)
+        return all_.at[..., written].set(new, mode="drop")
 
     moved = RewardFilter(
         hypotheses=jax.tree.map(write, rewards.hypotheses, proposals),
         q_values=write(rewards.q_values, q_new),
-        features=jax.tree.map(write, rewards.features, features_new),
+        features=jax.tree.map(write_last, rewards.features, features_new),
         queries=jax.tree.map(write, rewards.queries, query_cache(q_new, spec.task.query_states, config.tie_tol)),
         log_lik=write(rewards.log_lik, score_new),
         slot=rewards.slot.at[movers].set(jnp.where(accept, free, parents)),
         log_weights=rewards.log_weights,
     )
-    return moved, jnp.mean(accept)
+    return moved, jnp.mean(accept), num_solved
 
 
 def metropolis_sweeps(rng_key, values: jax.Array, log_lik: jax.Array, propose: Callable, score: Callable,

@@ -30,8 +30,8 @@ def init_state(spec: LearnerSpec, rng_key) -> LearnerState:
     rewards = RewardFilter(
         hypotheses=hypotheses,
         q_values=q_values,
-        features=Features(jnp.zeros((spec.num_slots, config.max_steps, task.num_actions)),
-                          jnp.zeros((spec.num_slots, config.max_steps))),
+        features=Features(jnp.zeros((config.max_steps, task.num_actions, spec.num_slots)),
+                          jnp.zeros((config.max_steps, spec.num_slots))),
         queries=query_cache(q_values, task.query_states, config.tie_tol),
         log_lik=jnp.zeros(spec.num_slots),
         slot=jnp.arange(config.n_reward, dtype=jnp.int32),

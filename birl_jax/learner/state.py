@@ -40,10 +40,13 @@ class History(NamedTuple):
 
 
 class Features(NamedTuple):
-    """The action model of each slot at each history step (see ``feedback.action_model``)."""
+    """The action model of each slot at each history step (see ``feedback.action_model``).
 
-    named: jax.Array  # [N, T, A] distribution of the action named under "A"
-    p_correct: jax.Array  # [N, T] probability that the step's action is correct
+    Time-major, slots last (``learner.scoring``): a block of steps is one contiguous slice.
+    """
+
+    named: jax.Array  # [T, A, N] distribution of the action named under "A"
+    p_correct: jax.Array  # [T, N] probability that the step's action is correct
 
 
 class RewardFilter(NamedTuple):
@@ -96,6 +99,7 @@ class StepInfo(NamedTuple):
     accept_reward: jax.Array  # [] float32, MH acceptance rate of the reward moves
     accept_mixture: jax.Array  # [] float32
     accept_tables: jax.Array  # [] float32
+    solved_reward: jax.Array  # [] int32, reward proposals whose value iteration ran (the others reused a slot's Q)
 
 
 def slot_weights(rewards: RewardFilter, num_slots: int) -> jax.Array:

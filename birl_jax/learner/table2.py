@@ -30,17 +30,17 @@ def update_rewards(resample_key, jitter_key, spec: LearnerSpec, rewards: RewardF
     """Reweight by ``meaning_lik[N] = p(f_t | x, a, R_s, M*)``, resample on low ESS, jitter the resampled.
 
     Returns:
-      ``(rewards, ess, resampled)``.
+      ``(rewards, ess, resampled, value iterations solved)``.
     """
     config = spec.config
     log_w = rewards.log_weights + jnp.log(meaning_lik)[rewards.slot]
     ess = effective_sample_size(log_w)
     ancestors, log_w, resampled = resample_if_needed(resample_key, log_w, config.ess_threshold, config.resampling)
     rewards = rewards._replace(slot=rewards.slot[ancestors], log_weights=log_w)
-    jittered, _ = move_rewards(jitter_key, spec, rewards, history, lambda f: jnp.zeros(f.p_correct.shape[0]),
+    jittered, _, solved = move_rewards(jitter_key, spec, rewards, history, lambda f: jnp.zeros(f.p_correct.shape[-1]),
                                accept_all=True)
     rewards = jax.tree.map(lambda new, old: jnp.where(resampled, new, old), jittered, rewards)
-    return rewards, ess, resampled
+    return rewards, ess, resampled, jnp.where(resampled, solved, 0)
 
 
 def update_mixtures(resample_key, jitter_key, spec: LearnerSpec, mixtures: MixtureFilter, meaning_lik_best):
@@ -79,18 +79,18 @@ def build_kernel(spec: LearnerSpec, coupling: Coupling):
         observed = jax.nn.one_hot(meaning, spec.num_meanings)[None, :]  # an "emission" that saw exactly f_t
         rewards, feats = record_features(spec, state.rewards, history)
         mixture = coupling.mixture(state.mixtures)
-        lik_now = profile_likelihoods(feats, emission_at_steps(emission, now))[:, 0] @ mixture
+        lik_now = mixture @ profile_likelihoods(feats, emission_at_steps(emission, now))[0]
         predictive = jnp.log(coupling.reward_weights(rewards) @ lik_now)
-        meaning_lik = profile_likelihoods(feats, observed)[:, 0] @ mixture  # [N]
-        rewards, ess_reward, resampled = update_rewards(reward_resample_key, reward_jitter_key, spec, rewards,
-                                                        history, meaning_lik)
+        meaning_lik = mixture @ profile_likelihoods(feats, observed)[0]  # [N]
+        rewards, ess_reward, resampled, solved = update_rewards(reward_resample_key, reward_jitter_key, spec, rewards,
+                                                                history, meaning_lik)
         feats = history_features(rewards.q_values, now, spec.config.eta, spec.config.tie_tol)
-        meaning_lik_best = coupling.reward_weights(rewards) @ profile_likelihoods(feats, observed)[:, 0]  # [8]
+        meaning_lik_best = profile_likelihoods(feats, observed)[0] @ coupling.reward_weights(rewards)  # [8]
         mixtures, ess_m = update_mixtures(mixture_resample_key, mixture_jitter_key, spec, state.mixtures,
                                           meaning_lik_best)
         tables, ess_g = update_tables(table_resample_key, table_jitter_key, spec, state.tables, meaning, g)
         zero = jnp.float32(0.0)
-        info = StepInfo(predictive, ess_reward, ess_m, ess_g, resampled, zero, zero, zero)
+        info = StepInfo(predictive, ess_reward, ess_m, ess_g, resampled, zero, zero, zero, solved)
         new_emission = jnp.broadcast_to(coupling.emission(tables), state.profile_emission.shape)
         return LearnerState(rewards, mixtures, tables, history, new_emission, state.log_evidence + predictive), info
 
