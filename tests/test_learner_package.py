@@ -238,10 +238,12 @@ def test_reward_moves_write_only_free_slots(always):
     assert float(rate) == (1.0 if always else 0.0)
     for slot in referenced:  # a slot some particle referred to is never overwritten
         np.testing.assert_array_equal(moved.q_values[slot], rewards.q_values[slot])
-    new_slots = set(np.asarray(moved.slot).tolist()) - referenced
-    assert len(new_slots) == (CONFIG.num_reward_moves if always else 0)
-    for slot in new_slots:  # an accepted proposal's slot holds its hypothesis, solved, and its features
-        hypothesis = jax.tree.map(lambda x, slot=slot: x[slot : slot + 1], moved.hypotheses)
+    if not always:
+        np.testing.assert_array_equal(moved.slot, rewards.slot)
+    else:
+        assert set(np.asarray(moved.slot).tolist()) != referenced
+    for slot in set(np.asarray(moved.slot).tolist()):  # every referenced slot holds its hypothesis, solved,
+        hypothesis = jax.tree.map(lambda x, slot=slot: x[slot : slot + 1], moved.hypotheses)  # and its features
         np.testing.assert_allclose(moved.q_values[slot], moves.solve(spec, hypothesis)[0], rtol=1e-6)
         assert float(moved.features.p_correct[0, slot]) == float(action_model(moved.q_values[slot, 2], 1)[1])
         np.testing.assert_array_equal(moved.features.named[0, :, slot], action_model(moved.q_values[slot, 2], 1)[0])
@@ -399,22 +401,33 @@ def test_solve_or_reuse_gives_each_proposal_its_own_solve():
     rewards = state.rewards._replace(hypotheses=slots, q_values=moves.solve(spec, slots))
     goals = [2, 3, 2, 3, 0, 4]
     proposals = type(slots)(jnp.asarray(goals, jnp.int32))
-    q, num_solved = moves.solve_or_reuse(spec, proposals, rewards, chunks=3)
-    np.testing.assert_allclose(q, moves.solve(spec, proposals), rtol=1e-6, atol=1e-6)
-    assert int(num_solved) == 2
+    solutions = moves.solve_or_reuse(spec, proposals, rewards, chunks=3)
+    np.testing.assert_allclose(solutions.q_values, moves.solve(spec, proposals), rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(solutions.held, [True, False, True, False, True, False])
+    np.testing.assert_array_equal(solutions.first, [0, 1, 0, 1, 4, 5])
+    np.testing.assert_array_equal(solutions.new, [False, True, False, False, False, True])
+    np.testing.assert_array_equal(np.asarray(slots.goal)[np.asarray(solutions.slot_of)[[0, 4]]], [2, 0])
 
 
-def test_a_run_solves_fewer_value_iterations_once_it_concentrates():
-    """StepInfo.solved_reward counts the solves; late in a run most proposals reuse a slot's Q."""
+def test_a_run_solves_only_proposals_no_slot_holds():
+    """StepInfo.solved_reward counts the solves: on a chain of 6 goals at most 6 distinct hypotheses a step, and
+    far fewer than the 10 proposals a step once the slots hold (nearly) every goal."""
     task = chain(6)
     config = LearnerConfig(n_reward=40, reward_moves=10, n_unknown=1, max_steps=60)
     learner = make_learner(task, config)
     step = jax.jit(learner.step)
     state = learner.init(jax.random.key(0))
     solved = []
-    for t in range(60):  # a teacher of profile 3 with goal 5: "right" is optimal everywhere but at the goal
-        x = t % 5
-        state, info = step(jax.random.key(t), state, x, 1, 1)  # the robot goes right, the teacher names "right"
+    for t in range(60):  # the robot goes right, a profile-3 teacher names "right" (goal 5)
+        state, info = step(jax.random.key(t), state, t % 5, 1, 1)
         solved.append(int(info.solved_reward))
-    assert all(0 <= s <= 10 for s in solved)
-    assert sum(solved[-20:]) < sum(solved[:20])
+    assert all(0 <= s <= 6 for s in solved)
+    assert sum(solved) < 60 * 10 / 4
+
+
+def test_same_hypotheses_compares_every_leaf_exactly():
+    from birl_jax.tasks import ObjectHypothesis
+
+    a = ObjectHypothesis(jnp.asarray([[True, False], [True, False], [False, False]]), jnp.asarray([[3, 1], [3, 2], [3, 1]]))
+    b = ObjectHypothesis(jnp.asarray([[True, False], [False, False]]), jnp.asarray([[3, 1], [3, 1]]))
+    np.testing.assert_array_equal(moves.same_hypotheses(a, b), [[True, False], [False, False], [False, True]])

@@ -10,7 +10,9 @@ at it if accepted. Mixtures and meaning tables are small arrays moved by
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -24,8 +26,9 @@ from birl_jax.learner.state import Features, History, RewardFilter
 from birl_jax.mdp import value_iteration
 from birl_jax.particles import effective_sample_size, resample_if_needed
 
-__all__ = ["free_slots", "hypothesis_rows", "metropolis_accept", "metropolis_sweeps", "move_rewards", "propose_mixtures",
-           "propose_tables", "record_features", "reweight_resample_move", "solve", "solve_or_reuse"]
+__all__ = ["Solutions", "free_slots", "metropolis_accept", "metropolis_sweeps", "move_rewards", "propose_mixtures",
+           "propose_tables", "record_features", "reweight_resample_move", "same_hypotheses", "solve",
+           "solve_or_reuse"]
 
 
 def solve(spec: LearnerSpec, hypotheses, init_values=None) -> jax.Array:
@@ -35,13 +38,28 @@ def solve(spec: LearnerSpec, hypotheses, init_values=None) -> jax.Array:
     return q
 
 
-def hypothesis_rows(hypotheses) -> jax.Array:
-    """Each hypothesis of a stack ``[M, ...]`` as one row of integers ``[M, L]`` (equal rows: equal hypotheses)."""
-    leaves = jax.tree.leaves(hypotheses)
-    return jnp.concatenate([jnp.asarray(x).reshape(x.shape[0], -1).astype(jnp.int32) for x in leaves], axis=1)
+def same_hypotheses(a, b) -> jax.Array:
+    """``[M, K]`` bool: hypothesis i of stack ``a[M, ...]`` equals hypothesis j of ``b[K, ...]`` in every leaf."""
+
+    def leaf_equal(x, y):
+        x, y = jnp.asarray(x), jnp.asarray(y)
+        x, y = x.reshape(x.shape[0], 1, -1), y.reshape(1, y.shape[0], -1)
+        return jnp.all(x == y, axis=-1)
+
+    return functools.reduce(jnp.logical_and, jax.tree.leaves(jax.tree.map(leaf_equal, a, b)))
 
 
-def solve_or_reuse(spec: LearnerSpec, proposals, rewards: RewardFilter, chunks: int = 4) -> tuple[jax.Array, jax.Array]:
+class Solutions(NamedTuple):
+    """The proposals' Q and where each came from (``solve_or_reuse``)."""
+
+    q_values: jax.Array  # [M, S, A] float32
+    held: jax.Array  # [M] bool, some slot holds the proposal's hypothesis
+    slot_of: jax.Array  # [M] int32, that slot (where held)
+    first: jax.Array  # [M] int32, the first proposal with the same hypothesis
+    new: jax.Array  # [M] bool, solved here: held by no slot, and the first of its hypothesis
+
+
+def solve_or_reuse(spec: LearnerSpec, proposals, rewards: RewardFilter, chunks: int = 4) -> Solutions:
     """``solve`` for proposals ``[M, ...]``, reusing the Q of any slot that holds the same hypothesis.
 
     Exact: a proposal's Q is a function of its hypothesis alone (the cold-start
@@ -52,14 +70,12 @@ def solve_or_reuse(spec: LearnerSpec, proposals, rewards: RewardFilter, chunks: 
     loop with a dynamic trip count): once the posterior concentrates, local
     proposals keep hitting the same neighbours and most of the solves go.
 
-    Returns:
-      ``(q[M, S, A], the number of hypotheses solved)``.
+    (With ``warm_start`` a solve depends on the parent, and ``move_rewards`` solves every proposal.)
     """
     num = jax.tree.leaves(proposals)[0].shape[0]
-    rows = hypothesis_rows(proposals)  # [M, L]
-    in_slot = jnp.all(rows[:, None] == hypothesis_rows(rewards.hypotheses)[None], axis=-1)  # [M, N]
+    in_slot = same_hypotheses(proposals, rewards.hypotheses)  # [M, N]
     held, slot_of = jnp.any(in_slot, axis=1), jnp.argmax(in_slot, axis=1)
-    first = jnp.argmax(jnp.all(rows[:, None] == rows[None], axis=-1), axis=1)  # first proposal equal to each
+    first = jnp.argmax(same_hypotheses(proposals, proposals), axis=1)  # the first proposal equal to each
     needed = ~held & (first == jnp.arange(num))  # the distinct misses
     order = jnp.nonzero(needed, size=num, fill_value=0)[0]  # their indices, compacted
     rank = jnp.cumsum(needed) - 1  # each miss's position in ``order``
@@ -75,7 +91,7 @@ def solve_or_reuse(spec: LearnerSpec, proposals, rewards: RewardFilter, chunks: 
     shape = (num, *rewards.q_values.shape[1:])
     solved = jax.lax.fori_loop(0, (num_solved + size - 1) // size, solve_chunk, jnp.zeros(shape, jnp.float32))
     q = jnp.where(held[:, None, None], rewards.q_values[slot_of], solved[rank[first]])
-    return q, num_solved
+    return Solutions(q, held, slot_of, first, needed)
 
 
 def record_features(spec: LearnerSpec, rewards: RewardFilter, history: History) -> tuple[RewardFilter, Features]:
@@ -100,14 +116,18 @@ def metropolis_accept(rng_key, log_target_new, log_target_old, log_proposal_rati
     return jnp.log(u) < jnp.where(jnp.isnan(log_alpha), -jnp.inf, log_alpha)
 
 
-def free_slots(slot: jax.Array, num_slots: int, num: int, offset) -> jax.Array:
-    """``[num]`` slots no particle of ``slot[P]`` refers to, the first from ``offset`` on (mod ``num_slots``).
+def free_slots(slot: jax.Array, num_slots: int, num: int, offset, reserved: jax.Array | None = None) -> jax.Array:
+    """``[num]`` slots that no particle of ``slot[P]`` refers to and ``reserved[N]`` does not mark, the first from
+    ``offset`` on (mod ``num_slots``); past the ``num_slots - P - |reserved|`` that exist at least, filled with 0.
 
-    The offset turns round the slots step by step, so a rejected proposal written into a free slot stays
-    there for about ``(num_slots - referenced) / num`` steps before it is overwritten.
+    The offset turns round the slots step by step, so a proposal written into a free slot stays there (for
+    reuse) for about ``(num_slots - referenced) / num`` steps before it is overwritten.
     """
     offset = jnp.asarray(offset, jnp.int32) % num_slots
-    unused = jnp.roll(jnp.bincount(slot, length=num_slots) == 0, -offset)
+    unused = jnp.bincount(slot, length=num_slots) == 0
+    if reserved is not None:
+        unused = unused & ~reserved
+    unused = jnp.roll(unused, -offset)
     return (jnp.nonzero(unused, size=num, fill_value=0)[0] + offset) % num_slots
 
 
@@ -136,18 +156,25 @@ def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: His
     parents = rewards.slot[movers]
     proposals = spec.task.mutate(mutate_key, jax.tree.map(lambda x: x[parents], rewards.hypotheses))
     if config.warm_start:  # the solve depends on the parent: nothing to reuse
-        q_new, num_solved = solve(spec, proposals, rewards.q_values[parents].max(-1)), jnp.int32(num_moves)
+        everyone = jnp.arange(num_moves)
+        solutions = Solutions(solve(spec, proposals, rewards.q_values[parents].max(-1)),
+                              jnp.zeros(num_moves, bool), everyone, everyone, jnp.ones(num_moves, bool))
     else:
-        q_new, num_solved = solve_or_reuse(spec, proposals, rewards)
+        solutions = solve_or_reuse(spec, proposals, rewards)
+    q_new = solutions.q_values
     features_new = filled_history_features(q_new, history, config.eta, config.tie_tol, config.history_block)
     score_new = score(features_new)
-    free = free_slots(rewards.slot, spec.num_slots, num_moves, offset=history.count * num_moves)
+    # Where each proposal's hypothesis lives after the move: the slot that holds it, or (for the newly solved,
+    # rejected ones too, so they can be reused) a free slot, shared by repeated proposals. The slots held
+    # proposals may point to are kept out of the free ones.
+    reserved = jnp.zeros(spec.num_slots, bool).at[solutions.slot_of].max(solutions.held)
+    free = free_slots(rewards.slot, spec.num_slots, num_moves, offset=history.count * num_moves, reserved=reserved)
+    rank = jnp.cumsum(solutions.new) - 1
+    target = jnp.where(solutions.held, solutions.slot_of, free[rank[solutions.first]])
     accept = jnp.ones(num_moves, bool) if accept_all else metropolis_accept(
         accept_key, score_new, rewards.log_lik[parents])
     accept = accept & allowed
-    # Every proposal is written (the rejected ones into slots no particle refers to, where they wait to be
-    # reused by ``solve_or_reuse``); none where moves are not allowed.
-    written = jnp.where(allowed, free, spec.num_slots)
+    written = jnp.where(solutions.new & allowed, target, spec.num_slots)  # none where moves are not allowed
 
     def write(all_, new):  # slots on the leading axis
         return all_.at[written].set(new, mode="drop")
@@ -161,10 +188,10 @@ def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: His
         features=jax.tree.map(write_last, rewards.features, features_new),
         queries=jax.tree.map(write, rewards.queries, query_cache(q_new, spec.task.query_states, config.tie_tol)),
         log_lik=write(rewards.log_lik, score_new),
-        slot=rewards.slot.at[movers].set(jnp.where(accept, free, parents)),
+        slot=rewards.slot.at[movers].set(jnp.where(accept, target, parents)),
         log_weights=rewards.log_weights,
     )
-    return moved, jnp.mean(accept), num_solved
+    return moved, jnp.mean(accept), jnp.sum(solutions.new)
 
 
 def metropolis_sweeps(rng_key, values: jax.Array, log_lik: jax.Array, propose: Callable, score: Callable,
