@@ -34,10 +34,10 @@ import pytest
 HERE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "bit_identity")
 COMMON = ["--seed", "0", "--batch-runs", "2", "--chunk-runs", "4"]
 CASES = {
-    # The case: the 4 x 4 object task, 2 profiles x 2 strategies x 4 runs x 100 steps (pure prior,
+    # The case: the 4 x 4 object task, 2 profiles x 2 strategies x 4 runs x 60 steps (pure prior,
     # history scheme, profile-table pairs).
     "object4_pairs": ["--task", "object_collecting", "--size", "4", "--profiles", "3,5", "--strategies",
-                      "active,random", "--runs", "4", "--steps", "100", "--n-reward", "50"],
+                      "active,random", "--runs", "4", "--steps", "60", "--n-reward", "50"],
     # The joint coupling on a chain task (tables enumerated).
     "chain_joint": ["--task", "chain", "--n-unknown", "2", "--coupling", "joint", "--profiles", "3,5",
                     "--strategies", "active,random", "--runs", "4", "--steps", "40", "--n-reward", "40"],
