@@ -373,6 +373,13 @@ def run_local(runner: Runner, seed: int, run_indices, mixture, *, with_info: boo
     return (*out, {name: local(value) for name, value in info.items()}) if with_info else out
 
 
+def _missing(dtype) -> bool | int | float:
+    """The value of a step diagnostic in rows another process computes: False, -1 or NaN by dtype."""
+    if np.issubdtype(dtype, np.bool_):
+        return False
+    return -1 if np.issubdtype(dtype, np.integer) else np.nan
+
+
 def run_batch(runner: Runner, seed: int, run_indices, mixture, *, with_log: bool = False, with_info: bool = False):
     """Metrics ``[R, steps + 1]`` of the given run indices under one teacher mixture (``[8]`` or ``[R, 8]``).
 
@@ -392,6 +399,5 @@ def run_batch(runner: Runner, seed: int, run_indices, mixture, *, with_log: bool
 
     metrics = {name: full(value, np.nan) for name, value in metrics.items()}
     extra = (tuple(full(part, -1) for part in log),) if with_log else ()
-    extra += ({name: full(value, False if value.dtype == bool else np.nan) for name, value in info.items()},
-              ) if with_info else ()
+    extra += ({name: full(value, _missing(value.dtype)) for name, value in info.items()},) if with_info else ()
     return (metrics, *extra) if extra else metrics
