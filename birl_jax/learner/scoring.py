@@ -267,11 +267,11 @@ def utterance_log_terms(vocabulary: Vocabulary, history: History, meanings_q, ep
         return (jnp.matmul(heard, logs, precision=jax.lax.Precision.HIGHEST),
                 jnp.matmul(heard, zeros, precision=jax.lax.Precision.HIGHEST))
 
-    flat = jnp.zeros((num_utterances, math.prod(cell_shape)), jnp.float32)
     if block is None:
         log_sum, zero_count = block_sums(0, history.states.shape[0], valid_steps(history))
     else:
-        log_sum, zero_count = filled_sum(block_sums, history, block, (flat, flat))
+        zeros = jnp.zeros((num_utterances, math.prod(cell_shape)), jnp.float32)
+        log_sum, zero_count = filled_sum(block_sums, history, block, (zeros, zeros))
     terms = jnp.where(zero_count > 0, -jnp.inf, log_sum).reshape(num_utterances, *cell_shape)  # [U, ..., F, C]
     return jnp.moveaxis(terms, (-2, -1), (1, 2))
 
