@@ -33,7 +33,7 @@ from birl_jax.learner import make_learner
 from birl_jax.learner.config import resolve
 from birl_jax.learner.coupling import ProtocolKeys, make_coupling
 from birl_jax.learner.history import reweight_rewards
-from birl_jax.learner.moves import move_rewards, record_features, solve_or_reuse
+from birl_jax.learner.moves import move_rewards, propose_rewards, record_features, solve_or_reuse
 from birl_jax.learner.scoring import filled_history_features
 from birl_jax.mdp import value_iteration
 from birl_jax.teacher import pure_mixture
@@ -111,28 +111,30 @@ def _pieces(task, steps):
         rewards, _ = record_features(spec, state.rewards, history)
         mixture = coupling.mixture(state.mixtures)
         return history, mixture, *reweight_rewards(keys(context, t)[3], spec, coupling, rewards, history,
-                                                   mixture, state.profile_emission)
+                                                   mixture, state.profile_emission, state.profile_log_prior)
 
     def proposals(context, state, t):
         parents = state.rewards.slot[: config.num_reward_moves]
         hypotheses = jax.tree.map(lambda x: x[parents], state.rewards.hypotheses)
-        return spec.task.mutate(keys(context, t)[3], hypotheses)
+        return propose_rewards(keys(context, t)[3], spec, hypotheses)
 
     def proposal_scores(context, state, t):  # on slots' Q of the same shape as the proposals' Q
         q_new = state.rewards.q_values[: config.num_reward_moves]
         features = filled_history_features(q_new, state.history, config.eta, tie_tol, config.history_block)
         return coupling.score_rewards(features, state.history, coupling.mixture(state.mixtures),
-                                      state.profile_emission)
+                                      state.profile_emission, state.profile_log_prior)
 
     def moves(context, state, t):
         mixture = coupling.mixture(state.mixtures)
         return move_rewards(keys(context, t)[3], spec, state.rewards, state.history,
-                            lambda f: coupling.score_rewards(f, state.history, mixture, state.profile_emission))
+                            lambda f: coupling.score_rewards(f, state.history, mixture, state.profile_emission,
+                                                             state.profile_log_prior))
 
     def protocol(context, state, t):
         return coupling.update_protocol(ProtocolKeys(*jax.random.split(keys(context, t)[3], 3)),
                                         state.rewards.features, coupling.reward_weights(state.rewards),
-                                        state.history, state.mixtures, state.tables, state.profile_emission)
+                                        state.history, state.mixtures, state.tables, state.profile_emission,
+                                        state.profile_log_prior)
 
     def on_state(fn):
         return lambda context, carry, t: fn(context, carry.state, t)

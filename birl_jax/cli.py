@@ -161,7 +161,7 @@ def _cmd_replay(args) -> int:
         except ValueError as err:
             raise UsageError(str(err)) from None
     if args.json:
-        print(json.dumps(result))
+        print(json.dumps(result, allow_nan=False))
     else:
         _print_posterior(result, session)
     return 0
@@ -479,6 +479,34 @@ def _cmd_summary(args) -> int:
     return 0
 
 
+def _cmd_diagnose(args) -> int:
+    from birl_jax.diagnose import diagnose_sweep
+    from birl_jax.sweep import SweepError
+
+    try:
+        records = diagnose_sweep(args.dir, run=args.run, condition=args.condition)
+    except SweepError as err:
+        raise UsageError(f"DIR: {err}") from None
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    counts = {verdict: sum(r["verdict"] == verdict for r in records) for verdict in ("inference failure", "ambiguous")}
+    if args.json:
+        print(json.dumps({"runs": records, "counts": counts}, allow_nan=False))
+        return 0
+    picked = args.run is not None or args.condition is not None
+    print(f"{len(records)} {'picked' if picked else 'unsolved'} run(s): {counts['inference failure']} inference "
+          f"failure(s) (the truth scores higher), {counts['ambiguous']} ambiguous (the belief scores at least as high)")
+    if records:
+        print("\n| condition | profile | strategy | run | loss | truth (task, profile) | log-lik | "
+              "belief (task, profile) | log-lik | verdict |\n|---|---|---|---|---|---|---|---|---|---|")
+    for r in records:
+        truth, belief = r["truth"], r["belief"]
+        print(f"| {r['condition']} | {r['profile']} | {r['strategy']} | {r['run']} | {r['policy_loss']:.3f} | "
+              f"{truth['task']}, {truth['profile']} | {truth['log_lik']:.1f} | {belief['task']}, {belief['profile']} | "
+              f"{belief['log_lik']:.1f} | {r['verdict']} |")
+    return 0
+
+
 def _cmd_merge(args) -> int:
     from birl_jax.sweep import SweepError, merge_sweeps
 
@@ -625,6 +653,17 @@ def _add_summary_command(sub) -> None:
     summary.set_defaults(handler=_cmd_summary)
 
 
+def _add_diagnose_command(sub) -> None:
+    diagnose = sub.add_parser("diagnose", help="unsolved runs of a sweep: lock-in (the truth scores higher than the "
+                                               "learner's final belief) or genuinely ambiguous")
+    diagnose.add_argument("dir", help="a finished sweep's folder")
+    diagnose.add_argument("--run", type=_non_negative_int, default=None, help="only this run (solved or not)")
+    diagnose.add_argument("--condition", type=_non_negative_int, default=None,
+                          help="only this condition: its index in conditions.json, from 0 (solved or not)")
+    diagnose.add_argument("--json", action="store_true", help="print one JSON object: runs and counts")
+    diagnose.set_defaults(handler=_cmd_diagnose)
+
+
 def _add_merge_command(sub) -> None:
     merge = sub.add_parser("merge", help="combine sweeps over disjoint run ranges (their configs must agree)")
     merge.add_argument("dirs", nargs="+", help="finished sweep folders")
@@ -647,7 +686,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="birl-jax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_add_solve_command, _add_simulate_command, _add_replay_command, _add_run_command, _add_sweep_command,
-                _add_plot_command, _add_summary_command, _add_merge_command, _add_bench_command):
+                _add_plot_command, _add_summary_command, _add_diagnose_command, _add_merge_command,
+                _add_bench_command):
         add(sub)
     return parser
 

@@ -51,9 +51,9 @@ from birl_jax.metrics import (
 from birl_jax.teacher import Teacher
 from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
 
-__all__ = ["RunCarry", "RunConfig", "RunContext", "RunSteps", "Runner", "default_batch_runs", "describe", "make_run",
-           "make_run_steps", "make_runner", "program_inputs", "run_batch", "run_key", "run_local",
-           "run_state_bytes"]
+__all__ = ["KNOWN", "RunCarry", "RunConfig", "RunContext", "RunSteps", "Runner", "default_batch_runs", "describe",
+           "final_belief", "make_run", "make_run_steps", "make_runner", "program_inputs", "resolve_run_config", "run_batch", "run_key",
+           "run_local", "run_state_bytes", "true_hypothesis", "true_meaning_table"]
 
 
 def __getattr__(name: str):
@@ -66,6 +66,9 @@ def __getattr__(name: str):
                       DeprecationWarning, stacklevel=2)
         return particle_posterior
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+KNOWN = ("profile", "words")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +87,10 @@ class RunConfig:
       metric_every: compute the metrics every n steps (and at the last); NaN elsewhere.
       batch_runs: runs vectorised together on a device (a ``vmap`` width); ``None``
         picks ``default_batch_runs``. Results depend on it in the last float bits.
+      known: what the learner is told of the truth, a baseline that shows what not knowing
+        costs: ``"profile"`` (the teacher's pure profile: the prior is one-hot on it) and/or
+        ``"words"`` (the unknown words' true meanings: ``learner.known_table``); ``()``
+        by default, the paper's learner. A comma-separated string is accepted.
     """
 
     learner: LearnerConfig = LearnerConfig()
@@ -96,8 +103,14 @@ class RunConfig:
     teacher_epsilon: float = 0.1
     metric_every: int = option(1, "compute the metrics every n steps", int)
     batch_runs: int | None = option(None, "runs vectorised together per device (default: fit the cache)", int)
+    known: tuple[str, ...] = option((), "what the learner is told: profile, words or profile,words", str)
 
     def __post_init__(self):
+        known = self.known
+        if isinstance(known, str):
+            known = [part.strip() for part in known.split(",") if part.strip()]
+        if isinstance(known, (list, tuple)):
+            object.__setattr__(self, "known", tuple(known))
         self.validate()
 
     def validate(self) -> None:
@@ -114,6 +127,15 @@ class RunConfig:
         require_interval(name("teacher_epsilon"), self.teacher_epsilon, 0.0, 1.0)
         require_positive(name("action_temperature"), self.action_temperature)
         require_interval(name("action_epsilon"), self.action_epsilon, 0.0, 1.0)
+        if not isinstance(self.known, tuple) or any(not isinstance(k, str) for k in self.known):
+            raise ValueError(f"RunConfig.known must be a list of names from {', '.join(KNOWN)}, got {self.known!r}")
+        for item in self.known:
+            require_choice(name("known"), item, KNOWN)
+        if len(set(self.known)) != len(self.known):
+            raise ValueError(f"RunConfig.known: each of {', '.join(KNOWN)} at most once, got {self.known!r}")
+        if "profile" in self.known and self.learner.mixture_prior != "pure":
+            raise ValueError("RunConfig.known 'profile' needs the pure mixture prior (--mixture-prior pure), "
+                             f"got {self.learner.mixture_prior!r}")
 
 
 def run_key(seed: int, run_index) -> jax.Array:
@@ -222,7 +244,7 @@ def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
     last measured step's values and stops at its tolerance.
     """
     vocabulary = learner.vocabulary
-    true_table = jnp.arange(vocabulary.num_unknown, dtype=jnp.int32) % vocabulary.num_meanings
+    true_table = jnp.asarray(true_meaning_table(vocabulary))
     true_meanings = vocabulary.full_meanings(true_table)
     tie_tol = learner.config.tie_tol
 
@@ -236,12 +258,14 @@ def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
         return {name: jnp.float32(jnp.nan) for name in METRIC_NAMES}, carry.metric_values
 
     def start(key_data, mixture):
-        hypothesis_key, init_key, steps_key = jax.random.split(jax.random.wrap_key_data(key_data), 3)
-        hypothesis = jax.tree.map(lambda x: x[0], task.sample_hypotheses(hypothesis_key, 1))
+        key = jax.random.wrap_key_data(key_data)
+        _, init_key, steps_key = jax.random.split(key, 3)
+        hypothesis = true_hypothesis(task, key)
         truth = make_truth(task, task.reward(hypothesis), mixture, true_table, tie_tol=tie_tol)
         teacher = Teacher(truth.optimal_mask, truth.mixture, true_meanings, jnp.float32(config.teacher_epsilon))
         context = RunContext(truth, teacher, steps_key)
-        carry = RunCarry(learner.init(init_key), initial_metric_values(task))
+        profiles = mixture > 0 if "profile" in config.known else None
+        carry = RunCarry(learner.init(init_key, profiles), initial_metric_values(task))
         first, values = metrics_of(context, carry)
         return context, carry._replace(metric_values=values), first
 
@@ -269,18 +293,34 @@ def make_run(task, learner: Learner, config: RunConfig) -> Callable:
 
     ``config`` is resolved (``learner.config.max_steps == config.steps``); the
     run is ``make_run_steps``' start, then a ``lax.scan`` of its step.
-    ``metrics[name]`` is ``[steps + 1]``, each log part and ``info[name]`` ``[steps]``.
+    ``metrics[name]`` is ``[steps + 1]``, each log part and each ``StepInfo`` field of ``info``
+    ``[steps]``; ``info`` also holds the learner's final belief (``final_belief``).
     """
     pieces = make_run_steps(task, learner, config)
 
     def one_run(key_data, mixture):
         context, carry, first = pieces.start(key_data, mixture)
-        _, (metrics, log, info) = jax.lax.scan(lambda c, t: pieces.step(context, c, t), carry,
-                                               jnp.arange(config.steps))
+        carry, (metrics, log, info) = jax.lax.scan(lambda c, t: pieces.step(context, c, t), carry,
+                                                   jnp.arange(config.steps))
         metrics = {name: jnp.concatenate([first[name][None], metrics[name]]) for name in METRIC_NAMES}
-        return metrics, log, info._asdict()
+        return metrics, log, {**info._asdict(), **final_belief(learner, carry.state)}
 
     return one_run
+
+
+def final_belief(learner: Learner, state: LearnerState) -> dict[str, jax.Array]:
+    """The learner's maximum-a-posteriori belief, what ``birl-jax diagnose`` scores against the truth.
+
+    ``final_task_<field>``: each leaf of the hypothesis of the heaviest slot;
+    ``final_profile``: ``[]`` int32 1..8, the heaviest profile of the posterior-mean mixture;
+    ``final_table``: ``[n_unknown]`` int32, the heaviest meaning-table particle.
+    """
+    weights = learner.slot_weights(state)
+    hypothesis = jax.tree.map(lambda x: x[jnp.argmax(weights)], state.rewards.hypotheses)
+    out = {f"final_task_{field}": value for field, value in hypothesis._asdict().items()}
+    out["final_profile"] = (jnp.argmax(learner.mixture_mean(state)) + 1).astype(jnp.int32)
+    out["final_table"] = state.tables.tables[jnp.argmax(state.tables.log_weights)].astype(jnp.int32)
+    return out
 
 
 def _in_groups(one_run: Callable, width: int) -> Callable:
@@ -295,6 +335,26 @@ def _in_groups(one_run: Callable, width: int) -> Callable:
     return on_one_device
 
 
+def resolve_run_config(task, config: RunConfig) -> RunConfig:
+    """The learner's capacity set to ``steps``, and under ``known`` words the true table given to it."""
+    learner = dataclasses.replace(config.learner, max_steps=config.steps)
+    if "words" in config.known and learner.known_table is None:
+        vocabulary = make_learner(task, learner).vocabulary
+        learner = dataclasses.replace(learner, known_table=tuple(int(f) for f in true_meaning_table(vocabulary)))
+    return dataclasses.replace(config, learner=learner)
+
+
+def true_hypothesis(task, key):
+    """The true task hypothesis of the run with key ``key`` (``run_key``): drawn from the task's prior."""
+    hypothesis_key = jax.random.split(key, 3)[0]
+    return jax.tree.map(lambda x: x[0], task.sample_hypotheses(hypothesis_key, 1))
+
+
+def true_meaning_table(vocabulary) -> np.ndarray:
+    """``[n_unknown]`` the simulated teacher's meanings of the unknown words: word i means ``i mod F``."""
+    return np.arange(vocabulary.num_unknown, dtype=np.int32) % vocabulary.num_meanings
+
+
 def make_runner(task, config: RunConfig, devices=None) -> Runner:
     """Build the program of a batch of runs, sharded over ``devices`` (default: all, of every process).
 
@@ -304,9 +364,9 @@ def make_runner(task, config: RunConfig, devices=None) -> Runner:
     interaction log ``(states, actions, utterances)``, each ``[R, steps]``, and
     the learner's step diagnostics (``StepInfo`` fields -> ``[R, steps]``).
     """
+    config = resolve_run_config(task, config)
     if config.batch_runs is None:
         config = dataclasses.replace(config, batch_runs=default_batch_runs(task, config))
-    config = dataclasses.replace(config, learner=dataclasses.replace(config.learner, max_steps=config.steps))
     one_run = make_run(task, make_learner(task, config.learner), config)
     mesh = Mesh(np.asarray(jax.devices() if devices is None else devices), ("runs",))
     runs = PartitionSpec("runs")

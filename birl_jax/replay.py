@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from typing import Any
 
 import jax
@@ -18,6 +19,37 @@ from birl_jax.learner import LearnerConfig, make_learner
 __all__ = ["particle_posterior"]
 
 
+_PROGRAMS: dict = {}
+
+
+def _replay_program(task, config: LearnerConfig):
+    """``(learner, replay(key, states[T], actions[T], utterances[T]))``, compiled once per task and config
+    (so replaying many logs of one length, or one log with many seeds, compiles once)."""
+    cache_key = (json.dumps(task.spec, sort_keys=True), config)
+    if cache_key not in _PROGRAMS:
+        learner = make_learner(task, config)
+
+        @jax.jit
+        def replay(key, states, actions, utterances):
+            init_key, steps_key = jax.random.split(key)
+            state = learner.init(init_key)
+
+            def body(state, inputs):
+                t, x, a, g = inputs
+                state, info = learner.step(jax.random.fold_in(steps_key, t), state, x, a, g)
+                return state, (info.impossible | ~jnp.isfinite(info.log_predictive))
+
+            xs = (jnp.arange(states.shape[0]), states, actions, utterances)
+            state, refused = jax.lax.scan(body, state, xs)
+            return (learner.slot_weights(state), state.rewards.hypotheses, learner.mixture_mean(state),
+                    learner.meaning_marginals(state), state.log_evidence, refused)
+
+        if len(_PROGRAMS) >= 16:
+            _PROGRAMS.pop(next(iter(_PROGRAMS)))
+        _PROGRAMS[cache_key] = (learner, replay)
+    return _PROGRAMS[cache_key]
+
+
 def particle_posterior(session, config: LearnerConfig, seed: int = 0) -> dict[str, Any]:
     """The particle learner's posterior after a logged session, as the replay JSON.
 
@@ -26,30 +58,26 @@ def particle_posterior(session, config: LearnerConfig, seed: int = 0) -> dict[st
     ``profiles`` (posterior-mean weight of each Table I profile), ``meanings``
     (unknown utterance -> meaning -> probability), ``log_evidence`` (the sum of
     the learner's one-step predictive log-probabilities).
+
+    Raises:
+      ValueError: a step has probability zero under every particle (epsilon = 0 with
+        contradicting feedback): no finite posterior exists, and the message names the step.
     """
     task, vocabulary = session.task, session.vocabulary
     steps = max(session.num_steps, 1)
     config = dataclasses.replace(config, vocabulary=vocabulary, epsilon=session.epsilon, eta=session.eta,
                                  max_steps=steps)
-    learner = make_learner(task, config)
-    init_key, steps_key = jax.random.split(jax.random.key(seed))
-
-    @jax.jit
-    def replay(states, actions, utterances):
-        state = learner.init(init_key)
-
-        def body(state, inputs):
-            t, x, a, g = inputs
-            state, _ = learner.step(jax.random.fold_in(steps_key, t), state, x, a, g)
-            return state, None
-
-        xs = (jnp.arange(states.shape[0]), states, actions, utterances)
-        state, _ = jax.lax.scan(body, state, xs)
-        return (learner.slot_weights(state), state.rewards.hypotheses, learner.mixture_mean(state),
-                learner.meaning_marginals(state), state.log_evidence)
-
+    learner, replay = _replay_program(task, config)
     arrays = [jnp.asarray(a, jnp.int32) for a in (session.states, session.actions, session.utterances)]
-    weights, hypotheses, mixture, meanings, log_evidence = replay(*arrays)
+    weights, hypotheses, mixture, meanings, log_evidence, refused = replay(jax.random.key(seed), *arrays)
+    refused = np.nonzero(np.asarray(refused)[: session.num_steps])[0]
+    if refused.size or not np.isfinite(float(log_evidence)):
+        t = int(refused[0]) if refused.size else session.num_steps - 1
+        utterance = vocabulary.utterances[int(session.utterances[t])]
+        raise ValueError(
+            f"particle posterior: step {t + 1} of the session (state {int(session.states[t])}, action "
+            f"{task.action_names[int(session.actions[t])]}, utterance {utterance!r}) has probability zero under "
+            "every particle of the learner (epsilon = 0 with contradicting feedback?)")
     weights = np.asarray(weights, np.float64)
     task_marginal: dict[str, float] = {}
     if task.num_hypotheses <= 10_000:  # list every hypothesis, as the exact method does

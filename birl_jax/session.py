@@ -100,9 +100,9 @@ def write_session(path, session: Session) -> None:
     """Write a session as JSON Lines, atomically (a temporary file, then a rename)."""
     tmp = f"{path}.tmp{os.getpid()}"
     with open(tmp, "w", encoding="utf-8") as out:
-        out.write(json.dumps(session.header()) + "\n")
+        out.write(json.dumps(session.header(), allow_nan=False) + "\n")
         for record in session.step_records():
-            out.write(json.dumps(record) + "\n")
+            out.write(json.dumps(record, allow_nan=False) + "\n")
     os.replace(tmp, path)
 
 

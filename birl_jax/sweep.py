@@ -50,6 +50,7 @@ LOG_NAMES = ("log_states", "log_actions", "log_utterances")
 # config.json keys that describe the machine or the invocation, not the numbers.
 _NOT_IDENTITY = ("chunk_runs", "versions", "device", "devices", "processes", "wall_time_s", "resumed",
                 "merged_from")
+_FINAL = "info_final_"  # the chunk arrays of a run's final belief ([runs, ...], not per step)
 _CHUNK = re.compile(r"c(\d{3})_r(\d{6})-(\d{6})\.npz")
 
 
@@ -161,7 +162,8 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
       SweepError: before any work, if ``out`` holds a sweep and ``resume`` is
         off, or holds a sweep with another identity (the differing fields named).
     """
-    conditions = [{"profile": int(p), "strategy": s} for p in profiles for s in strategies]
+    conditions = [{"profile": int(p), "strategy": s, "known": list(config.known)} for p in profiles
+                  for s in strategies]
     runners = {s: make_runner(task, dataclasses.replace(config, strategy=s)) for s in strategies}
     config = dataclasses.replace(next(iter(runners.values())).config, strategy=config.strategy)
     multiple = next(iter(runners.values())).multiple
@@ -227,7 +229,7 @@ def _prepare_folder(out: str, document: dict | None) -> None:
             if ".tmp" in name:  # a write cut short by a kill
                 os.remove(os.path.join(out, "chunks", name))
         if document is not None:
-            _atomic_write(os.path.join(out, "config.json"), lambda f: json.dump(document, f, indent=1))
+            _atomic_write(os.path.join(out, "config.json"), lambda f: json.dump(document, f, indent=1, allow_nan=False))
     _sync("birl_jax.sweep.start")
 
 
@@ -259,15 +261,16 @@ def _write_chunks(out: str, condition: int, lo: int, rows: np.ndarray, per_run: 
 def _write_sweep(out: str, metrics: dict[str, np.ndarray], conditions: list[dict], config: dict) -> None:
     """A finished sweep's three files, each written atomically."""
     _atomic_write(os.path.join(out, "metrics.npz"), lambda f: np.savez(f, **metrics), binary=True)
-    _atomic_write(os.path.join(out, "conditions.json"), lambda f: json.dump(conditions, f, indent=1))
-    _atomic_write(os.path.join(out, "config.json"), lambda f: json.dump(config, f, indent=1))
+    _atomic_write(os.path.join(out, "conditions.json"), lambda f: json.dump(conditions, f, indent=1, allow_nan=False))
+    _atomic_write(os.path.join(out, "config.json"), lambda f: json.dump(config, f, indent=1, allow_nan=False))
 
 
 def read_chunks(out: str, num_conditions: int, first_run: int, runs: int, steps: int,
                 names: Sequence[str] = METRIC_NAMES) -> dict[str, np.ndarray]:
     """Assemble the chunk files of a sweep into ``[conditions, runs, width]`` arrays, one per name.
 
-    ``width`` is ``steps + 1`` for the metrics, ``steps`` for the logs and diagnostics.
+    ``width`` is ``steps + 1`` for the metrics, ``steps`` for the logs and diagnostics; the final
+    beliefs (``info_final_*``) keep their own trailing shape.
     """
     result: dict[str, np.ndarray] = {}
     filled = np.zeros((num_conditions, runs), bool)
@@ -285,7 +288,7 @@ def read_chunks(out: str, num_conditions: int, first_run: int, runs: int, steps:
                 raise SweepError(f"{out}: chunk {name} has no {', '.join(missing)} (written by an older version)")
             for key in names:
                 value = chunk[key]
-                if value.shape[1] not in (steps, steps + 1):
+                if not key.startswith(_FINAL) and value.shape[1] not in (steps, steps + 1):
                     raise SweepError(f"{out}: chunk {name} holds {value.shape[1]} steps of {key}, not {steps}")
                 if key not in result:
                     fill = np.nan if np.issubdtype(value.dtype, np.floating) else 0
@@ -302,8 +305,10 @@ def read_chunks(out: str, num_conditions: int, first_run: int, runs: int, steps:
 def read_diagnostics(folder: str) -> dict[str, np.ndarray]:
     """A sweep's interaction logs and learner diagnostics from its chunk files, each ``[conditions, runs, steps]``.
 
-    Keys: ``log_states``, ``log_actions``, ``log_utterances`` and ``info_`` + each
-    ``StepInfo`` field (``info_log_predictive``, ``info_ess_reward``, ...).
+    Keys: ``log_states``, ``log_actions``, ``log_utterances``, ``info_`` + each
+    ``StepInfo`` field (``info_log_predictive``, ``info_ess_reward``, ...), and the learner's
+    final belief (``info_final_profile`` ``[conditions, runs]``, ``info_final_table`` and
+    ``info_final_task_<field>`` ``[conditions, runs, ...]``; ``experiment.final_belief``).
     """
     try:
         with open(os.path.join(folder, "config.json")) as f:
@@ -312,6 +317,11 @@ def read_diagnostics(folder: str) -> dict[str, np.ndarray]:
         raise SweepError(f"cannot read a sweep in {folder}: {err}") from None
     num_conditions = len(config["profiles"]) * len(config["strategies"])
     names = (*LOG_NAMES, *(f"info_{name}" for name in StepInfo._fields))
+    chunks = sorted(name for name in os.listdir(os.path.join(folder, "chunks")) if _CHUNK.fullmatch(name)) \
+        if os.path.isdir(os.path.join(folder, "chunks")) else []
+    if chunks:
+        with np.load(os.path.join(folder, "chunks", chunks[0])) as chunk:
+            names += tuple(key for key in chunk.files if key.startswith(_FINAL))
     return read_chunks(folder, num_conditions, config["first_run"], config["runs"], config["steps"], names)
 
 

@@ -68,9 +68,14 @@ def test_sweep_writes_chunks_then_the_contract_files(reference):
 def test_chunks_keep_the_logs_and_step_diagnostics(reference):
     """So a run's lock-in can be studied without a rerun: one array per StepInfo field and log part."""
     diagnostics = read_diagnostics(reference)
-    assert sorted(diagnostics) == sorted([*LOG_NAMES, *(f"info_{name}" for name in StepInfo._fields)])
+    finals = ["info_final_profile", "info_final_table", "info_final_task_goal"]  # the run's final belief
+    assert sorted(diagnostics) == sorted([*LOG_NAMES, *(f"info_{name}" for name in StepInfo._fields), *finals])
     for name, value in diagnostics.items():
-        assert value.shape == (2, 4, 40), name
+        if name not in finals:
+            assert value.shape == (2, 4, 40), name
+    assert diagnostics["info_final_table"].shape == (2, 4, 2) and diagnostics["info_final_task_goal"].shape == (2, 4)
+    assert np.all((diagnostics["info_final_profile"] >= 1) & (diagnostics["info_final_profile"] <= 8))
+    assert not diagnostics["info_impossible"].any()  # epsilon 0.1: every utterance is possible
     assert diagnostics["info_resampled_reward"].dtype == bool
     assert np.all(np.isfinite(diagnostics["info_log_predictive"])) and np.all(diagnostics["info_log_predictive"] < 0)
     assert np.all((diagnostics["info_ess_reward"] >= 1) & (diagnostics["info_ess_reward"] <= 20 + 1e-3))
@@ -182,7 +187,8 @@ def test_merge_of_disjoint_run_ranges_equals_one_sweep(reference, tmp_path, caps
     _assert_same_metrics(reference, merged, conditions=slice(0, 1))  # condition 0: profile 3, active
     config = json.loads(open(os.path.join(merged, "config.json")).read())
     assert (config["first_run"], config["runs"]) == (0, 4) and config["merged_from"] == [first, second]
-    assert json.loads(open(os.path.join(merged, "conditions.json")).read()) == [{"profile": 3, "strategy": "active"}]
+    assert json.loads(open(os.path.join(merged, "conditions.json")).read()) == [{"profile": 3, "strategy": "active",
+                                                                               "known": []}]
     capsys.readouterr()
     for changes, message in [({"first_run": 0}, "run ranges overlap: "),
                              ({"first_run": 2}, "run ranges leave a gap: "),

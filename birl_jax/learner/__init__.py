@@ -91,7 +91,7 @@ __all__ = [
 class Learner(NamedTuple):
     """The learner's pure functions and its resolved static configuration."""
 
-    init: Callable  # (rng_key) -> LearnerState
+    init: Callable  # (rng_key, profiles=None) -> LearnerState; profiles[8] bool: the pure profiles allowed
     step: Callable  # (rng_key, state, x, a, g) -> (LearnerState, StepInfo)
     config: LearnerConfig
     vocabulary: Vocabulary
@@ -132,5 +132,6 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
     """
     spec = resolve(task, config or LearnerConfig())
     step = _KERNELS[spec.config.scheme](spec, make_coupling(spec))
-    return Learner(init=lambda rng_key: init_state(spec, rng_key), step=step, config=spec.config,
+    return Learner(init=lambda rng_key, profiles=None: init_state(spec, rng_key, profiles), step=step,
+                   config=spec.config,
                    vocabulary=spec.vocabulary, coupling=spec.coupling, num_slots=spec.num_slots)

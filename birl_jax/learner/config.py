@@ -24,11 +24,12 @@ from birl_jax.mdp import DEFAULT_TIE_TOL
 from birl_jax.particles import RESAMPLING_SCHEMES
 from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
 
-__all__ = ["COUPLINGS", "MIXTURE_PRIORS", "SCHEMES", "LearnerConfig", "LearnerSpec", "option", "resolve"]
+__all__ = ["COUPLINGS", "MIXTURE_PRIORS", "REWARD_SCORINGS", "SCHEMES", "LearnerConfig", "LearnerSpec", "option", "resolve"]
 
 SCHEMES = ("history", "table2")
 COUPLINGS = ("auto", "map", "mean", "joint")
 MIXTURE_PRIORS = ("dirichlet", "pure")
+REWARD_SCORINGS = ("auto", "marginal", "plugin")
 
 
 def option(default, help: str, type: Any = None) -> Any:
@@ -48,9 +49,20 @@ class LearnerConfig:
       scheme: ``"history"`` or ``"table2"`` (see ``birl_jax.learner``).
       coupling: ``"auto"``, ``"map"``, ``"mean"`` or ``"joint"``.
       mixture_prior: ``"dirichlet"`` (Dirichlet(1) over the simplex) or ``"pure"``.
+      reward_scoring: how a reward slot is scored on the history: ``"marginal"`` (its
+        likelihood marginalised over the 8 pure profiles, each with its own table
+        plug-in), ``"plugin"`` (under the posterior-mean mixture: the scheme before the
+        marginal one, kept for comparison), or ``"auto"``: ``marginal`` under the pure
+        prior with the ``mean`` coupling, ``plugin`` otherwise (``joint`` is exact anyway).
       vocabulary: the utterances; default: the task's default with ``n_unknown`` words.
+      known_table: None, or the meanings (indices ``0..F-1``) of the unknown words, given to
+        the learner (a baseline that knows the words): the one table, never moved.
       reward_moves: reward particles moved per step (static, so shapes stay fixed);
         default ``max(1, n_reward // 10)``, at most ``n_reward``.
+      prior_proposals: the fraction of reward proposals drawn afresh from the task's
+        prior (an independence Metropolis-Hastings move: it crosses between modes that
+        no chain of local mutations connects) instead of ``task.mutate``; 0 for local
+        moves only.
       mixture_moves, table_moves: MH sweeps per step over all mixture / table particles.
       vi_iters: backups of a proposal's value iteration.
       warm_start: start a proposal's value iteration from its parent's values.
@@ -73,9 +85,13 @@ class LearnerConfig:
     scheme: str = option("history", "history (default) or table2 (the paper's Table II)", str)
     coupling: str = option("auto", "auto, map, mean or joint", str)
     mixture_prior: str = option("pure", "pure (default) or dirichlet", str)
+    reward_scoring: str = option("auto", "auto, marginal (over the pure profiles) or plugin (the mean mixture)", str)
     vocabulary: Vocabulary | None = None
     n_unknown: int = option(10, "unknown words in the default vocabulary", int)
+    known_table: tuple[int, ...] | None = None
     reward_moves: int | None = option(None, "reward particles moved per step", int)
+    prior_proposals: float = option(0.1, "fraction of reward proposals drawn from the prior (0: local only)",
+                                    float)
     mixture_moves: int = option(2, "MH sweeps over the mixtures per step", int)
     table_moves: int = option(2, "MH sweeps over the tables per step", int)
     vi_iters: int = option(80, "backups per proposal's value iteration", int)
@@ -107,6 +123,7 @@ class LearnerConfig:
         for field in ("mixture_moves", "table_moves", "n_unknown"):
             require_integer(name(field), getattr(self, field), low=0)
         choices = {"scheme": SCHEMES, "coupling": COUPLINGS, "mixture_prior": MIXTURE_PRIORS,
+                   "reward_scoring": REWARD_SCORINGS,
                    "resampling": tuple(RESAMPLING_SCHEMES)}
         for field, allowed in choices.items():
             require_choice(name(field), getattr(self, field), allowed)
@@ -114,6 +131,7 @@ class LearnerConfig:
         if self.eta is not None and not self.eta > 0:
             raise ValueError(f"LearnerConfig.eta must be None (hard model) or > 0, got {self.eta!r}")
         require_interval(name("ess_threshold"), self.ess_threshold, 0.0, 1.0)
+        require_interval(name("prior_proposals"), self.prior_proposals, 0.0, 1.0)
         if not self.tie_tol >= 0:
             raise ValueError(f"LearnerConfig.tie_tol must be >= 0, got {self.tie_tol!r}")
         require_positive(name("mixture_concentration"), self.mixture_concentration)
@@ -125,6 +143,8 @@ class LearnerSpec:
 
     Attributes:
       coupling: the resolved coupling (``"map"``, ``"mean"`` or ``"joint"``).
+      reward_scoring: the resolved scoring of the reward slots (``"marginal"``, ``"plugin"``
+        or ``"joint"``, the joint coupling's exact marginal).
       pairs: profiles and tables inferred together (pure prior, ``mean`` coupling).
       num_slots: reward slots ``N = P + reward_moves``.
       num_mixtures, num_tables: ``P_m`` (8 under the pure prior) and ``P_g``.
@@ -135,6 +155,7 @@ class LearnerSpec:
     task: Any
     vocabulary: Vocabulary
     coupling: str
+    reward_scoring: str
     num_slots: int
     num_mixtures: int
     num_tables: int
@@ -147,6 +168,11 @@ class LearnerSpec:
     @property
     def num_meanings(self) -> int:
         return self.vocabulary.num_meanings
+
+    @property
+    def table_moves(self) -> int:
+        """MH sweeps over the tables per step: none where the table is known."""
+        return 0 if self.config.known_table is not None else self.config.table_moves
 
 
 def _vocabulary(task, config: LearnerConfig) -> Vocabulary:
@@ -175,16 +201,42 @@ def _coupling(config: LearnerConfig, joint_size: int) -> str:
     return coupling
 
 
+def _reward_scoring(config: LearnerConfig, coupling: str) -> str:
+    """The scoring ``config.reward_scoring`` resolves to, or ValueError where it cannot be had."""
+    scoring = config.reward_scoring
+    if coupling == "joint":
+        if scoring != "auto":
+            raise ValueError(f"LearnerConfig.reward_scoring {scoring!r} needs a coupling other than 'joint' "
+                             "(which scores the rewards by their exact marginal); allowed with 'joint': auto")
+        return "joint"
+    if scoring == "marginal" and config.mixture_prior != "pure":
+        raise ValueError("LearnerConfig.reward_scoring 'marginal' needs mixture_prior 'pure' "
+                         "(it marginalises the 8 pure profiles); allowed with 'dirichlet': auto, plugin")
+    if scoring == "auto":
+        return "marginal" if config.mixture_prior == "pure" and coupling == "mean" else "plugin"
+    return scoring
+
+
 def resolve(task, config: LearnerConfig) -> LearnerSpec:
     """The static spec of a learner for a task (raises ValueError for combinations that cannot run)."""
     vocabulary = _vocabulary(task, config)
     num_f, num_u = vocabulary.num_meanings, vocabulary.num_unknown
+    known = config.known_table
+    if known is not None and (len(known) != num_u or not all(isinstance(f, int) and 0 <= f < num_f for f in known)):
+        raise ValueError(f"LearnerConfig.known_table must give each of the {num_u} unknown words a meaning index "
+                         f"in [0, {num_f}), got {known!r}")
     num_slots = config.n_reward + config.num_reward_moves
-    coupling = _coupling(config, num_slots * NUM_PROFILES * num_f**num_u * config.max_steps)
+    num_all_tables = 1 if known is not None else num_f**num_u
+    coupling = _coupling(config, num_slots * NUM_PROFILES * num_all_tables * config.max_steps)
     enumerate_tables = coupling == "joint"
+    if known is not None:
+        all_tables = jnp.asarray(known, jnp.int32).reshape(1, num_u) if enumerate_tables else None
+    else:
+        all_tables = jnp.asarray(all_meaning_tables(num_u, num_f)) if enumerate_tables else None
     return LearnerSpec(
-        config=config, task=task, vocabulary=vocabulary, coupling=coupling, num_slots=num_slots,
+        config=config, task=task, vocabulary=vocabulary, coupling=coupling,
+        reward_scoring=_reward_scoring(config, coupling), num_slots=num_slots,
         num_mixtures=NUM_PROFILES if config.mixture_prior == "pure" else config.n_mixture,
-        num_tables=num_f**num_u if enumerate_tables else config.n_tables,
-        all_tables=jnp.asarray(all_meaning_tables(num_u, num_f)) if enumerate_tables else None,
+        num_tables=num_all_tables if enumerate_tables or known is not None else config.n_tables,
+        all_tables=all_tables,
     )

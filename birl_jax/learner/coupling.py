@@ -40,6 +40,7 @@ from birl_jax.learner.scoring import (
     joint_log_lik,
     masked_log_sum,
     mixture_likelihoods,
+    profile_likelihoods_each,
     table_log_lik_from_terms,
     utterance_log_terms,
     valid_steps,
@@ -76,11 +77,11 @@ class Coupling(NamedTuple):
     reward_weights: Callable  # (RewardFilter) -> [N] slot weights the other filters plug in
     mixture: Callable  # (MixtureFilter) -> [8]
     emission: Callable  # (TableFilter) -> [F, U]
-    score_rewards: Callable  # (Features, History, mixture[8], profile_emission[8, F, U]) -> [N]
+    score_rewards: Callable  # (Features, History, mixture[8], profile_emission[8, F, U], profile_log_prior[8]) -> [N]
     log_predictive: Callable  # (weights[N], log_weights[P] before the step, newest Features, increment[P],
     #                             History, mixture, profile_emission) -> []
     update_protocol: Callable  # (ProtocolKeys, Features, slot_weights[N], History, MixtureFilter,
-    #                              TableFilter, profile_emission) -> ProtocolUpdate
+    #                              TableFilter, profile_emission, profile_log_prior) -> ProtocolUpdate
 
 
 # ----------------------------------------------------------------------------------------------
@@ -123,9 +124,11 @@ def mean_emission(spec: LearnerSpec, tables: TableFilter) -> jax.Array:
 # Scoring the reward slots, and the one-step predictive.
 
 
-def plugin_reward_scores(spec: LearnerSpec, features: Features, history: History, mixture, profile_emission):
+def plugin_reward_scores(spec: LearnerSpec, features: Features, history: History, mixture, profile_emission,
+                         profile_log_prior=None):
     """``[N]``: ``log prod_t sum_k M_k sum_f p_k(f | x_t, a_t, R_s) E_k(f, g_t)`` under the plug-ins
     (the filled steps only, ``history_block`` at a time)."""
+    del profile_log_prior  # in the mixture already
     emission = emission_at_steps(profile_emission, history)  # [8, T, F]
 
     def likelihoods(start, size):  # [N, size]
@@ -135,11 +138,44 @@ def plugin_reward_scores(spec: LearnerSpec, features: Features, history: History
     return filled_log_sum(likelihoods, history, spec.config.history_block, features.p_correct.shape[-1:])
 
 
-def joint_reward_scores(spec: LearnerSpec, features: Features, history: History, mixture, profile_emission):
-    """``[N]``: each slot's likelihood marginalised over the 8 profiles and every table (uniform prior)."""
+def marginal_reward_scores(spec: LearnerSpec, features: Features, history: History, mixture, profile_emission,
+                           profile_log_prior=None):
+    """``[N]``: ``log sum_k pi_k prod_t sum_f p_k(f | x_t, a_t, R_s) E_k(f, g_t)``, each slot's likelihood
+    marginalised over the 8 pure profiles (prior ``pi``, ``profile_log_prior[8]``, default uniform), profile k
+    with its emission plug-in ``E_k``.
+
+    Unlike ``plugin_reward_scores`` a slot is not judged under the profiles the
+    current belief favours: a task that only another profile explains is seen
+    as such (the lock-in of issue 10: "collect everything, and silence means
+    wrong" holding off the empty task a silent-after-correct teacher taught).
+    """
+    del mixture
+    emission = emission_at_steps(profile_emission, history)  # [8, T, F]
+
+    def likelihoods(start, size):  # [size, 8, N]
+        emission_steps = jax.lax.dynamic_slice_in_dim(emission, start, size, axis=1)
+        return profile_likelihoods_each(feature_steps(features, start, size), emission_steps)
+
+    per_profile = filled_log_sum(likelihoods, history, spec.config.history_block,
+                                 (NUM_PROFILES, *features.p_correct.shape[-1:]))
+    return jax.nn.logsumexp(per_profile + _log_prior(profile_log_prior)[:, None], axis=0)
+
+
+def _log_prior(profile_log_prior) -> jax.Array:
+    """``[8]`` the normalised log prior over the pure profiles (uniform where None)."""
+    if profile_log_prior is None:
+        return jnp.full(NUM_PROFILES, -math.log(NUM_PROFILES), jnp.float32)
+    return normalize(profile_log_prior)
+
+
+def joint_reward_scores(spec: LearnerSpec, features: Features, history: History, mixture, profile_emission,
+                        profile_log_prior=None):
+    """``[N]``: each slot's likelihood marginalised over the 8 profiles (prior ``profile_log_prior``, default
+    uniform) and every table (uniform)."""
     del mixture, profile_emission
     joint = joint_log_lik(spec.vocabulary, spec.all_tables, features, history, spec.config.epsilon)
-    return jax.nn.logsumexp(joint, axis=(1, 2)) - math.log(NUM_PROFILES * spec.num_tables)
+    joint = joint + _log_prior(profile_log_prior)[:, None]
+    return jax.nn.logsumexp(joint, axis=(1, 2)) - math.log(spec.num_tables)
 
 
 def plugin_log_predictive(weights, log_weights, newest: Features, increment, history: History, mixture,
@@ -154,7 +190,10 @@ def plugin_log_predictive(weights, log_weights, newest: Features, increment, his
 
 def joint_log_predictive(weights, log_weights, newest: Features, increment, history: History, mixture,
                          profile_emission):
-    """``log p(g_t | past)`` exactly up to the reward particles: ``log sum_i w_i exp(increment_i)``."""
+    """``log p(g_t | past)`` from the particles' marginal scores: ``log sum_i w_i exp(increment_i)``.
+
+    Exact up to the reward particles under ``joint``; under ``marginal`` scoring it is
+    ``sum_s w_s sum_k p(k | past, R_s) p(g_t | R_s, k)`` while the emission plug-ins stay put."""
     del weights, newest, history, mixture, profile_emission
     return jax.nn.logsumexp(normalize(log_weights) + increment)
 
@@ -164,10 +203,12 @@ def joint_log_predictive(weights, log_weights, newest: Features, increment, hist
 
 
 def joint_update(spec: LearnerSpec, keys: ProtocolKeys, features: Features, weights, history: History,
-                 mixtures: MixtureFilter, tables: TableFilter, profile_emission) -> ProtocolUpdate:
+                 mixtures: MixtureFilter, tables: TableFilter, profile_emission,
+                 profile_log_prior=None) -> ProtocolUpdate:
     """Exact conditionals of (profile, table) given each slot, averaged over the slots."""
     del keys, profile_emission
     joint = joint_log_lik(spec.vocabulary, spec.all_tables, features, history, spec.config.epsilon)  # [N, 8, P_g]
+    joint = joint + _log_prior(profile_log_prior)[:, None]
     conditional = jnp.nan_to_num(jnp.exp(joint - jax.nn.logsumexp(joint, axis=(1, 2), keepdims=True)))
     posterior = jnp.einsum("n,nkj->kj", weights, conditional)
     mixtures = mixtures._replace(log_weights=jnp.log(posterior.sum(1)))
@@ -185,35 +226,43 @@ def _move_tables(spec: LearnerSpec, rng_key, tables: TableFilter, score: Callabl
     resample_key, move_key = jax.random.split(rng_key)
     return reweight_resample_move(resample_key, move_key, spec, tables, score,
                                   functools.partial(propose_tables, num_meanings=spec.num_meanings),
-                                  spec.config.table_moves)
+                                  spec.table_moves)
 
 
 def pairs_update(spec: LearnerSpec, keys: ProtocolKeys, features: Features, weights, history: History,
-                 mixtures: MixtureFilter, tables: TableFilter, profile_emission) -> ProtocolUpdate:
-    """Profiles and tables together: each table carries the exact posterior over the 8 profiles."""
+                 mixtures: MixtureFilter, tables: TableFilter, profile_emission,
+                 profile_log_prior=None) -> ProtocolUpdate:
+    """Profiles and tables together: each table carries the exact posterior over the 8 profiles
+    (prior ``profile_log_prior[8]``, default uniform)."""
     del profile_emission
+    log_prior = _log_prior(profile_log_prior)
     vocabulary, epsilon, block = spec.vocabulary, spec.config.epsilon, spec.config.history_block
     pbar = filled_profile_meaning_average(features, weights, history, block)  # [T, 8, F]
     terms = utterance_log_terms(vocabulary, history, pbar, epsilon, block)  # [U, F, C, 8]
 
     def table_scores(t):
         pairs = table_log_lik_from_terms(vocabulary, t, terms)
-        return jax.nn.logsumexp(pairs, axis=1) - math.log(NUM_PROFILES)
+        return jax.nn.logsumexp(pairs + log_prior, axis=1)
 
     tables, ess_g, accept_g = _move_tables(spec, keys.tables, tables, table_scores)
-    pair = table_log_lik_from_terms(vocabulary, tables.tables, terms)  # [P_g, 8]
-    conditional = jnp.exp(pair - jax.nn.logsumexp(pair, axis=1, keepdims=True))
-    posterior = jnp.exp(normalize(tables.log_weights))[:, None] * conditional  # [P_g, 8]
-    mixtures = mixtures._replace(log_weights=jnp.log(posterior.sum(0)), log_lik=jnp.log(posterior.sum(0)))
+    pair = table_log_lik_from_terms(vocabulary, tables.tables, terms) + log_prior  # [P_g, 8]
+    log_posterior = normalize(tables.log_weights)[:, None] + pair - jax.nn.logsumexp(pair, axis=1, keepdims=True)
+    profile_log_weights = jax.nn.logsumexp(log_posterior, axis=0)  # [8]
+    mixtures = mixtures._replace(log_weights=profile_log_weights, log_lik=profile_log_weights)
     ess_m = effective_sample_size(mixtures.log_weights)
-    by_profile = posterior / jnp.maximum(posterior.sum(0, keepdims=True), 1e-30)
+    # p(table | profile k) in log space: a profile whose weight underflowed keeps the tables that suit it best
+    # (dividing the [P_g, 8] posterior by its column sums gave it an all-zero emission, and the marginal scoring
+    # of the rewards could then never bring it back).
+    by_profile = jnp.exp(log_posterior - profile_log_weights)
     profile_emission = jnp.einsum("jk,jfu->kfu", by_profile, vocabulary.emission_probs(tables.tables, epsilon))
     return ProtocolUpdate(mixtures, tables, profile_emission, ess_m, ess_g, jnp.float32(0.0), accept_g)
 
 
 def separate_update(spec: LearnerSpec, plugins: Coupling, keys: ProtocolKeys, features: Features, weights,
-                    history: History, mixtures: MixtureFilter, tables: TableFilter, profile_emission) -> ProtocolUpdate:
-    """Separate filters, each under the plug-in (mean or MAP) of the others."""
+                    history: History, mixtures: MixtureFilter, tables: TableFilter, profile_emission,
+                    profile_log_prior=None) -> ProtocolUpdate:
+    """Separate filters, each under the plug-in (mean or MAP) of the others (``profile_log_prior``: the pure
+    prior's weights, default uniform)."""
     config = spec.config
     pbar = filled_profile_meaning_average(features, weights, history, config.history_block)  # [T, 8, F]
     emission = profile_emission[0]
@@ -224,7 +273,7 @@ def separate_update(spec: LearnerSpec, plugins: Coupling, keys: ProtocolKeys, fe
         return masked_log_sum(profile_lik @ m.T, valid)
 
     if config.mixture_prior == "pure":  # the 8 profiles are enumerated: their posterior, exactly
-        s = mixture_scores(mixtures.mixtures)
+        s = mixture_scores(mixtures.mixtures) + _log_prior(profile_log_prior)
         mixtures = mixtures._replace(log_weights=normalize(s), log_lik=s)
         ess_m, accept_m = effective_sample_size(s), jnp.float32(0.0)
     else:
@@ -248,7 +297,10 @@ def make_coupling(spec: LearnerSpec) -> Coupling:
         plugins = (bind(mean_reward_weights, spec), mean_mixture, bind(mean_emission, spec))
     if spec.coupling == "joint":
         return Coupling(*plugins, bind(joint_reward_scores, spec), joint_log_predictive, bind(joint_update, spec))
-    partial_coupling = Coupling(*plugins, bind(plugin_reward_scores, spec),
-                                plugin_log_predictive, None)
+    if spec.reward_scoring == "marginal":
+        scoring = (bind(marginal_reward_scores, spec), joint_log_predictive)
+    else:
+        scoring = (bind(plugin_reward_scores, spec), plugin_log_predictive)
+    partial_coupling = Coupling(*plugins, *scoring, None)
     update = bind(pairs_update, spec) if spec.pairs else bind(separate_update, spec, partial_coupling)
     return partial_coupling._replace(update_protocol=update)

@@ -20,22 +20,30 @@ import jax.numpy as jnp
 from birl_jax.learner.config import LearnerSpec
 from birl_jax.learner.coupling import Coupling, ProtocolKeys
 from birl_jax.learner.moves import move_rewards, record_features
-from birl_jax.learner.state import History, LearnerState, RewardFilter, StepInfo
+from birl_jax.learner.state import (
+    History,
+    LearnerState,
+    RewardFilter,
+    StepInfo,
+    drop_impossible_step,
+    no_particle_left,
+)
 from birl_jax.particles import effective_sample_size, resample_if_needed
 
 __all__ = ["build_kernel", "reweight_rewards"]
 
 
 def reweight_rewards(rng_key, spec: LearnerSpec, coupling: Coupling, rewards: RewardFilter, history: History,
-                     mixture, profile_emission):
+                     mixture, profile_emission, profile_log_prior):
     """Re-score every slot on the whole history, reweight the particles by the change, resample on low ESS.
 
     Returns:
       ``(rewards, increment[P], ess, resampled)``: each particle's change of
       score (its incremental log-weight) and the ESS, before resampling.
     """
-    scores = coupling.score_rewards(rewards.features, history, mixture, profile_emission)
-    increment = scores[rewards.slot] - rewards.log_lik[rewards.slot]
+    scores = coupling.score_rewards(rewards.features, history, mixture, profile_emission, profile_log_prior)
+    old = rewards.log_lik[rewards.slot]
+    increment = jnp.where(old > -jnp.inf, scores[rewards.slot] - old, -jnp.inf)  # a dead particle stays dead
     log_w = rewards.log_weights + increment
     ess = effective_sample_size(log_w)
     ancestors, log_w, resampled = resample_if_needed(rng_key, log_w, spec.config.ess_threshold,
@@ -53,20 +61,26 @@ def build_kernel(spec: LearnerSpec, coupling: Coupling):
         mixture = coupling.mixture(state.mixtures)
         rewards, newest = record_features(spec, state.rewards, history)
         rewards, increment, ess_reward, resampled = reweight_rewards(
-            resample_key, spec, coupling, rewards, history, mixture, state.profile_emission)
+            resample_key, spec, coupling, rewards, history, mixture, state.profile_emission,
+            state.profile_log_prior)
         predictive = coupling.log_predictive(coupling.reward_weights(state.rewards), state.rewards.log_weights,
                                              newest, increment, history, mixture, state.profile_emission)
         score = functools.partial(coupling.score_rewards, history=history, mixture=mixture,
-                                  profile_emission=state.profile_emission)
+                                  profile_emission=state.profile_emission,
+                                  profile_log_prior=state.profile_log_prior)
+        impossible = no_particle_left(state.rewards.log_weights + increment)  # every particle's likelihood is 0
         rewards, accept_reward, solved = move_rewards(move_key, spec, rewards, history, score,
-                                                      allowed=jnp.isfinite(predictive))
+                                                      allowed=jnp.isfinite(predictive) & ~impossible)
         protocol = coupling.update_protocol(
             ProtocolKeys(mixture_resample_key, mixture_move_key, table_key), rewards.features,
-            coupling.reward_weights(rewards), history, state.mixtures, state.tables, state.profile_emission)
+            coupling.reward_weights(rewards), history, state.mixtures, state.tables, state.profile_emission,
+            state.profile_log_prior)
+        impossible = impossible | no_particle_left(protocol.tables.log_weights) | no_particle_left(
+            protocol.mixtures.log_weights)
         info = StepInfo(predictive, ess_reward, protocol.ess_mixture, protocol.ess_tables, resampled,
-                        accept_reward, protocol.accept_mixture, protocol.accept_tables, solved)
+                        accept_reward, protocol.accept_mixture, protocol.accept_tables, solved, impossible)
         new_state = LearnerState(rewards, protocol.mixtures, protocol.tables, history, protocol.profile_emission,
-                                 state.log_evidence + predictive)
-        return new_state, info
+                                 state.log_evidence + predictive, state.profile_log_prior)
+        return drop_impossible_step(impossible, state, new_state), info
 
     return step

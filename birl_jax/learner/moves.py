@@ -27,7 +27,7 @@ from birl_jax.mdp import value_iteration
 from birl_jax.particles import effective_sample_size, resample_if_needed
 
 __all__ = ["Solutions", "free_slots", "metropolis_accept", "metropolis_sweeps", "move_rewards", "propose_mixtures",
-           "propose_tables", "record_features", "reweight_resample_move", "same_hypotheses", "solve",
+           "propose_rewards", "propose_tables", "record_features", "reweight_resample_move", "same_hypotheses", "solve",
            "solve_or_reuse"]
 
 
@@ -131,6 +131,29 @@ def free_slots(slot: jax.Array, num_slots: int, num: int, offset, reserved: jax.
     return (jnp.nonzero(unused, size=num, fill_value=0)[0] + offset) % num_slots
 
 
+def propose_rewards(rng_key, spec: LearnerSpec, hypotheses):
+    """Proposals for hypotheses ``[M, ...]``: ``task.mutate`` of each, or, with probability
+    ``prior_proposals``, a fresh draw from the task's prior.
+
+    Both kernels leave the posterior invariant with the plain likelihood-ratio
+    acceptance of ``move_rewards`` because the tasks' priors are uniform over
+    their hypotheses (the mutation is symmetric; the prior draw is an
+    independence proposal whose ratio cancels the prior), and the choice of
+    kernel does not depend on the state. With ``prior_proposals = 0`` the keys
+    are used as before the option existed (the same numbers).
+    """
+    rate = spec.config.prior_proposals
+    if rate == 0:
+        return spec.task.mutate(rng_key, hypotheses)
+    local_key, prior_key, choice_key = jax.random.split(rng_key, 3)
+    local = spec.task.mutate(local_key, hypotheses)
+    num = jax.tree.leaves(hypotheses)[0].shape[0]
+    fresh = spec.task.sample_hypotheses(prior_key, num)
+    use_prior = jax.random.bernoulli(choice_key, rate, (num,))
+    return jax.tree.map(lambda f, m: jnp.where(use_prior.reshape((num,) + (1,) * (m.ndim - 1)), f.astype(m.dtype), m),
+                        fresh, local)
+
+
 def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: History,
                  score: Callable[[Features], jax.Array], *, accept_all: bool = False,
                  allowed: jax.Array | bool = True) -> tuple[RewardFilter, jax.Array, jax.Array]:
@@ -154,7 +177,7 @@ def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: His
     pick_key, mutate_key, accept_key = jax.random.split(rng_key, 3)
     movers = jax.random.permutation(pick_key, config.n_reward)[:num_moves]
     parents = rewards.slot[movers]
-    proposals = spec.task.mutate(mutate_key, jax.tree.map(lambda x: x[parents], rewards.hypotheses))
+    proposals = propose_rewards(mutate_key, spec, jax.tree.map(lambda x: x[parents], rewards.hypotheses))
     if config.warm_start:  # the solve depends on the parent: nothing to reuse
         everyone = jnp.arange(num_moves)
         solutions = Solutions(solve(spec, proposals, rewards.q_values[parents].max(-1)),

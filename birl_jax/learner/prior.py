@@ -16,8 +16,12 @@ from birl_jax.learner.state import Features, History, LearnerState, MixtureFilte
 __all__ = ["init_state"]
 
 
-def init_state(spec: LearnerSpec, rng_key) -> LearnerState:
+def init_state(spec: LearnerSpec, rng_key, profiles=None) -> LearnerState:
     """Reward slots drawn from the task's prior (and solved), mixtures and tables from theirs.
+
+    ``profiles``: ``[8]`` bool, the pure profiles the prior allows (the truth, for a learner told
+    the protocol); None allows all 8 (uniform). Only under the pure prior. A known meaning table
+    (``config.known_table``) is the one table particle.
 
     The pure prior's mixtures are the 8 one-hot profiles; the joint coupling's
     tables are every table. All weights are uniform, and every leaf has the
@@ -37,21 +41,33 @@ def init_state(spec: LearnerSpec, rng_key) -> LearnerState:
         slot=jnp.arange(config.n_reward, dtype=jnp.int32),
         log_weights=jnp.full(config.n_reward, -math.log(config.n_reward), jnp.float32),
     )
+    if profiles is not None and config.mixture_prior != "pure":
+        raise ValueError("a known profile (init's profiles) needs LearnerConfig.mixture_prior 'pure', "
+                         f"got {config.mixture_prior!r}")
+    if profiles is None:
+        profile_log_prior = jnp.full(NUM_PROFILES, -math.log(NUM_PROFILES), jnp.float32)
+    else:
+        allowed = jnp.asarray(profiles, bool).reshape(NUM_PROFILES)
+        profile_log_prior = jnp.where(allowed, 0.0, -jnp.inf) - jnp.log(jnp.sum(allowed).astype(jnp.float32))
     if config.mixture_prior == "pure":
         mixtures = jnp.eye(NUM_PROFILES, dtype=jnp.float32)
     else:
         mixtures = jax.random.dirichlet(mixture_key, jnp.ones(NUM_PROFILES), (spec.num_mixtures,))
     if spec.all_tables is not None:
         tables = spec.all_tables
+    elif config.known_table is not None:
+        tables = jnp.asarray(config.known_table, jnp.int32).reshape(1, vocabulary.num_unknown)
     else:
         tables = jax.random.randint(table_key, (spec.num_tables, vocabulary.num_unknown), 0, spec.num_meanings)
     num_m, num_g = spec.num_mixtures, spec.num_tables
     return LearnerState(
         rewards=rewards,
-        mixtures=MixtureFilter(mixtures, jnp.zeros(num_m), jnp.full(num_m, -math.log(num_m), jnp.float32)),
+        mixtures=MixtureFilter(mixtures, jnp.zeros(num_m), profile_log_prior if config.mixture_prior == "pure"
+                               else jnp.full(num_m, -math.log(num_m), jnp.float32)),
         tables=TableFilter(tables, jnp.zeros(num_g), jnp.full(num_g, -math.log(num_g), jnp.float32)),
         history=History(*(jnp.zeros(config.max_steps, jnp.int32) for _ in range(3)), jnp.int32(0)),
         profile_emission=jnp.broadcast_to(vocabulary.emission_probs(tables, config.epsilon).mean(0),
                                           (NUM_PROFILES, spec.num_meanings, vocabulary.num_utterances)),
         log_evidence=jnp.float32(0.0),
+        profile_log_prior=profile_log_prior,
     )

@@ -16,7 +16,7 @@ from birl_jax.acquisition import QueryCache
 from birl_jax.particles import normalize
 
 __all__ = ["Features", "History", "LearnerState", "MixtureFilter", "RewardFilter", "StepInfo", "TableFilter",
-           "slot_weights"]
+           "drop_impossible_step", "no_particle_left", "slot_weights"]
 
 
 class History(NamedTuple):
@@ -86,6 +86,7 @@ class LearnerState(NamedTuple):
     history: History
     profile_emission: jax.Array  # [8, F, U] float32, the p(g | f) each profile's scoring plugs in
     log_evidence: jax.Array  # [] float32, running sum of log predictive probabilities
+    profile_log_prior: jax.Array  # [8] float32, log prior of the pure profiles (-inf: ruled out, as --known does)
 
 
 class StepInfo(NamedTuple):
@@ -100,6 +101,31 @@ class StepInfo(NamedTuple):
     accept_mixture: jax.Array  # [] float32
     accept_tables: jax.Array  # [] float32
     solved_reward: jax.Array  # [] int32, reward proposals whose value iteration ran (the others reused a slot's Q)
+    impossible: jax.Array  # [] bool, the utterance had probability zero under every reward particle (table2: or
+    #                        under its plug-ins): the step was dropped (``drop_impossible_step``)
+
+
+def drop_impossible_step(impossible, before: LearnerState, after: LearnerState) -> LearnerState:
+    """``after``, or ``before`` where the step was ``impossible`` (every particle gave its utterance probability
+    zero, as epsilon = 0 with contradicting feedback does): the observation is dropped instead of turning every
+    weight into NaN. Only the small leaves are selected (history, weights, scores, protocol filters, evidence);
+    a kernel must withhold its writes into the slot caches on such a step (``move_rewards(allowed=...)``), and a
+    cache entry past the restored ``history.count`` is never read.
+    """
+    def keep(new, old):
+        return jax.tree.map(lambda n, o: jnp.where(impossible, o, n), new, old)
+
+    rewards = after.rewards._replace(
+        log_lik=keep(after.rewards.log_lik, before.rewards.log_lik), slot=keep(after.rewards.slot, before.rewards.slot),
+        log_weights=keep(after.rewards.log_weights, before.rewards.log_weights))
+    return LearnerState(rewards, keep(after.mixtures, before.mixtures), keep(after.tables, before.tables),
+                        keep(after.history, before.history), keep(after.profile_emission, before.profile_emission),
+                        keep(after.log_evidence, before.log_evidence), after.profile_log_prior)
+
+
+def no_particle_left(log_weights: jax.Array) -> jax.Array:
+    """``[]`` bool: no particle of the stack has positive weight (every log-weight -inf or NaN)."""
+    return ~jnp.any(log_weights > -jnp.inf)
 
 
 def slot_weights(rewards: RewardFilter, num_slots: int) -> jax.Array:

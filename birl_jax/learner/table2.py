@@ -19,7 +19,16 @@ from birl_jax.learner.config import LearnerSpec
 from birl_jax.learner.coupling import Coupling
 from birl_jax.learner.moves import move_rewards, propose_mixtures, propose_tables, record_features
 from birl_jax.learner.scoring import emission_at_steps, history_features, profile_likelihoods
-from birl_jax.learner.state import History, LearnerState, MixtureFilter, RewardFilter, StepInfo, TableFilter
+from birl_jax.learner.state import (
+    History,
+    LearnerState,
+    MixtureFilter,
+    RewardFilter,
+    StepInfo,
+    TableFilter,
+    drop_impossible_step,
+    no_particle_left,
+)
 from birl_jax.particles import effective_sample_size, resample_if_needed
 
 __all__ = ["build_kernel", "update_mixtures", "update_rewards", "update_tables"]
@@ -29,18 +38,23 @@ def update_rewards(resample_key, jitter_key, spec: LearnerSpec, rewards: RewardF
                    meaning_lik: jax.Array):
     """Reweight by ``meaning_lik[N] = p(f_t | x, a, R_s, M*)``, resample on low ESS, jitter the resampled.
 
+    Nothing is resampled or jittered where every particle's weight is zero (the step is then dropped).
+
     Returns:
-      ``(rewards, ess, resampled, value iterations solved)``.
+      ``(rewards, ess, resampled, value iterations solved, impossible)``: ``impossible`` where every
+      particle's weight is zero.
     """
     config = spec.config
     log_w = rewards.log_weights + jnp.log(meaning_lik)[rewards.slot]
     ess = effective_sample_size(log_w)
+    impossible = no_particle_left(log_w)
     ancestors, log_w, resampled = resample_if_needed(resample_key, log_w, config.ess_threshold, config.resampling)
+    resampled = resampled & ~impossible
     rewards = rewards._replace(slot=rewards.slot[ancestors], log_weights=log_w)
     jittered, _, solved = move_rewards(jitter_key, spec, rewards, history, lambda f: jnp.zeros(f.p_correct.shape[-1]),
                                accept_all=True)
     rewards = jax.tree.map(lambda new, old: jnp.where(resampled, new, old), jittered, rewards)
-    return rewards, ess, resampled, jnp.where(resampled, solved, 0)
+    return rewards, ess, resampled, jnp.where(resampled, solved, 0), impossible
 
 
 def update_mixtures(resample_key, jitter_key, spec: LearnerSpec, mixtures: MixtureFilter, meaning_lik_best):
@@ -63,6 +77,8 @@ def update_tables(resample_key, jitter_key, spec: LearnerSpec, tables: TableFilt
     ess = effective_sample_size(log_w)
     ancestors, log_w, resampled = resample_if_needed(resample_key, log_w, config.ess_threshold, config.resampling)
     jitter, _ = propose_tables(jitter_key, tables.tables[ancestors], spec.num_meanings)
+    if spec.config.known_table is not None:  # the one known table stays
+        jitter = tables.tables[ancestors]
     return tables._replace(tables=jnp.where(resampled, jitter, tables.tables[ancestors]), log_weights=log_w), ess
 
 
@@ -82,16 +98,19 @@ def build_kernel(spec: LearnerSpec, coupling: Coupling):
         lik_now = mixture @ profile_likelihoods(feats, emission_at_steps(emission, now))[0]
         predictive = jnp.log(coupling.reward_weights(rewards) @ lik_now)
         meaning_lik = mixture @ profile_likelihoods(feats, observed)[0]  # [N]
-        rewards, ess_reward, resampled, solved = update_rewards(reward_resample_key, reward_jitter_key, spec, rewards,
+        rewards, ess_reward, resampled, solved, impossible = update_rewards(reward_resample_key, reward_jitter_key, spec, rewards,
                                                                 history, meaning_lik)
         feats = history_features(rewards.q_values, now, spec.config.eta, spec.config.tie_tol)
         meaning_lik_best = profile_likelihoods(feats, observed)[0] @ coupling.reward_weights(rewards)  # [8]
         mixtures, ess_m = update_mixtures(mixture_resample_key, mixture_jitter_key, spec, state.mixtures,
                                           meaning_lik_best)
         tables, ess_g = update_tables(table_resample_key, table_jitter_key, spec, state.tables, meaning, g)
+        impossible = impossible | ~jnp.isfinite(predictive)  # the plug-ins give g_t probability zero
         zero = jnp.float32(0.0)
-        info = StepInfo(predictive, ess_reward, ess_m, ess_g, resampled, zero, zero, zero, solved)
+        info = StepInfo(predictive, ess_reward, ess_m, ess_g, resampled, zero, zero, zero, solved, impossible)
         new_emission = jnp.broadcast_to(coupling.emission(tables), state.profile_emission.shape)
-        return LearnerState(rewards, mixtures, tables, history, new_emission, state.log_evidence + predictive), info
+        new_state = LearnerState(rewards, mixtures, tables, history, new_emission, state.log_evidence + predictive,
+                                 state.profile_log_prior)
+        return drop_impossible_step(impossible, state, new_state), info
 
     return step
