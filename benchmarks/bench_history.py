@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/bench_history.py [--filled 10,150,295] [--stretch 5] [--repeats 5] [--n-reward 1000]
-        [--reward-scoring auto|marginal|plugin] [--prior-proposals 0.1]
+        [--reward-scoring auto|marginal|plugin] [--prior-proposals F] [--table-moves N]
 
 One full-size run (the 8 x 8 object task, active queries, metrics every step,
 profile 3) is advanced to each ``--filled`` count; then ``--stretch`` more
@@ -37,13 +37,15 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--n-reward", type=int, default=1000)
     parser.add_argument("--reward-scoring", default="auto", help="auto (marginal), marginal or plugin")
-    parser.add_argument("--prior-proposals", type=float, default=0.1)
+    parser.add_argument("--prior-proposals", type=float, default=None, help="default: LearnerConfig's")
+    parser.add_argument("--table-moves", type=int, default=None, help="default: LearnerConfig's")
     args = parser.parse_args()
     filled = sorted(int(x) for x in args.filled.split(","))
     capacity = filled[-1] + args.stretch
     task = object_collecting()
-    learner = LearnerConfig(n_reward=args.n_reward, max_steps=capacity, reward_scoring=args.reward_scoring,
-                            prior_proposals=args.prior_proposals)
+    chosen = {name: value for name, value in (("prior_proposals", args.prior_proposals),
+                                              ("table_moves", args.table_moves)) if value is not None}
+    learner = LearnerConfig(n_reward=args.n_reward, max_steps=capacity, reward_scoring=args.reward_scoring, **chosen)
     config = RunConfig(learner=learner, steps=capacity)
     steps = make_run_steps(task, make_learner(task, config.learner), config)
     context, carry, _ = jax.jit(steps.start)(jax.random.key_data(run_key(0, 0)), jnp.asarray(pure_mixture(3)))

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import glob
+import json
 import math
 import re
 from collections.abc import Callable
@@ -376,11 +377,12 @@ def make_runner(task, config: RunConfig, devices=None) -> Runner:
 
 
 def describe(config: RunConfig) -> dict[str, Any]:
-    """A JSON-ready dict of a run configuration (the vocabulary by its utterances)."""
+    """A JSON-ready dict of a run configuration (the vocabulary by its utterances; tuples as lists, as
+    ``config.json`` reads back, so a stored configuration compares equal to a described one)."""
     out = dataclasses.asdict(config)
     vocabulary = config.learner.vocabulary
     out["learner"]["vocabulary"] = None if vocabulary is None else [list(p) for p in vocabulary.pairs()]
-    return out
+    return json.loads(json.dumps(out))
 
 
 def _global_array(runner: Runner, host: np.ndarray) -> jax.Array:

@@ -19,8 +19,9 @@ to be kept in free slots for reuse (which free slot a move writes changed).
 The inference work (issue 10) changed the model's defaults on purpose and so
 the numbers: reward slots scored by their likelihood marginalised over the
 pure profiles, a tenth of the reward proposals drawn from the prior, each
-profile's table plug-in computed in log space, and the profile prior carried
-in the state (a normalised log prior where a constant 1/8 was), so the
+profile's table plug-in computed in log space, 8 Metropolis-Hastings sweeps
+over the tables per step instead of 2, and the profile prior carried in the
+state (a normalised log prior where a constant 1/8 was), so the
 fixtures were recorded again.
 
 Bit identity holds for one platform: XLA compiles for the host CPU and JAX's

@@ -145,7 +145,7 @@ def test_new_moves_are_no_worse_against_exact(task, profile, n_unknown, steps):
     base = LearnerConfig(n_reward=300, reward_moves=50, coupling="mean", n_tables=64)
 
     def error(config):
-        out = [particle_posterior(session, config, seed) for seed in range(2)]
+        out = [particle_posterior(session, config, seed) for seed in range(2)]  # one compilation per config
         return np.mean([max(_tv(exact["task"], o["task"]),
                             0.5 * np.abs(np.asarray(exact["profiles"]) - o["profiles"]).sum()) for o in out])
 
@@ -207,8 +207,8 @@ def test_replay_is_finite_or_refused(steps, epsilon):
 
 def test_a_run_flags_impossible_steps_and_carries_no_nan():
     """A learner told epsilon = 0 taught by a noisy teacher: impossible steps are dropped and flagged."""
-    config = RunConfig(learner=LearnerConfig(n_reward=30, reward_moves=6, n_unknown=1, epsilon=0.0),
-                       steps=25, teacher_epsilon=0.5)
+    config = RunConfig(learner=LearnerConfig(n_reward=16, reward_moves=4, n_tables=16, n_unknown=1, epsilon=0.0),
+                       steps=15, teacher_epsilon=0.5)
     metrics, info = run_batch(make_runner(chain(5), config), 0, [0, 1], pure_mixture(3), with_info=True)
     assert info["impossible"].any()
     for name, value in metrics.items():
@@ -262,19 +262,6 @@ def test_known_learners_match_the_exact_conditional(known):
                                    np.eye(vocab.num_meanings)[table], atol=1e-6)
 
 
-def test_known_is_recorded_by_sweep(tmp_path):
-    from birl_jax.sweep import run_sweep
-
-    config = RunConfig(learner=LearnerConfig(n_reward=20, reward_moves=4, n_unknown=2), steps=4,
-                       known=("profile", "words"))
-    run_sweep(chain(5), config, [3], ["active"], runs=1, seed=0, out=str(tmp_path / "s"))
-    conditions = json.loads((tmp_path / "s" / "conditions.json").read_text())
-    stored = json.loads((tmp_path / "s" / "config.json").read_text())
-    assert conditions == [{"profile": 3, "strategy": "active", "known": ["profile", "words"]}]
-    assert stored["run_config"]["known"] == ["profile", "words"]
-    assert stored["run_config"]["learner"]["known_table"] == [0, 1]
-
-
 # ---------------------------------------------------------------------------------------------
 # The diagnosis
 
@@ -313,9 +300,17 @@ def test_diagnosis_tells_a_lock_in_from_an_ambiguity(tmp_path):
     from birl_jax.sweep import run_sweep
 
     task = chain(5)
-    config = RunConfig(learner=LearnerConfig(n_reward=20, reward_moves=4, n_unknown=1), steps=12)
+    config = RunConfig(learner=LearnerConfig(n_reward=20, reward_moves=4, n_unknown=1), steps=12,
+                       known=("profile", "words"))  # the diagnosis of a baseline that knows the protocol
     out = tmp_path / "s"
     run_sweep(task, config, [3], ["active"], runs=1, seed=0, out=str(out))
+    # --known is recorded, and a resumed sweep of it compares equal to the stored configuration
+    conditions = json.loads((out / "conditions.json").read_text())
+    stored = json.loads((out / "config.json").read_text())
+    assert conditions == [{"profile": 3, "strategy": "active", "known": ["profile", "words"]}]
+    assert stored["run_config"]["known"] == ["profile", "words"]
+    assert stored["run_config"]["learner"]["known_table"] == [0]
+    run_sweep(task, config, [3], ["active"], runs=1, seed=0, out=str(out), resume=True)
     truth = int(true_hypothesis(task, run_key(0, 0)).goal)
     wrong = (truth + 2) % 5
     # A belief in another goal on this very session: the truth scores higher, a lock-in.

@@ -63,7 +63,9 @@ class LearnerConfig:
         prior (an independence Metropolis-Hastings move: it crosses between modes that
         no chain of local mutations connects) instead of ``task.mutate``; 0 for local
         moves only.
-      mixture_moves, table_moves: MH sweeps per step over all mixture / table particles.
+      mixture_moves, table_moves: MH sweeps per step over all mixture / table particles (8 over
+        the tables: with 2, a word read wrongly can hold a wrong task in place, measured on the
+        4 x 4 sweep; docs/results.md).
       vi_iters: backups of a proposal's value iteration.
       warm_start: start a proposal's value iteration from its parent's values.
       ess_threshold: resample when ESS < threshold * particles.
@@ -93,7 +95,7 @@ class LearnerConfig:
     prior_proposals: float = option(0.1, "fraction of reward proposals drawn from the prior (0: local only)",
                                     float)
     mixture_moves: int = option(2, "MH sweeps over the mixtures per step", int)
-    table_moves: int = option(2, "MH sweeps over the tables per step", int)
+    table_moves: int = option(8, "MH sweeps over the tables per step", int)
     vi_iters: int = option(80, "backups per proposal's value iteration", int)
     warm_start: bool = False
     ess_threshold: float = option(0.5, "resample when ESS < threshold * particles", float)
