@@ -231,15 +231,17 @@ def _conditional(posterior, profile=None, table=None):
     return p.sum(axis=(1, 2)), p.sum(axis=(0, 2))
 
 
-@pytest.mark.parametrize("known", [("profile",), ("words",), ("profile", "words")])
-def test_known_learners_match_the_exact_conditional(known):
+@pytest.mark.parametrize("known, coupling", [(("profile",), "auto"), (("profile",), "mean"), (("words",), "auto"),
+                                             (("profile", "words"), "auto")])
+def test_known_learners_match_the_exact_conditional(known, coupling):
+    """``auto`` is the joint coupling here; ``mean`` the profile-table pairs with the marginal scoring."""
     task, profile = chain(5), 5
     vocab, table = default_vocabulary(task.action_names, 2)
     session = _session(task, profile, 2, 25, key=11)
     posterior = _exact(session)
     task_given, profiles_given = _conditional(posterior, profile if "profile" in known else None,
                                               table if "words" in known else None)
-    config = LearnerConfig(n_reward=300, reward_moves=60, n_unknown=2, max_steps=25,
+    config = LearnerConfig(n_reward=300, reward_moves=60, n_unknown=2, max_steps=25, coupling=coupling,
                            known_table=tuple(int(f) for f in table) if "words" in known else None)
     learner = make_learner(task, config)
     profiles = jnp.asarray(pure_mixture(profile) > 0) if "profile" in known else None
@@ -248,6 +250,7 @@ def test_known_learners_match_the_exact_conditional(known):
     for t in range(session.num_steps):
         state, _ = step(jax.random.key(t + 1), state, int(session.states[t]), int(session.actions[t]),
                         int(session.utterances[t]))
+    assert np.all(np.isfinite(np.asarray(state.profile_emission)))
     weights = np.asarray(learner.slot_weights(state))
     goals = np.asarray(state.rewards.hypotheses.goal)
     approx = np.bincount(goals, weights=weights, minlength=5)

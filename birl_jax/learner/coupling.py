@@ -245,15 +245,17 @@ def pairs_update(spec: LearnerSpec, keys: ProtocolKeys, features: Features, weig
         return jax.nn.logsumexp(pairs + log_prior, axis=1)
 
     tables, ess_g, accept_g = _move_tables(spec, keys.tables, tables, table_scores)
-    pair = table_log_lik_from_terms(vocabulary, tables.tables, terms) + log_prior  # [P_g, 8]
-    log_posterior = normalize(tables.log_weights)[:, None] + pair - jax.nn.logsumexp(pair, axis=1, keepdims=True)
+    pair = table_log_lik_from_terms(vocabulary, tables.tables, terms)  # [P_g, 8]
+    table_marginal = jax.nn.logsumexp(pair + log_prior, axis=1, keepdims=True)  # [P_g, 1]
+    log_posterior = normalize(tables.log_weights)[:, None] + pair + log_prior - table_marginal  # [P_g, 8]
     profile_log_weights = jax.nn.logsumexp(log_posterior, axis=0)  # [8]
     mixtures = mixtures._replace(log_weights=profile_log_weights, log_lik=profile_log_weights)
     ess_m = effective_sample_size(mixtures.log_weights)
-    # p(table | profile k) in log space: a profile whose weight underflowed keeps the tables that suit it best
-    # (dividing the [P_g, 8] posterior by its column sums gave it an all-zero emission, and the marginal scoring
-    # of the rewards could then never bring it back).
-    by_profile = jnp.exp(log_posterior - profile_log_weights)
+    # p(table | profile k), normalised over the tables in log space, without the prior's constant log pi_k: a
+    # profile whose weight underflowed (or that a known profile rules out) keeps the tables that suit it best.
+    # (Dividing the [P_g, 8] posterior by its column sums gave such a profile an all-zero emission, and the
+    # marginal scoring of the rewards could then never bring it back.)
+    by_profile = jax.nn.softmax(normalize(tables.log_weights)[:, None] + pair - table_marginal, axis=0)
     profile_emission = jnp.einsum("jk,jfu->kfu", by_profile, vocabulary.emission_probs(tables.tables, epsilon))
     return ProtocolUpdate(mixtures, tables, profile_emission, ess_m, ess_g, jnp.float32(0.0), accept_g)
 
