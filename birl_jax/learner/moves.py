@@ -229,15 +229,21 @@ def metropolis_sweeps(rng_key, values: jax.Array, log_lik: jax.Array, propose: C
     Returns:
       ``(values, log_lik, mean acceptance rate)``; 0 when ``num_sweeps`` is 0.
     """
-    rate = jnp.float32(0.0)
-    for key in jax.random.split(rng_key, num_sweeps) if num_sweeps else ():
+    if num_sweeps == 0:
+        return values, log_lik, jnp.float32(0.0)
+
+    def sweep(carry, key):  # a loop, not unrolled: the program compiles one sweep whatever num_sweeps is
+        values, log_lik, rate = carry
         propose_key, accept_key = jax.random.split(key)
         proposal, log_ratio = propose(propose_key, values)
         new = score(proposal)
         accept = metropolis_accept(accept_key, new, log_lik, log_ratio)
         values = jnp.where(accept.reshape(accept.shape + (1,) * (values.ndim - 1)), proposal, values)
         log_lik = jnp.where(accept, new, log_lik)
-        rate = rate + jnp.mean(accept) / num_sweeps
+        return (values, log_lik, rate + jnp.mean(accept) / num_sweeps), None
+
+    (values, log_lik, rate), _ = jax.lax.scan(sweep, (values, log_lik, jnp.float32(0.0)),
+                                              jax.random.split(rng_key, num_sweeps))
     return values, log_lik, rate
 
 
