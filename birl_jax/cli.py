@@ -299,7 +299,8 @@ def _task_from_options(options: dict):
         raise UsageError(str(err)) from None
 
 
-_PRINTED = ("policy_loss", "true_profile_weight", "symbols_correct", "identifiable_symbols_correct")
+_PRINTED = ("policy_loss", "true_profile_weight", "symbols_correct", "identifiable_symbols_correct",
+            "heard_symbols_correct", "heard_symbols")
 
 
 def _cmd_run(args) -> int:
@@ -328,10 +329,11 @@ def _cmd_run(args) -> int:
     print(f"birl-jax run: {task!r}, profile {options['profile']}, {options['strategy']} queries, "
           f"{steps} steps, seed {options['seed']} ({elapsed:.1f} s with compilation)")
     print(f"{'step':>5s}  {'policy loss':>11s}  {'true profile weight':>19s}  {'symbols correct':>15s}  "
-          f"{'identifiable correct':>20s}")
+          f"{'identifiable correct':>20s}  {'heard: correct/heard':>20s}")
     for t in sorted(set(range(0, steps + 1, every)) | {steps}):
         row = [float(metrics[name][0, t]) for name in _PRINTED]
-        print(f"{t:5d}  {row[0]:11.4f}  {row[1]:19.3f}  {row[2]:15.0f}  {row[3]:20.0f}")
+        heard = f"{row[4]:.0f}/{row[5]:.0f}"
+        print(f"{t:5d}  {row[0]:11.4f}  {row[1]:19.3f}  {row[2]:15.0f}  {row[3]:20.0f}  {heard:>20s}")
     if args.plot:
         from birl_jax.plotting import plot_run
 

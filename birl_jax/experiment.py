@@ -45,6 +45,7 @@ from birl_jax.metrics import (
     METRIC_NAMES,
     MetricValues,
     Truth,
+    heard_increment,
     initial_metric_values,
     make_truth,
     warm_run_metrics,
@@ -217,10 +218,11 @@ class RunContext(NamedTuple):
 
 
 class RunCarry(NamedTuple):
-    """What a run's steps pass on: the learner's state and the metrics' warm start."""
+    """What a run's steps pass on: the learner's state, the metrics' warm start, the words' hearing counts."""
 
     state: LearnerState
     metric_values: MetricValues
+    heard_counts: jax.Array  # [n_unknown] int32, steps each unknown word was heard with its true meaning
 
 
 class RunSteps(NamedTuple):
@@ -252,7 +254,8 @@ def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
     def metrics_of(context, carry):
         state = carry.state
         return warm_run_metrics(task, context.truth, learner.mean_reward(state, task), learner.mixture_mean(state),
-                                learner.meaning_marginals(state), carry.metric_values, tie_tol=tie_tol)
+                                learner.meaning_marginals(state), carry.metric_values,
+                                heard_counts=carry.heard_counts, tie_tol=tie_tol)
 
     def nan_metrics(context, carry):
         del context
@@ -266,7 +269,8 @@ def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
         teacher = Teacher(truth.optimal_mask, truth.mixture, true_meanings, jnp.float32(config.teacher_epsilon))
         context = RunContext(truth, teacher, steps_key)
         profiles = mixture > 0 if "profile" in config.known else None
-        carry = RunCarry(learner.init(init_key, profiles), initial_metric_values(task))
+        carry = RunCarry(learner.init(init_key, profiles), initial_metric_values(task),
+                         jnp.zeros(vocabulary.num_unknown, jnp.int32))
         first, values = metrics_of(context, carry)
         return context, carry._replace(metric_values=values), first
 
@@ -282,7 +286,8 @@ def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
         g = context.teacher.respond(teacher_key, x, a)
         state, info = learner.step(learner_key, state, x, a, g)
         due = ((t + 1) % config.metric_every == 0) | (t + 1 == config.steps)
-        carry = carry._replace(state=state)
+        heard = carry.heard_counts + heard_increment(context.truth, vocabulary.unknown_indices, x, a, g)
+        carry = carry._replace(state=state, heard_counts=heard)
         metrics, values = jax.lax.cond(due, metrics_of, nan_metrics, context, carry)
         return carry._replace(metric_values=values), (metrics, (x, a, g), info)
 

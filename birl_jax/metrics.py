@@ -9,7 +9,18 @@
   true profile for a pure teacher); ``mixture_tv``: ``0.5 |M_bar - M_true|_1``;
 - ``symbols_correct``: unknown words whose most probable meaning is the true
   one; ``identifiable_symbols_correct``: the same over the words whose true
-  meaning the teacher's profiles can express.
+  meaning the teacher's profiles can express;
+- ``heard_symbols``: unknown words heard at least ``HEARD_TIMES`` (3) times with
+  their true meaning so far; ``heard_symbols_correct``: of those, the words whose
+  most probable meaning is the true one (the fairest of the three counts: a word
+  never heard cannot be learned).
+
+"Heard with its true meaning" is decided from what a log shows, the step
+``(x, a, g)`` and the truth: ``g`` is unknown word w and w's true meaning is one
+the teacher could have meant after ``a`` in ``x`` (``teacher_meanings``). Noise
+that turns the teacher's word into one that does not fit is excluded; noise that
+happens to draw a word whose meaning fits (probability at most epsilon / U per
+step) cannot be told from the teacher saying it, and counts.
 """
 
 from __future__ import annotations
@@ -28,8 +39,8 @@ from birl_jax.mdp import (
     value_iteration,
 )
 
-__all__ = ["METRIC_NAMES", "MetricValues", "Truth", "expressible_meanings", "initial_metric_values", "make_truth",
-           "run_metrics", "warm_run_metrics"]
+__all__ = ["HEARD_TIMES", "METRIC_NAMES", "MetricValues", "Truth", "expressible_meanings", "heard_increment",
+           "initial_metric_values", "make_truth", "run_metrics", "teacher_meanings", "warm_run_metrics"]
 
 METRIC_NAMES = (
     "policy_loss",
@@ -38,7 +49,10 @@ METRIC_NAMES = (
     "mixture_tv",
     "symbols_correct",
     "identifiable_symbols_correct",
+    "heard_symbols",
+    "heard_symbols_correct",
 )
+HEARD_TIMES = 3
 
 
 class Truth(NamedTuple):
@@ -73,6 +87,23 @@ def make_truth(task, reward, mixture, table, *, solve_iters: int = 400, eval_ite
     return Truth(reward, mask, values, mixture, table, identifiable)
 
 
+def teacher_meanings(truth: Truth, state, action) -> jax.Array:
+    """``[F]`` bool: what the teacher could mean after ``action`` in ``state`` under some profile of its mixture
+    (an optimal action's name, CORRECT, WRONG or NONE, as Table I says for a correct or a wrong action)."""
+    mask = truth.optimal_mask[state]  # [A]
+    responses = jnp.asarray(PROFILE_TABLE)[:, jnp.where(mask[action], 0, 1)]  # [8]
+    said = jnp.any((truth.mixture[:, None] > 0) & (responses[:, None] == jnp.arange(4)), axis=0)  # [4] by response
+    return jnp.concatenate([mask & said[NAME_ACTION], said[jnp.asarray([SAY_CORRECT, SAY_WRONG, SAY_NONE])]])
+
+
+def heard_increment(truth: Truth, unknown_indices: tuple[int, ...], state, action, utterance) -> jax.Array:
+    """``[n_unknown]`` int32: 1 for the unknown word heard at this step when its true meaning fits it
+    (``teacher_meanings``), 0 elsewhere. ``unknown_indices`` are the words' utterance indices."""
+    heard = jnp.asarray(unknown_indices, jnp.int32) == utterance
+    fits = teacher_meanings(truth, state, action)[truth.table]
+    return (heard & fits).astype(jnp.int32)
+
+
 class MetricValues(NamedTuple):
     """What the next step's metrics start from (their warm start)."""
 
@@ -80,10 +111,13 @@ class MetricValues(NamedTuple):
     policy_values: jax.Array  # [S] float32, V^pi of its greedy policy under the true reward
 
 
-def _scores(truth: Truth, policy, values, mixture_mean, meaning_marginals) -> dict[str, jax.Array]:
-    """The six metrics from the greedy policy ``[S, A]`` and its true values ``[S]``."""
+def _scores(truth: Truth, policy, values, mixture_mean, meaning_marginals, heard_counts) -> dict[str, jax.Array]:
+    """The metrics from the greedy policy ``[S, A]``, its true values ``[S]`` and the words' hearing counts."""
     wrong = jnp.any((policy > 0) & ~truth.optimal_mask, axis=-1)
     correct_symbols = jnp.argmax(meaning_marginals, axis=-1) == truth.table
+    if heard_counts is None:
+        heard_counts = jnp.zeros(truth.table.shape, jnp.int32)
+    heard = heard_counts >= HEARD_TIMES
     return {
         "policy_loss": jnp.mean(truth.optimal_values - values),
         "wrong_action_fraction": jnp.mean(wrong.astype(jnp.float32)),
@@ -91,22 +125,25 @@ def _scores(truth: Truth, policy, values, mixture_mean, meaning_marginals) -> di
         "mixture_tv": 0.5 * jnp.sum(jnp.abs(mixture_mean - truth.mixture)),
         "symbols_correct": jnp.sum(correct_symbols).astype(jnp.float32),
         "identifiable_symbols_correct": jnp.sum(correct_symbols & truth.identifiable).astype(jnp.float32),
+        "heard_symbols": jnp.sum(heard).astype(jnp.float32),
+        "heard_symbols_correct": jnp.sum(correct_symbols & heard).astype(jnp.float32),
     }
 
 
-def run_metrics(task, truth: Truth, mean_reward, mixture_mean, meaning_marginals, *, solve_iters: int = 200,
-                eval_iters: int = 1000, tie_tol: float = DEFAULT_TIE_TOL) -> dict[str, jax.Array]:
-    """The six metrics of one run at one step (scalars), solved from scratch with fixed iteration counts.
+def run_metrics(task, truth: Truth, mean_reward, mixture_mean, meaning_marginals, *, heard_counts=None,
+                solve_iters: int = 200, eval_iters: int = 1000, tie_tol: float = DEFAULT_TIE_TOL) -> dict[str, jax.Array]:
+    """The metrics of one run at one step (scalars), solved from scratch with fixed iteration counts.
 
     Args:
       mean_reward: ``[S, A]`` the posterior-mean reward.
       mixture_mean: ``[8]`` the posterior-mean mixture.
       meaning_marginals: ``[n_unknown, F]``.
+      heard_counts: ``[n_unknown]`` int, the sum of ``heard_increment`` over the steps so far (None: none heard).
     """
     q, _ = value_iteration(task.mdp, mean_reward, max_iters=solve_iters)
     policy = greedy_policy(q, tie_tol)
     values = policy_evaluation(task.mdp, truth.reward, policy, max_iters=eval_iters)
-    return _scores(truth, policy, values, mixture_mean, meaning_marginals)
+    return _scores(truth, policy, values, mixture_mean, meaning_marginals, heard_counts)
 
 
 def initial_metric_values(task) -> MetricValues:
@@ -116,7 +153,7 @@ def initial_metric_values(task) -> MetricValues:
 
 
 def warm_run_metrics(task, truth: Truth, mean_reward, mixture_mean, meaning_marginals, previous: MetricValues, *,
-                     solve_tol: float = 1e-5, max_iters: int = 1000,
+                     heard_counts=None, solve_tol: float = 1e-5, max_iters: int = 1000,
                      tie_tol: float = DEFAULT_TIE_TOL) -> tuple[dict[str, jax.Array], MetricValues]:
     """``run_metrics`` warm-started from the previous step's values and solved to tolerances.
 
@@ -137,4 +174,5 @@ def warm_run_metrics(task, truth: Truth, mean_reward, mixture_mean, meaning_marg
     policy = greedy_policy(q, tie_tol)
     values = policy_evaluation(task.mdp, truth.reward, policy, max_iters=max_iters, tol=0.0,
                                init_values=previous.policy_values, stop_on_stall=True)
-    return _scores(truth, policy, values, mixture_mean, meaning_marginals), MetricValues(q.max(-1), values)
+    return (_scores(truth, policy, values, mixture_mean, meaning_marginals, heard_counts),
+            MetricValues(q.max(-1), values))

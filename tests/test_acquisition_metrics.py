@@ -101,7 +101,8 @@ def test_warm_metrics_equal_the_from_scratch_ones_along_a_run():
                 continue
             state = carry.state
             scratch = run_metrics(task, context.truth, learner.mean_reward(state, task), learner.mixture_mean(state),
-                                  learner.meaning_marginals(state), solve_iters=1500, eval_iters=1500)
+                                  learner.meaning_marginals(state), heard_counts=carry.heard_counts,
+                                  solve_iters=1500, eval_iters=1500)
             for name, value in scratch.items():
                 if name == "policy_loss":
                     np.testing.assert_allclose(metrics[name], value, rtol=1e-4, atol=1e-4)
@@ -109,3 +110,60 @@ def test_warm_metrics_equal_the_from_scratch_ones_along_a_run():
                     assert float(metrics[name]) == float(value), (run, t, name)
             checked += 1
     assert checked == 10
+
+
+# Table I by hand: what a profile means after a correct and after a wrong action.
+TABLE_I = {1: ("A", "A"), 2: ("A", "NONE"), 3: ("A", "WRONG"), 4: ("NONE", "A"), 5: ("NONE", "WRONG"),
+           6: ("CORRECT", "A"), 7: ("CORRECT", "NONE"), 8: ("CORRECT", "WRONG")}
+
+
+def test_heard_symbols_by_hand_on_a_logged_run():
+    """A noisy (epsilon 0.3) teacher mixing profiles 3 and 7 on chain(5), six unknown words (one per meaning):
+    from the logged ``(x, a, g)`` and the truth alone, a word counts as heard when its true meaning is one the
+    teacher could have meant (an optimal action's name after a correct action under profile 3, WRONG after a
+    wrong one, CORRECT or NONE under profile 7); ``heard_symbols`` counts the words heard 3 times or more,
+    ``heard_symbols_correct`` those of them whose most probable meaning is the true one."""
+    import dataclasses
+
+    from birl_jax.experiment import RunConfig, make_run_steps, run_key
+    from birl_jax.learner import LearnerConfig, make_learner
+
+    task = chain(5)
+    config = RunConfig(learner=LearnerConfig(n_reward=20, n_tables=32, n_unknown=6), steps=40, teacher_epsilon=0.3)
+    config = dataclasses.replace(config, learner=dataclasses.replace(config.learner, max_steps=config.steps))
+    pieces = make_run_steps(task, make_learner(task, config.learner), config)
+    vocabulary = pieces.learner.vocabulary
+    meanings = vocabulary.meanings  # the 3 action names, CORRECT, WRONG, NONE
+    mixture = np.zeros(8, np.float32)
+    mixture[[2, 6]] = 0.5
+    context, carry, first = jax.jit(pieces.start)(jax.random.key_data(run_key(0, 3)), jnp.asarray(mixture))
+    assert float(first["heard_symbols"]) == 0.0 and float(first["heard_symbols_correct"]) == 0.0
+    mask = np.asarray(context.truth.optimal_mask)
+    true_meaning = {vocabulary.unknown_indices[i]: meanings[f] for i, f in enumerate(np.asarray(context.truth.table))}
+    counts = dict.fromkeys(true_meaning, 0)
+    step = jax.jit(pieces.step)
+    noise_excluded = kinds = 0
+    seen_values = set()
+    for t in range(config.steps):
+        carry, (metrics, (x, a, g), _) = step(context, carry, t)
+        x, a, g = int(x), int(a), int(g)
+        could_mean = set()
+        for profile in (3, 7):
+            response = TABLE_I[profile][0 if mask[x, a] else 1]
+            could_mean |= {meanings[b] for b in np.nonzero(mask[x])[0]} if response == "A" else {response}
+        if g in counts:
+            if true_meaning[g] in could_mean:
+                counts[g] += 1
+            else:
+                noise_excluded += 1
+        assert np.asarray(carry.heard_counts).tolist() == [counts[w] for w in vocabulary.unknown_indices], t
+        heard = {w for w, n in counts.items() if n >= 3}
+        argmax = np.argmax(np.asarray(pieces.learner.meaning_marginals(carry.state)), axis=-1)
+        correct = {w for i, w in enumerate(vocabulary.unknown_indices)
+                   if argmax[i] == np.asarray(context.truth.table)[i]}
+        assert float(metrics["heard_symbols"]) == len(heard), t
+        assert float(metrics["heard_symbols_correct"]) == len(heard & correct), t
+        kinds = max(kinds, len(heard))
+        seen_values.add((len(heard), len(heard & correct)))
+    assert noise_excluded > 0  # the noise said some words with a meaning that did not fit
+    assert kinds >= 2 and len(seen_values) >= 3  # the counts moved along the run
