@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import sys
 
@@ -464,21 +465,61 @@ def _start_distributed(args) -> None:
 
 
 def _cmd_summary(args) -> int:
-    from birl_jax.report import SUMMARY_METRICS, markdown_table, summarize
+    from birl_jax.report import (
+        SUMMARY_METRICS,
+        compare_strategies,
+        comparison_table,
+        markdown_table,
+        summarize,
+    )
     from birl_jax.sweep import SweepError, read_sweep
 
     steps = _parse_list(args.steps, "steps", int)
+    strategies = None
+    if args.compare is not None:
+        strategies = tuple(_parse_list(args.compare, "compare", str))
+        if len(strategies) != 2:
+            raise UsageError(f"--compare: two comma-separated strategies (e.g. active,random), got {args.compare!r}")
     try:
         metrics, conditions, _ = read_sweep(args.dir, with_config=False)
+    except SweepError as err:
+        raise UsageError(f"DIR: {err}") from None
+    try:
         rows = summarize(metrics, conditions, steps)
-    except (SweepError, ValueError) as err:
-        raise UsageError(f"{'DIR' if isinstance(err, SweepError) else '--steps'}: {err}") from None
-    titles = {"solved": "solved (policy loss < 0.01), fraction of runs",
+    except ValueError as err:
+        raise UsageError(f"--steps: {err}") from None
+    try:
+        comparison = None if strategies is None else compare_strategies(metrics, conditions, strategies)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    if args.json:
+        document = {"conditions": [{**row, "steps_to_solve": list(row["steps_to_solve"])} for row in rows]}
+        if comparison is not None:
+            document["comparison"] = {"strategies": list(strategies), "rows": comparison}
+        print(json.dumps(_finite(document), allow_nan=False))
+        return 0
+    titles = {"solved": "solved (policy loss < 0.01), fraction of runs [95 % Wilson interval]",
               "steps_to_solve": "steps to solve (the loss stays < 0.01 from then on)"}
-    for metric in ("solved", "steps_to_solve", *SUMMARY_METRICS):
+    for metric in ("solved", "steps_to_solve", *[name for name in SUMMARY_METRICS if name in metrics]):
         title = titles.get(metric, f"{metric}, mean ± std")
         print(f"{title}\n\n{markdown_table(rows, metric)}\n")
+    if comparison is not None:
+        print(f"paired comparison of the steps to solve, {strategies[0]} - {strategies[1]} (run r of each condition "
+              f"has the same true task; a run never solved counts as {metrics['policy_loss'].shape[2]}): median "
+              f"difference with a 95 % percentile-bootstrap interval (10,000 resamples), Wilcoxon signed-rank "
+              f"p-value\n\n{comparison_table(comparison, strategies)}\n")
     return 0
+
+
+def _finite(value):
+    """``value`` with NaN and infinite floats as None, dict keys as strings (for ``json.dumps(allow_nan=False)``)."""
+    if isinstance(value, dict):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def _cmd_diagnose(args) -> int:
@@ -652,6 +693,11 @@ def _add_summary_command(sub) -> None:
     summary = sub.add_parser("summary", help="Markdown tables of a sweep's metrics (mean ± std) at chosen steps")
     summary.add_argument("dir", help="a sweep's output folder")
     summary.add_argument("--steps", default="50,100,200", help="comma-separated steps (default 50,100,200)")
+    summary.add_argument("--compare", default=None,
+                         help="two strategies, e.g. active,random: paired comparison of their steps to solve "
+                              "(median difference, 95 %% bootstrap interval, Wilcoxon p), per profile and pooled")
+    summary.add_argument("--json", action="store_true",
+                         help="print one JSON object: conditions (and comparison with --compare)")
     summary.set_defaults(handler=_cmd_summary)
 
 

@@ -1,12 +1,17 @@
-"""Tables of a sweep: each metric's mean and std over runs at chosen steps, per condition."""
+"""Tables of a sweep: each metric's mean and std over runs at chosen steps, per condition; solved fractions
+with Wilson intervals; paired comparisons of two strategies (``birl_jax.stats``)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["SUMMARY_METRICS", "markdown_table", "steps_to_solve", "summarize"]
+from birl_jax.stats import paired_comparison, wilson_interval
 
-SUMMARY_METRICS = ("policy_loss", "true_profile_weight", "symbols_correct", "identifiable_symbols_correct")
+__all__ = ["SUMMARY_METRICS", "compare_strategies", "comparison_table", "markdown_table", "steps_to_solve",
+           "summarize"]
+
+SUMMARY_METRICS = ("policy_loss", "true_profile_weight", "symbols_correct", "identifiable_symbols_correct",
+                   "heard_symbols", "heard_symbols_correct")
 
 
 def steps_to_solve(policy_loss: np.ndarray, solved_below: float = 0.01) -> np.ndarray:
@@ -26,25 +31,29 @@ def steps_to_solve(policy_loss: np.ndarray, solved_below: float = 0.01) -> np.nd
 def summarize(metrics: dict[str, np.ndarray], conditions: list[dict], steps, names=SUMMARY_METRICS,
               solved_below: float = 0.01) -> list[dict]:
     """One row per condition: ``{"profile", "strategy", "runs", metric: {step: (mean, std)}, "solved": {step: f},
-    "steps_to_solve": (median over solved runs, runs never solved)}``.
+    "solved_interval": {step: (low, high)}, "steps_to_solve": (median over solved runs, runs never solved)}``.
 
     ``metrics[name]`` is ``[conditions, runs, steps + 1]``; ``solved`` is the
-    fraction of runs whose policy loss is below ``solved_below``. Steps past
-    the sweep's end are refused.
+    fraction of runs whose policy loss is below ``solved_below``, with its 95 %
+    Wilson interval. Metrics of ``names`` the sweep lacks (older sweeps) are left
+    out. Steps past the sweep's end are refused.
     """
     last = next(iter(metrics.values())).shape[2] - 1
     bad = [t for t in steps if not 0 <= t <= last]
     if bad:
         raise ValueError(f"steps {bad} are outside the sweep's 0..{last}")
+    names = [name for name in names if name in metrics]
     rows = []
     for c, condition in enumerate(conditions):
         row = {"profile": condition["profile"], "strategy": condition["strategy"],
-               "runs": int(metrics[names[0]].shape[1])}
+               "runs": int(metrics["policy_loss"].shape[1])}
         for name in names:
             values = np.asarray(metrics[name][c], np.float64)
             row[name] = {t: (float(np.nanmean(values[:, t])), float(np.nanstd(values[:, t]))) for t in steps}
         loss = np.asarray(metrics["policy_loss"][c], np.float64)
         row["solved"] = {t: float(np.mean(loss[:, t] < solved_below)) for t in steps}
+        row["solved_interval"] = {t: wilson_interval(int(np.sum(loss[:, t] < solved_below)), loss.shape[0])
+                                  for t in steps}
         first = steps_to_solve(loss, solved_below)
         row["steps_to_solve"] = (float(np.median(first[first >= 0])) if (first >= 0).any() else float("nan"),
                                  int((first < 0).sum()))
@@ -53,8 +62,9 @@ def summarize(metrics: dict[str, np.ndarray], conditions: list[dict], steps, nam
 
 
 def markdown_table(rows: list[dict], metric: str) -> str:
-    """One metric of ``summarize``'s rows as a Markdown table, ``mean ± std`` per step (``"solved"``: fractions;
-    ``"steps_to_solve"``: the median over solved runs and the count of runs never solved)."""
+    """One metric of ``summarize``'s rows as a Markdown table, ``mean ± std`` per step (``"solved"``: fractions
+    with their 95 % intervals; ``"steps_to_solve"``: the median over solved runs and the count of runs never
+    solved)."""
     if metric == "steps_to_solve":
         lines = ["| profile | strategy | runs | median steps to solve | never solved |", "|---|---|---|---|---|"]
         for row in rows:
@@ -66,8 +76,65 @@ def markdown_table(rows: list[dict], metric: str) -> str:
              "|---|---|---|" + "---|" * len(steps)]
     for row in rows:
         if metric == "solved":
-            cells = [f"{row['solved'][t]:.2f}" for t in steps]
+            cells = [f"{row['solved'][t]:.2f} [{row['solved_interval'][t][0]:.2f}, {row['solved_interval'][t][1]:.2f}]"
+                     for t in steps]
         else:
             cells = [f"{row[metric][t][0]:.2f} ± {row[metric][t][1]:.2f}" for t in steps]
         lines.append(f"| {row['profile']} | {row['strategy']} | {row['runs']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def compare_strategies(metrics: dict[str, np.ndarray], conditions: list[dict], strategies: tuple[str, str], *,
+                       solved_below: float = 0.01, n_resamples: int = 10_000, level: float = 0.95,
+                       seed: int = 0) -> list[dict]:
+    """Paired comparisons of the steps to solve of two strategies, per profile and pooled over profiles.
+
+    Run r of each condition has the same true task, so the pairs are (profile, run).
+    A run never solved counts as solved at ``steps + 1`` (one past the sweep's
+    horizon: ranked behind every solved run). One row per profile that has both
+    strategies, then ``"profile": "pooled"``: ``{"profile", "pairs",
+    "unsolved": [first, second], "first_median", "second_median",
+    "median_difference" (of first - second), "interval", "p_value"}``
+    (``stats.paired_comparison``; the pooled row's bootstrap resamples pairs).
+    """
+    first, second = strategies
+    present = {c["strategy"] for c in conditions}
+    missing = [s for s in strategies if s not in present]
+    if missing or first == second:
+        raise ValueError(f"--compare: two different strategies of the sweep ({', '.join(sorted(present))}), "
+                         f"got {','.join(strategies)}")
+    horizon = metrics["policy_loss"].shape[2]  # steps + 1
+    by_condition = {(c["profile"], c["strategy"]): i for i, c in enumerate(conditions)}
+    rows, pooled = [], ([], [])
+    for profile in dict.fromkeys(c["profile"] for c in conditions):
+        if (profile, first) not in by_condition or (profile, second) not in by_condition:
+            continue
+        steps = []
+        for strategy in strategies:
+            solved_at = steps_to_solve(metrics["policy_loss"][by_condition[(profile, strategy)]], solved_below)
+            steps.append(np.where(solved_at >= 0, solved_at, horizon))
+        rows.append({"profile": profile, "unsolved": [int(np.sum(s == horizon)) for s in steps],
+                     **paired_comparison(*steps, n_resamples=n_resamples, level=level, seed=seed)})
+        pooled[0].append(steps[0])
+        pooled[1].append(steps[1])
+    if not rows:
+        raise ValueError(f"--compare: no profile has both {first} and {second}")
+    both = [np.concatenate(part) for part in pooled]
+    rows.append({"profile": "pooled", "unsolved": [int(np.sum(s == horizon)) for s in both],
+                 **paired_comparison(*both, n_resamples=n_resamples, level=level, seed=seed)})
+    return rows
+
+
+def comparison_table(rows: list[dict], strategies: tuple[str, str]) -> str:
+    """``compare_strategies``' rows as a Markdown table."""
+    first, second = strategies
+    lines = [f"| profile | pairs | median steps, {first} | median steps, {second} | median difference "
+             f"({first} - {second}) [95 % CI] | Wilcoxon p | unsolved ({first}, {second}) |",
+             "|---|---|---|---|---|---|---|"]
+    for row in rows:
+        p = "n/a (all equal)" if row["p_value"] is None else f"{row['p_value']:.3g}"
+        low, high = row["interval"]
+        lines.append(f"| {row['profile']} | {row['pairs']} | {row['first_median']:.1f} | {row['second_median']:.1f} | "
+                     f"{row['median_difference']:+.1f} [{low:+.1f}, {high:+.1f}] | {p} | "
+                     f"{row['unsolved'][0]}, {row['unsolved'][1]} |")
     return "\n".join(lines)

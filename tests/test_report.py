@@ -34,7 +34,8 @@ def test_markdown_table():
     rows = summarize(_metrics(), CONDITIONS, [2, 4])
     assert markdown_table(rows, "solved").splitlines() == [
         "| profile | strategy | runs | step 2 | step 4 |", "|---|---|---|---|---|",
-        "| 3 | active | 3 | 1.00 | 0.67 |", "| 3 | random | 3 | 1.00 | 1.00 |"]
+        "| 3 | active | 3 | 1.00 [0.44, 1.00] | 0.67 [0.21, 0.94] |",
+        "| 3 | random | 3 | 1.00 [0.44, 1.00] | 1.00 [0.44, 1.00] |"]
     assert markdown_table(rows, "true_profile_weight").splitlines()[3] == "| 3 | random | 3 | 0.50 ± 0.29 | 0.00 ± 0.00 |"
 
 
@@ -44,7 +45,7 @@ def test_summary_command(tmp_path, capsys):
     (tmp_path / "config.json").write_text("{}")
     assert main(["summary", str(tmp_path), "--steps", "2,4"]) == 0
     out = capsys.readouterr().out
-    assert "| 3 | active | 3 | 1.00 | 0.67 |" in out and "true_profile_weight, mean ± std" in out
+    assert "| 3 | active | 3 | 1.00 [0.44, 1.00] | 0.67 [0.21, 0.94] |" in out and "true_profile_weight, mean ± std" in out
     assert main(["summary", str(tmp_path), "--steps", "9"]) == 2
     assert "--steps: steps [9] are outside" in capsys.readouterr().err
     assert main(["summary", str(tmp_path / "none")]) == 2

@@ -1,0 +1,133 @@
+"""The summary's statistics against scipy and against enumeration by hand, on fixed data."""
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+import scipy.stats
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from birl_jax.cli import main
+from birl_jax.metrics import METRIC_NAMES
+from birl_jax.report import compare_strategies, comparison_table, markdown_table, summarize
+from birl_jax.stats import bootstrap_interval, paired_comparison, wilcoxon_p, wilson_interval
+
+# Paired differences of steps to solve (active - random), as a sweep's table would hold them.
+DIFFERENCES = np.asarray([-13, -4, 7, -22, -1, -9, 3, -30, -6, -15, 2, -11], np.float64)
+
+
+@pytest.mark.parametrize("successes, trials", [(0, 10), (3, 10), (99, 100), (100, 100), (800, 800), (1, 1)])
+def test_wilson_interval_against_scipy(successes, trials):
+    expected = scipy.stats.binomtest(successes, trials).proportion_ci(confidence_level=0.95, method="wilson")
+    np.testing.assert_allclose(wilson_interval(successes, trials), (expected.low, expected.high), atol=1e-12)
+
+
+def test_wilson_interval_refuses_bad_counts():
+    with pytest.raises(ValueError, match="trials must be positive"):
+        wilson_interval(0, 0)
+    with pytest.raises(ValueError, match="successes must be in 0..5"):
+        wilson_interval(6, 5)
+
+
+def test_wilcoxon_against_exact_enumeration():
+    """12 distinct non-zero |d|: the exact two-sided p is the share of the 2^12 sign patterns whose W+ is at
+    least as far from its mean n(n+1)/4 as the data's (scipy's exact method, which its default picks here)."""
+    ranks = scipy.stats.rankdata(np.abs(DIFFERENCES))
+    observed = ranks[DIFFERENCES > 0].sum()
+    mean = len(ranks) * (len(ranks) + 1) / 4
+    w_plus = np.asarray([ranks[np.asarray(signs, bool)].sum()
+                         for signs in itertools.product((0, 1), repeat=len(ranks))])
+    exact = np.mean(np.abs(w_plus - mean) >= abs(observed - mean) - 1e-9)
+    assert wilcoxon_p(DIFFERENCES) == pytest.approx(exact, rel=1e-12)
+    assert wilcoxon_p(DIFFERENCES) == pytest.approx(scipy.stats.wilcoxon(DIFFERENCES).pvalue, rel=1e-12)
+    assert wilcoxon_p(np.zeros(7)) is None  # nothing to test
+
+
+def test_bootstrap_interval_against_scipy():
+    """The same percentile bootstrap of the median as scipy's, up to resampling noise: with 40,000 resamples
+    each both ends land on the same order statistic or its neighbour (the data are integers)."""
+    ours = bootstrap_interval(DIFFERENCES, n_resamples=40_000, seed=1)
+    theirs = scipy.stats.bootstrap((DIFFERENCES,), np.median, n_resamples=40_000, method="percentile",
+                                   confidence_level=0.95, rng=np.random.default_rng(2)).confidence_interval
+    np.testing.assert_allclose(ours, (theirs.low, theirs.high), atol=1.5)
+    assert ours == bootstrap_interval(DIFFERENCES, n_resamples=40_000, seed=1)  # a function of data and seed
+    assert ours[0] <= np.median(DIFFERENCES) <= ours[1]
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.integers(-50, 50), min_size=1, max_size=30), st.integers(0, 2**31))
+def test_bootstrap_interval_lies_within_the_data(values, seed):
+    low, high = bootstrap_interval(values, n_resamples=200, seed=seed)
+    assert min(values) <= low <= high <= max(values)
+
+
+def test_paired_comparison_by_hand():
+    first = np.asarray([10, 20, 30, 40, 50.0])
+    second = np.asarray([12, 25, 30, 41, 60.0])  # differences -2, -5, 0, -1, -10
+    out = paired_comparison(first, second, n_resamples=500)
+    assert out["pairs"] == 5 and out["median_difference"] == -2.0
+    assert out["first_median"] == 30.0 and out["second_median"] == 30.0
+    assert out["p_value"] == pytest.approx(scipy.stats.wilcoxon([-2, -5, -1, -10]).pvalue)  # the zero dropped
+    with pytest.raises(ValueError, match="one shape"):
+        paired_comparison(first, second[:3])
+
+
+def _sweep_metrics():
+    """Profiles 3 and 5, active then random, 4 runs, 6 steps (0..5): run r's loss drops to 0 at a step chosen
+    per condition; -1 never."""
+    conditions = [{"profile": p, "strategy": s} for p in (3, 5) for s in ("active", "random")]
+    solved_at = [[1, 2, 3, -1], [3, 2, 5, 4], [2, 2, 2, 2], [1, 4, 2, 5]]
+    metrics = {name: np.zeros((4, 4, 6), np.float32) for name in METRIC_NAMES}
+    for c, row in enumerate(solved_at):
+        for r, t in enumerate(row):
+            metrics["policy_loss"][c, r, : (6 if t < 0 else t)] = 1.0
+    return metrics, conditions
+
+
+def test_compare_strategies_by_hand():
+    metrics, conditions = _sweep_metrics()
+    rows = compare_strategies(metrics, conditions, ("active", "random"), n_resamples=500)
+    assert [r["profile"] for r in rows] == [3, 5, "pooled"]
+    # profile 3: active (1, 2, 3, never = 6) - random (3, 2, 5, 4) = (-2, 0, -2, 2)
+    assert rows[0]["unsolved"] == [1, 0] and rows[0]["median_difference"] == -1.0
+    assert rows[0]["p_value"] == pytest.approx(scipy.stats.wilcoxon([-2, 0, -2, 2]).pvalue)
+    # profile 5: (2, 2, 2, 2) - (1, 4, 2, 5) = (1, -2, 0, -3)
+    assert rows[1]["median_difference"] == -1.0 and rows[1]["unsolved"] == [0, 0]
+    pooled = [-2, 0, -2, 2, 1, -2, 0, -3]
+    assert rows[2]["pairs"] == 8 and rows[2]["median_difference"] == float(np.median(pooled))
+    assert rows[2]["p_value"] == pytest.approx(scipy.stats.wilcoxon(pooled).pvalue)
+    table = comparison_table(rows, ("active", "random")).splitlines()
+    assert table[2].startswith("| 3 | 4 | 2.5 | 3.5 | -1.0 [") and table[2].endswith("| 1, 0 |")
+    with pytest.raises(ValueError, match="two different strategies"):
+        compare_strategies(metrics, conditions, ("active", "greedy"))
+
+
+def test_solved_fractions_carry_wilson_intervals():
+    metrics, conditions = _sweep_metrics()
+    rows = summarize(metrics, conditions, [5])
+    assert rows[0]["solved"][5] == 0.75 and rows[0]["solved_interval"][5] == wilson_interval(3, 4)
+    line = markdown_table(rows, "solved").splitlines()[2]
+    low, high = wilson_interval(3, 4)
+    assert line == f"| 3 | active | 4 | 0.75 [{low:.2f}, {high:.2f}] |"
+
+
+def test_summary_compare_command(tmp_path, capsys):
+    metrics, conditions = _sweep_metrics()
+    np.savez(tmp_path / "metrics.npz", **metrics)
+    (tmp_path / "conditions.json").write_text(json.dumps(conditions))
+    (tmp_path / "config.json").write_text("{}")
+    assert main(["summary", str(tmp_path), "--steps", "5", "--compare", "active,random"]) == 0
+    out = capsys.readouterr().out
+    assert "median difference (active - random) [95 % CI]" in out and "| pooled | 8 |" in out
+    assert "heard_symbols_correct, mean ± std" in out
+    assert main(["summary", str(tmp_path), "--steps", "5", "--compare", "active,random", "--json"]) == 0
+    document = json.loads(capsys.readouterr().out)
+    assert [r["profile"] for r in document["comparison"]["rows"]] == [3, 5, "pooled"]
+    assert document["conditions"][0]["solved"] == {"5": 0.75}
+    assert main(["summary", str(tmp_path), "--compare", "active"]) == 2
+    assert "--compare: two comma-separated strategies" in capsys.readouterr().err
+    assert main(["summary", str(tmp_path), "--steps", "5", "--compare", "active,greedy"]) == 2
+    assert "--compare: two different strategies of the sweep (active, random), got active,greedy" in \
+        capsys.readouterr().err
