@@ -564,21 +564,33 @@ def _cmd_merge(args) -> int:
 
 
 def _cmd_plot(args) -> int:
-    from birl_jax.plotting import figure_series, plot_figure
+    from birl_jax.plotting import BANDS, SYMBOL_PANELS, figure_series, plot_figure
     from birl_jax.sweep import SweepError, read_sweep
 
+    for flag, value, allowed in (("--band", args.band, BANDS), ("--symbols", args.symbols, tuple(SYMBOL_PANELS))):
+        if value not in allowed:
+            raise UsageError(f"{flag}: {value!r} is not allowed; allowed: {', '.join(allowed)}")
     try:
         metrics, conditions, _ = read_sweep(args.dir, with_config=False)
     except SweepError as err:
         raise UsageError(f"DIR: {err}") from None
     profile = conditions[0]["profile"] if args.profile is None else args.profile
+    try:  # the symbol counts' upper bound, where the sweep recorded it
+        with open(f"{args.dir}/config.json") as f:
+            n_unknown = json.load(f)["run_config"]["learner"]["n_unknown"]
+    except (OSError, ValueError, KeyError, TypeError):
+        n_unknown = None
     try:
-        series = figure_series(metrics, conditions, figure=args.figure, profile=profile, strategy=args.strategy)
+        series = figure_series(metrics, conditions, figure=args.figure, profile=profile, strategy=args.strategy,
+                               band_kind=args.band, symbols=args.symbols, n_unknown=n_unknown)
     except ValueError as err:
         raise UsageError(str(err)) from None
     runs = next(iter(metrics.values())).shape[1]
     shown = ", ".join(series) if args.figure == 3 else next(iter(series))
-    plot_figure(series, args.out, title=f"Figure {args.figure}: profile {profile}, {shown}, {runs} runs")
+    spread = {"clip": "mean ± std, clipped to the metric's range", "std": "mean ± std", "sem": "mean ± s.e.m.",
+              "iqr": "median and interquartile range"}[args.band]
+    plot_figure(series, args.out, symbols=args.symbols,
+                title=f"Figure {args.figure}: profile {profile}, {shown}, {runs} runs ({spread})")
     print(f"wrote {args.out}")
     return 0
 
@@ -686,6 +698,12 @@ def _add_plot_command(sub) -> None:
     plot.add_argument("--figure", type=int, choices=(2, 3), default=3)
     plot.add_argument("--profile", type=int, default=None, help="default: the sweep's first profile")
     plot.add_argument("--strategy", default=None, help="Figure 2's strategy (default: the first)")
+    plot.add_argument("--band", default="clip",
+                      help="the spread over runs: clip (mean ± std clipped to the metric's range, the default), "
+                           "std (unclipped), sem (± the standard error of the mean) or iqr (median and quartiles)")
+    plot.add_argument("--symbols", default="all",
+                      help="the symbols panel: all (correctly assigned symbols, the paper's) or heard "
+                           "(heard_symbols_correct against heard_symbols)")
     plot.set_defaults(handler=_cmd_plot)
 
 
