@@ -100,6 +100,8 @@ def _cmd_simulate(args) -> int:
         raise UsageError(f"--epsilon: must be in [0, 1], got {args.epsilon}")
     if args.eta is not None and not args.eta > 0:
         raise UsageError(f"--eta: must be > 0 (omit it for the hard model), got {args.eta}")
+    if args.teacher_eta is not None and not args.teacher_eta > 0:
+        raise UsageError(f"--teacher-eta: must be > 0 (omit it for the hard teacher), got {args.teacher_eta}")
     hypothesis = None
     if args.hypothesis is not None:
         try:
@@ -109,7 +111,7 @@ def _cmd_simulate(args) -> int:
     vocabulary, true_table = default_vocabulary(task.action_names, args.unknown)
     session = simulate_session(
         task, vocabulary, true_table, mixture, steps=args.steps, rng_key=jax.random.key(args.seed),
-        epsilon=args.epsilon, eta=args.eta, hypothesis=hypothesis,
+        epsilon=args.epsilon, eta=args.eta, hypothesis=hypothesis, teacher_eta=args.teacher_eta,
     )
     write_session(args.out, session)
     print(f"wrote {args.out}: {session.num_steps} steps on {task!r}, truth {session.truth}")
@@ -133,7 +135,56 @@ def _print_posterior(result: dict, session) -> None:
         print(f"  {word!r:>8s} -> {best} ({dist[best]:.3f})" + (f"  truth {true}" if true else ""))
 
 
+def _fit_of(args, session, method: str, params: str, config=None):
+    """The fit of a session for ``fit`` and ``replay --fit`` (usage errors named by flag)."""
+    from birl_jax.fit import fit_session
+
+    names = _parse_list(params, "params", str)
+    try:
+        return fit_session(session, params=names, method=method, steps=args.steps, lr=args.lr, tol=args.tol,
+                           init_eta=args.init_eta, config=config, refresh=args.refresh, samples=args.samples,
+                           seed=args.seed)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+
+
+def _cmd_fit(args) -> int:
+    from birl_jax.fit import FIT_METHODS
+    from birl_jax.session import SessionLogError, read_session
+
+    if args.method not in FIT_METHODS:
+        raise UsageError(f"--method: {args.method!r} is not allowed; allowed: {', '.join(FIT_METHODS)}")
+    config = _run_config(_resolve(args, {}), 1, mixture_prior=args.mixture_prior or "pure").learner \
+        if args.method == "particles" else None
+    try:
+        session = read_session(args.log)
+    except SessionLogError as err:
+        raise UsageError(str(err)) from None
+    report = _fit_of(args, session, args.method, args.params, config)
+    result = report.as_dict()
+    if args.json:
+        print(json.dumps(result, allow_nan=False))
+        return 0
+    print(f"birl-jax fit: {args.log} ({session.num_steps} steps, {args.method}), {report.iterations} iterations")
+    for name in ("epsilon", "eta"):
+        value = result[name]
+        if value is None:
+            print(f"  {name}: the hard model")
+            continue
+        fitted = name in report.params
+        interval, stderr = result["interval"].get(name), result["stderr"].get(name)
+        detail = "" if not fitted else (f"  95 % [{interval[0]:.4g}, {interval[1]:.4g}], stderr {stderr:.3g}"
+                                        if interval else "  (curvature not positive: no interval)")
+        truth = (session.truth or {}).get(name)
+        print(f"  {name}: {value:.4g}" + ("" if fitted else " (the log's, not fitted)") + detail
+              + (f"  truth {truth:g}" if truth is not None else ""))
+    print(f"  log evidence: {report.log_evidence_start:.4f} at the start, {report.log_evidence:.4f} at the end")
+    return 0
+
+
 def _cmd_replay(args) -> int:
+    import dataclasses
+
     from birl_jax.exact import exact_posterior
     from birl_jax.session import SessionLogError, read_session
 
@@ -145,6 +196,12 @@ def _cmd_replay(args) -> int:
         session = read_session(args.log)
     except SessionLogError as err:
         raise UsageError(str(err)) from None
+    fitted = None
+    if args.fit:
+        report = _fit_of(args, session, args.method, args.fit_params,
+                         config.learner if args.method == "particles" else None)
+        fitted = report.as_dict()
+        session = dataclasses.replace(session, epsilon=report.epsilon, eta=report.eta)
     if args.method == "exact":
         try:
             posterior = exact_posterior(
@@ -161,9 +218,14 @@ def _cmd_replay(args) -> int:
             result = particle_posterior(session, config.learner, seed=args.seed)
         except ValueError as err:
             raise UsageError(str(err)) from None
+    if fitted is not None:
+        result["fitted"] = fitted
     if args.json:
         print(json.dumps(result, allow_nan=False))
     else:
+        if fitted is not None:
+            shown = ", ".join(f"{k} = {fitted[k]:.4g}" for k in fitted["params"])
+            print(f"fitted first ({args.method}): {shown}")
         _print_posterior(result, session)
     return 0
 
@@ -639,6 +701,9 @@ def _add_simulate_command(sub) -> None:
     simulate.add_argument("--epsilon", type=float, default=0.1, help="perceptual noise in [0, 1]")
     simulate.add_argument("--eta", type=float, default=None,
                           help="the learner's Boltzmann rationality written in the header (default: hard model)")
+    simulate.add_argument("--teacher-eta", dest="teacher_eta", type=float, default=None,
+                          help="a soft teacher: it judges and names actions with the Boltzmann model of this "
+                               "rationality (recorded in the header's truth; default: the hard teacher)")
     simulate.add_argument("--hypothesis", default=None, help="the true hypothesis label (default: drawn)")
     simulate.add_argument("--seed", type=_non_negative_int, default=0)
     simulate.add_argument("--out", required=True, help="the session log to write (JSON Lines)")
@@ -651,8 +716,43 @@ def _add_replay_command(sub) -> None:
     replay.add_argument("--method", default="exact", help="exact (enumeration) or particles (the learner)")
     replay.add_argument("--json", action="store_true", help="print one JSON object")
     replay.add_argument("--seed", type=_non_negative_int, default=0, help="the particle learner's seed")
+    replay.add_argument("--fit", action="store_true",
+                        help="fit the teacher's parameters first (as birl-jax fit, by the same method) and replay "
+                             "with the fitted values; the JSON then carries fitted")
+    replay.add_argument("--fit-params", dest="fit_params", default="epsilon",
+                        help="what --fit fits: epsilon, eta or epsilon,eta (default epsilon)")
+    _add_fit_options(replay)
     _add_learning_options(replay)
     replay.set_defaults(handler=_cmd_replay)
+
+
+def _add_fit_options(parser) -> None:
+    parser.add_argument("--steps", type=_positive_int, default=200, help="optimiser steps at most (default 200)")
+    parser.add_argument("--lr", type=float, default=0.05, help="Adam's learning rate, decayed along a cosine "
+                                                               "(default 0.05)")
+    parser.add_argument("--tol", type=float, default=None,
+                        help="stop below this gradient max-norm (exact, default 1e-4) or move per learner rerun "
+                             "(particles, default 1e-3), in the unconstrained space")
+    parser.add_argument("--init-eta", dest="init_eta", type=float, default=1.0,
+                        help="where eta starts when the log's header has none (default 1)")
+    parser.add_argument("--refresh", type=_positive_int, default=20,
+                        help="particles: optimiser steps between reruns of the learner (default 20)")
+    parser.add_argument("--samples", type=_positive_int, default=512,
+                        help="particles: posterior draws per rerun for Fisher's identity (default 512)")
+
+
+def _add_fit_command(sub) -> None:
+    fit = sub.add_parser("fit", help="fit the teacher's noise epsilon and rationality eta to a session log "
+                                     "(empirical Bayes: the values that maximise its evidence)")
+    fit.add_argument("log", help="a session log (JSON Lines)")
+    fit.add_argument("--params", default="epsilon", help="epsilon, eta or epsilon,eta (default epsilon)")
+    fit.add_argument("--method", default="exact",
+                     help="exact (enumeration, chain/grid/small tasks) or particles (the learner, any task)")
+    fit.add_argument("--json", action="store_true", help="print one JSON object")
+    fit.add_argument("--seed", type=_non_negative_int, default=0, help="the particle learner's seed")
+    _add_fit_options(fit)
+    _add_learning_options(fit)
+    fit.set_defaults(handler=_cmd_fit)
 
 
 def _add_run_command(sub) -> None:
@@ -753,7 +853,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_add_solve_command, _add_simulate_command, _add_replay_command, _add_run_command, _add_sweep_command,
                 _add_plot_command, _add_summary_command, _add_diagnose_command, _add_merge_command,
-                _add_bench_command):
+                _add_bench_command, _add_fit_command):
         add(sub)
     return parser
 

@@ -156,6 +156,12 @@ def _check_truth(path, truth, task: Task, vocabulary: Vocabulary) -> None:
                      "is not an unknown utterance of the vocabulary")
             _require(meaning in vocabulary.meanings, path, 1, f"truth.meanings.{word}",
                      f"{meaning!r} is not one of {', '.join(vocabulary.meanings)}")
+    if "epsilon" in truth:
+        _require(_is_number(truth["epsilon"]) and 0 <= truth["epsilon"] <= 1, path, 1, "truth.epsilon",
+                 f"must be a number in [0, 1], got {truth['epsilon']!r}")
+    if "eta" in truth:
+        _require(truth["eta"] is None or (_is_number(truth["eta"]) and truth["eta"] > 0), path, 1, "truth.eta",
+                 f"must be null (a hard teacher) or a number > 0, got {truth['eta']!r}")
 
 
 def _parse_header(path, record) -> tuple[Task, Vocabulary, float, float | None, dict | None]:
@@ -228,12 +234,15 @@ def read_session(path) -> Session:
 
 def simulate_session(
     task: Task, vocabulary: Vocabulary, true_table, mixture, *, steps: int, rng_key,
-    epsilon: float = 0.1, eta: float | None = None, hypothesis=None,
+    epsilon: float = 0.1, eta: float | None = None, hypothesis=None, teacher_eta: float | None = None,
 ) -> Session:
     """A session with a simulated teacher: random query states, random robot actions.
 
     The true hypothesis is drawn from the prior (unless given); step t uses the
-    key ``fold_in(step_key, t)``. The truth is written into the session.
+    key ``fold_in(step_key, t)``. ``eta`` is the header's (the model a replay
+    assumes); ``teacher_eta`` makes the teacher itself soft (``make_teacher``).
+    The truth is written into the session, with ``epsilon`` and, for a soft
+    teacher, ``eta``.
     """
     import jax
 
@@ -242,7 +251,7 @@ def simulate_session(
     hypothesis_key, step_key = jax.random.split(rng_key)
     if hypothesis is None:
         hypothesis = jax.tree.map(lambda x: x[0], task.sample_hypotheses(hypothesis_key, 1))
-    teacher = make_teacher(task, hypothesis, mixture, vocabulary, true_table, epsilon)
+    teacher = make_teacher(task, hypothesis, mixture, vocabulary, true_table, epsilon, eta=teacher_eta)
     query_states = task.query_states
 
     def one_step(t):
@@ -261,5 +270,8 @@ def simulate_session(
     truth["meanings"] = {
         word: vocabulary.meanings[int(f)] for word, f in zip(vocabulary.unknown_utterances, np.asarray(true_table))
     }
+    truth["epsilon"] = float(epsilon)
+    if teacher_eta is not None:
+        truth["eta"] = float(teacher_eta)
     return Session(task, vocabulary, float(epsilon), eta, np.asarray(states), np.asarray(actions),
                    np.asarray(utterances), truth)

@@ -1,10 +1,14 @@
 """A simulated teacher: a true task, a profile mixture, true word meanings, noise.
 
-The teacher always answers with the hard model (MODEL.md section 3): draw a
-profile from M; the robot's action is correct when it is in ``A*(x, R_true)``;
+By default the teacher answers with the hard model (MODEL.md section 3): draw
+a profile from M; the robot's action is correct when it is in ``A*(x, R_true)``;
 "A" names an optimal action uniformly; the meaning is then said with a
 uniformly chosen utterance of that meaning, and with probability epsilon the
-learner hears a uniformly random utterance instead.
+learner hears a uniformly random utterance instead. A teacher given its own
+rationality eta (``make_teacher(..., eta=ETA)``, ``simulate --teacher-eta``)
+judges and names with the Boltzmann model of MODEL.md section 5 instead: the
+action counts as correct with probability ``exp(eta (Q(x, a) - max_b Q(x, b)))``
+and the action named is drawn from ``softmax(eta Q(x, :))``.
 """
 
 from __future__ import annotations
@@ -36,15 +40,25 @@ class Teacher(NamedTuple):
     mixture: jax.Array  # [8] float32, profile weights
     utterance_meanings: jax.Array  # [U] int32, the true meaning of every utterance
     epsilon: jax.Array  # [] float32, perceptual noise
+    q_values: jax.Array | None = None  # [S, A] float32, the true task's Q (the soft teacher's judge)
+    eta: jax.Array | None = None  # [] float32, the soft teacher's rationality; None: the hard teacher
 
     def respond(self, rng_key, state, action) -> jax.Array:
         """The utterance index the learner hears after ``action`` in ``state`` (int32 ``[]``)."""
-        profile_key, name_key, word_key, noise_key, random_key = jax.random.split(rng_key, 5)
-        mask = self.optimal_mask[state]
-        num_actions = mask.shape[0]
+        if self.eta is None:
+            profile_key, name_key, word_key, noise_key, random_key = jax.random.split(rng_key, 5)
+            mask = self.optimal_mask[state]
+            correct = mask[action]
+            name_logits = jnp.where(mask, 0.0, -jnp.inf)
+        else:
+            profile_key, name_key, word_key, noise_key, random_key, judge_key = jax.random.split(rng_key, 6)
+            q = self.q_values[state]
+            correct = jax.random.bernoulli(judge_key, jnp.exp(self.eta * (q[action] - jnp.max(q))))
+            name_logits = self.eta * q
+        num_actions = self.optimal_mask.shape[-1]
         profile = jax.random.categorical(profile_key, jnp.log(self.mixture))
-        response = jnp.asarray(PROFILE_TABLE)[profile, jnp.where(mask[action], 0, 1)]
-        named = jax.random.categorical(name_key, jnp.where(mask, 0.0, -jnp.inf))
+        response = jnp.asarray(PROFILE_TABLE)[profile, jnp.where(correct, 0, 1)]
+        named = jax.random.categorical(name_key, name_logits)
         meaning = jnp.select(
             [response == NAME_ACTION, response == SAY_CORRECT, response == SAY_WRONG],
             [named, num_actions, num_actions + 1],
@@ -57,7 +71,7 @@ class Teacher(NamedTuple):
 
 def make_teacher(
     task, hypothesis, mixture, vocabulary: Vocabulary, true_table, epsilon: float = 0.1,
-    *, max_iters: int = 5000, tol: float = 1e-5, tie_tol: float = DEFAULT_TIE_TOL,
+    *, eta: float | None = None, max_iters: int = 5000, tol: float = 1e-5, tie_tol: float = DEFAULT_TIE_TOL,
 ) -> Teacher:
     """A teacher for one true hypothesis (solves its task once).
 
@@ -65,16 +79,21 @@ def make_teacher(
       hypothesis: one (unbatched) task hypothesis.
       mixture: ``[8]`` profile weights (see ``pure_mixture``).
       true_table: ``[n_unknown]`` the true meanings of the unknown words.
+      eta: None for the hard teacher, else its Boltzmann rationality ``> 0``.
     """
     mixture = np.asarray(mixture, np.float32)
     if mixture.shape != (NUM_PROFILES,) or np.any(mixture < 0) or abs(mixture.sum() - 1) > 1e-5:
         raise ValueError(f"teacher: mixture must be 8 non-negative weights summing to 1, got {mixture}")
     if not 0.0 <= float(epsilon) <= 1.0:
         raise ValueError(f"teacher: epsilon must be in [0, 1], got {epsilon!r}")
+    if eta is not None and not (isinstance(eta, (int, float)) and eta > 0):
+        raise ValueError(f"teacher: eta must be None (hard) or a number > 0, got {eta!r}")
     Q, _ = value_iteration(task.mdp, task.reward(hypothesis), max_iters=max_iters, tol=tol)
     return Teacher(
         optimal_mask=optimal_action_mask(Q, tie_tol),
         mixture=jnp.asarray(mixture),
         utterance_meanings=vocabulary.full_meanings(jnp.asarray(true_table)),
         epsilon=jnp.float32(epsilon),
+        q_values=None if eta is None else Q,
+        eta=None if eta is None else jnp.float32(eta),
     )

@@ -129,8 +129,11 @@ class LearnerConfig:
                    "resampling": tuple(RESAMPLING_SCHEMES)}
         for field, allowed in choices.items():
             require_choice(name(field), getattr(self, field), allowed)
-        require_interval(name("epsilon"), self.epsilon, 0.0, 1.0)
-        if self.eta is not None and not self.eta > 0:
+        # epsilon and eta may be traced (``birl_jax.fit`` differentiates the learner's evidence in them):
+        # a traced value is checked where it was made, not here
+        if not isinstance(self.epsilon, jax.core.Tracer):
+            require_interval(name("epsilon"), self.epsilon, 0.0, 1.0)
+        if self.eta is not None and not isinstance(self.eta, jax.core.Tracer) and not self.eta > 0:
             raise ValueError(f"LearnerConfig.eta must be None (hard model) or > 0, got {self.eta!r}")
         require_interval(name("ess_threshold"), self.ess_threshold, 0.0, 1.0)
         require_interval(name("prior_proposals"), self.prior_proposals, 0.0, 1.0)

@@ -1,0 +1,466 @@
+"""Empirical Bayes for the teacher: epsilon (perceptual noise) and eta (rationality) from a session.
+
+The values that maximise the session's marginal likelihood ``log p(D | epsilon, eta)``,
+found by gradient ascent (optax's Adam) on unconstrained parameters,
+``logit(epsilon)`` and ``log(eta)``:
+
+- ``exact_log_evidence``: the evidence summed over every task hypothesis, pure
+  profile and meaning table (enumerable tasks: chain, grid, small object tasks),
+  in JAX, so ``jax.grad`` and ``jax.hessian`` work. ``birl_jax.exact`` is its
+  NumPy oracle at fixed values.
+- ``fit``: the optimiser loop over any differentiable log evidence; returns the
+  fitted parameters and the loss history (as dynamax's ``fit_sgd`` does).
+- ``particle_fit``: the object task (too many tasks and tables to enumerate).
+  The gradient by Fisher's identity, ``grad log p(D | theta) = E_posterior[grad
+  log p(D | R, k, m, theta)]``: the particle learner replays the session at the
+  current theta (one compiled program, theta an argument), posterior draws of
+  (reward particle, profile, table) are taken from its final marginals, and
+  Adam follows the gradient of their mean log-likelihood for ``refresh`` steps
+  before the learner is rerun at the new theta (a stochastic EM / gradient loop).
+- ``fit_session``: a logged session's fit with its approximate standard errors
+  and 95 % intervals from the curvature, in the unconstrained space: the exact
+  evidence's ``jax.hessian``, or a central finite difference of the particle
+  estimate; the interval mapped back (so it is asymmetric where it should be:
+  near 0 for epsilon, on a log scale for eta), the standard error by the delta
+  method.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from birl_jax.exact import DEFAULT_MAX_JOINT, numpy_q_values
+from birl_jax.feedback import NUM_PROFILES, action_model, profile_meaning_probs
+from birl_jax.language import Vocabulary, all_meaning_tables
+from birl_jax.likelihood import observation_log_likelihood
+from birl_jax.mdp import DEFAULT_TIE_TOL
+
+__all__ = ["FIT_METHODS", "FIT_PARAMS", "FitReport", "ParticleFit", "constrain", "exact_log_evidence", "fit",
+           "fit_session", "particle_fit", "particle_log_evidence", "unconstrain"]
+
+FIT_PARAMS = ("epsilon", "eta")
+FIT_METHODS = ("exact", "particles")
+_Z95 = 1.959963984540054  # the two-sided 95 % standard-normal quantile
+
+
+def unconstrain(params: dict[str, float]) -> dict[str, jax.Array]:
+    """``{"epsilon": e, "eta": h}`` -> ``{"epsilon": logit(e), "eta": log(h)}`` (the keys given)."""
+    out = {}
+    if "epsilon" in params:
+        e = jnp.asarray(params["epsilon"], jnp.result_type(float))
+        out["epsilon"] = jnp.log(e) - jnp.log1p(-e)
+    if "eta" in params:
+        out["eta"] = jnp.log(jnp.asarray(params["eta"], jnp.result_type(float)))
+    return out
+
+
+def constrain(raw: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """The inverse of ``unconstrain``: ``sigmoid`` for epsilon, ``exp`` for eta."""
+    out = {}
+    if "epsilon" in raw:
+        out["epsilon"] = jax.nn.sigmoid(raw["epsilon"])
+    if "eta" in raw:
+        out["eta"] = jnp.exp(raw["eta"])
+    return out
+
+
+def exact_log_evidence(task, vocabulary: Vocabulary, states, actions, utterances, *,
+                       tie_tol: float = DEFAULT_TIE_TOL, max_joint: int = DEFAULT_MAX_JOINT) -> Callable:
+    """``log p(D | epsilon, eta)`` of a session as a JAX function ``(epsilon, eta=None) -> []``.
+
+    Uniform priors over the task's hypotheses, the 8 pure profiles and the
+    ``F ** n_unknown`` meaning tables, as ``birl_jax.exact``:
+
+        log p(D) = logsumexp_{h, k, m} sum_t log sum_f p(g_t | f, m, epsilon) p_k(f | x_t, a_t, R_h, eta)
+                   - log(H * 8 * F ** n_unknown)
+
+    ``eta=None`` is the hard model. The task is solved once here (its Q does
+    not depend on epsilon or eta); the returned function is jittable and
+    differentiable in both arguments. In float64 (``jax_enable_x64``) it matches
+    ``birl_jax.exact`` to about 1e-9 relative.
+
+    Raises:
+      ValueError: if the hypotheses cannot be listed or the joint is over ``max_joint`` entries.
+    """
+    num_tables = vocabulary.num_meanings ** vocabulary.num_unknown
+    size = task.num_hypotheses * NUM_PROFILES * num_tables
+    if size > max_joint:
+        raise ValueError(f"exact evidence: the joint has {task.num_hypotheses} hypotheses x 8 profiles x "
+                         f"{vocabulary.num_meanings}^{vocabulary.num_unknown} meaning tables = {size:,} entries, "
+                         f"over the limit of {max_joint:,}; use --method particles")
+    states, actions, utterances = (jnp.asarray(np.asarray(x, np.int32).reshape(-1)) for x in
+                                   (states, actions, utterances))
+    dtype = jnp.result_type(float)
+    q = jnp.asarray(numpy_q_values(task, task.all_hypotheses()), dtype)  # [H, S, A], solved in float64
+    q_steps = jnp.swapaxes(q[:, states, :], 0, 1)  # [T, H, A]
+    full = vocabulary.full_meanings(jnp.asarray(all_meaning_tables(vocabulary.num_unknown, vocabulary.num_meanings)))
+    said = (full[:, None, :] == jnp.arange(vocabulary.num_meanings)[None, :, None]).astype(dtype)  # [M, F, U]
+    said_share = said / jnp.sum(said, axis=2, keepdims=True)
+    heard_share = jnp.moveaxis(said_share[:, :, utterances], -1, 0)  # [T, M, F]: the share of g_t among f's words
+    log_prior = -math.log(size)
+
+    def log_evidence(epsilon, eta=None):
+        epsilon = jnp.asarray(epsilon, dtype)
+        named, p_correct = action_model(q_steps, actions[:, None], eta, tie_tol)  # [T, H, A], [T, H]
+        meanings = profile_meaning_probs(named.astype(dtype), p_correct.astype(dtype))  # [T, H, 8, F]
+        emission = (1 - epsilon) * heard_share + epsilon / vocabulary.num_utterances  # [T, M, F]
+
+        def add_step(total, step):
+            meaning, heard = step
+            return total + jnp.log(jnp.einsum("hkf,mf->hkm", meaning, heard)), None
+
+        total, _ = jax.lax.scan(add_step, jnp.zeros(meanings.shape[1:3] + (num_tables,), dtype), (meanings, emission))
+        return jax.scipy.special.logsumexp(total) + log_prior
+
+    return jax.jit(log_evidence)
+
+
+def fit(log_evidence: Callable[[dict], jax.Array], init: dict[str, float], *, steps: int = 200, lr: float = 0.05,
+        tol: float = 1e-4, optimizer=None) -> tuple[dict[str, float], np.ndarray]:
+    """Maximise ``log_evidence(params)`` by Adam on the unconstrained parameters (``unconstrain``).
+
+    ``params`` is a dict with ``"epsilon"`` and/or ``"eta"`` (the ones ``init``
+    holds). The learning rate decays along a cosine over ``steps``, so the
+    last steps settle instead of circling the optimum; the loop stops early
+    once the gradient's max-norm in the unconstrained space is below ``tol``.
+
+    Returns:
+      ``(fitted params, losses[iterations])``, the loss being ``-log_evidence``
+      before each update.
+    """
+    import optax
+
+    if optimizer is None:
+        optimizer = optax.adam(optax.cosine_decay_schedule(lr, max(steps, 1)))
+
+    @jax.jit
+    def loss_and_grad(raw):
+        return jax.value_and_grad(lambda r: -log_evidence(constrain(r)))(raw)
+
+    @jax.jit
+    def update(raw, state, grads):
+        updates, state = optimizer.update(grads, state, raw)
+        return optax.apply_updates(raw, updates), state
+
+    raw = unconstrain(init)
+    state = optimizer.init(raw)
+    losses = []
+    for _ in range(steps):
+        loss, grads = loss_and_grad(raw)
+        losses.append(float(loss))
+        if max(float(jnp.max(jnp.abs(g))) for g in jax.tree.leaves(grads)) < tol:
+            break
+        raw, state = update(raw, state, grads)
+    return {name: float(value) for name, value in constrain(raw).items()}, np.asarray(losses)
+
+
+_PROGRAMS: dict = {}
+
+
+def _particle_program(task, config):
+    """``replay(theta, key, states, actions, utterances)``: the particle learner over a session at
+    ``theta = {"epsilon": [], "eta": []}`` (``eta`` absent: the config's), compiled once per task and config.
+
+    Returns the final posterior's pieces: slot weights ``[P]``, the slots' Q ``[P, S, A]``, the mean
+    mixture ``[8]``, the tables ``[P_g, n_u]`` and their log weights, the log evidence ``[]`` (the sum of
+    the one-step predictives) and ``refused [T]`` (steps no particle could explain).
+    """
+    from birl_jax.learner import make_learner
+
+    cache_key = (repr(task.spec), config)
+    if cache_key not in _PROGRAMS:
+
+        @jax.jit
+        def replay(theta, key, states, actions, utterances):
+            learner = make_learner(task, dataclasses.replace(config, epsilon=theta["epsilon"],
+                                                             eta=theta.get("eta", config.eta)))
+            init_key, steps_key = jax.random.split(key)
+
+            def body(state, inputs):
+                t, x, a, g = inputs
+                state, info = learner.step(jax.random.fold_in(steps_key, t), state, x, a, g)
+                return state, (info.impossible | ~jnp.isfinite(info.log_predictive))
+
+            state, refused = jax.lax.scan(body, learner.init(init_key),
+                                          (jnp.arange(states.shape[0]), states, actions, utterances))
+            return (learner.slot_weights(state), state.rewards.q_values, learner.mixture_mean(state),
+                    state.tables.tables, state.tables.log_weights, state.log_evidence, refused)
+
+        if len(_PROGRAMS) >= 8:
+            _PROGRAMS.pop(next(iter(_PROGRAMS)))
+        _PROGRAMS[cache_key] = replay
+    return _PROGRAMS[cache_key]
+
+
+def _learner_config(session, config):
+    from birl_jax.learner import LearnerConfig
+
+    config = LearnerConfig() if config is None else config
+    return dataclasses.replace(config, vocabulary=session.vocabulary, max_steps=max(session.num_steps, 1),
+                               epsilon=float(session.epsilon), eta=session.eta)
+
+
+def _session_arrays(session):
+    return [jnp.asarray(np.asarray(a, np.int32)) for a in (session.states, session.actions, session.utterances)]
+
+
+def _run_filter(session, config, theta: dict, seed: int):
+    """The particle posterior at ``theta`` (floats); refuses a session no particle explains."""
+    replay = _particle_program(session.task, config)
+    theta = {name: jnp.asarray(value, jnp.float32) for name, value in theta.items()}
+    out = replay(theta, jax.random.key(seed), *_session_arrays(session))
+    refused = np.nonzero(np.asarray(out[-1])[: session.num_steps])[0]
+    if refused.size or not np.isfinite(float(out[-2])):
+        t = int(refused[0]) + 1 if refused.size else session.num_steps
+        raise ValueError(f"particle fit: step {t} of the session has probability zero under every particle "
+                         f"at {', '.join(f'{k} = {float(v):.4g}' for k, v in theta.items())}")
+    return out[:-1]
+
+
+def particle_log_evidence(session, theta: dict, *, config=None, seed: int = 0) -> float:
+    """The particle learner's estimate of ``log p(D | theta)`` (the sum of its one-step predictives)."""
+    return float(_run_filter(session, _learner_config(session, config), theta, seed)[-1])
+
+
+def _posterior_draws(posterior, samples: int, seed: int):
+    """Draws of (slot, profile, table) from the product of the posterior's marginals, as unique triples and
+    their frequencies: ``(slots[n], profiles[n], tables[n], weights[n])``."""
+    slot_weights, _, mixture, _, table_log_weights, _ = posterior
+    rng = np.random.default_rng(seed)
+
+    def draw(p):
+        p = np.asarray(p, np.float64)
+        return rng.choice(p.size, size=samples, p=p / p.sum())
+
+    table_weights = np.exp(np.asarray(table_log_weights, np.float64) - np.max(table_log_weights))
+    triples = np.stack([draw(slot_weights), draw(mixture), draw(table_weights)], axis=1)
+    unique, counts = np.unique(triples, axis=0, return_counts=True)
+    return unique[:, 0], unique[:, 1], unique[:, 2], counts / samples
+
+
+def _completed_log_likelihood(session, posterior, draws, tie_tol: float) -> Callable:
+    """``theta -> sum_i w_i log p(D | R_i, k_i, m_i, theta)`` over the posterior draws (jittable); its gradient
+    at the filter's theta is Fisher's estimate of the evidence's."""
+    _, q_values, _, tables, _, _ = posterior
+    slots, profiles, table_index, weights = draws
+    states, actions, utterances = _session_arrays(session)
+    q_steps = jnp.swapaxes(jnp.asarray(q_values)[jnp.asarray(slots)][:, states, :], 0, 1)  # [T, n, A]
+    mixtures = jax.nn.one_hot(jnp.asarray(profiles), NUM_PROFILES)  # [n, 8]
+    chosen = jnp.asarray(tables)[jnp.asarray(table_index)]  # [n, n_u]
+    weights = jnp.asarray(weights, jnp.float32)
+    vocabulary = session.vocabulary
+
+    def completed(theta):
+        def add_step(total, step):
+            q, a, g = step
+            return total + observation_log_likelihood(vocabulary, q, a, g, mixtures, chosen, theta["epsilon"],
+                                                      theta.get("eta"), tie_tol), None
+
+        total, _ = jax.lax.scan(add_step, jnp.zeros(weights.shape), (q_steps, actions, utterances))
+        return jnp.sum(weights * total)
+
+    return completed
+
+
+class ParticleFit(NamedTuple):
+    """``particle_fit``'s answer: the fitted theta, the loss before each update (the negative completed
+    log-likelihood), the filter's log evidence at each rerun, and the number of filter runs."""
+
+    params: dict[str, float]
+    losses: np.ndarray
+    log_evidences: np.ndarray
+    filter_runs: int
+
+
+def particle_fit(session, init: dict[str, float], *, fixed: dict | None = None, config=None, steps: int = 200,
+                 lr: float = 0.05, refresh: int = 20, samples: int = 512, tol: float = 1e-3,
+                 seed: int = 0) -> ParticleFit:
+    """Maximise the particle estimate of ``log p(D | theta)`` by Fisher-identity gradients (see the module).
+
+    Every ``refresh`` optimiser steps the learner replays the session at the
+    current theta (seed ``seed``, the same each time, so the reruns differ
+    only by theta) and ``samples`` posterior draws are taken; the loop stops
+    after ``steps`` optimiser steps, or when a rerun moved every unconstrained
+    parameter by less than ``tol``. ``fixed`` holds the values not fitted.
+    """
+    import optax
+
+    fixed = {name: value for name, value in (fixed or {}).items() if value is not None}
+    config = _learner_config(session, config)
+    if "eta" in init and config.eta is None:
+        config = dataclasses.replace(config, eta=float(init["eta"]))  # the soft model, its eta traced
+    optimizer = optax.adam(optax.cosine_decay_schedule(lr, max(steps, 1)))
+    raw = unconstrain(init)
+    state = optimizer.init(raw)
+
+    @jax.jit
+    def update(raw, state, grads):
+        updates, state = optimizer.update(grads, state, raw)
+        return optax.apply_updates(raw, updates), state
+
+    losses, evidences, done, runs = [], [], 0, 0
+    while done < steps:
+        theta = {**fixed, **{k: float(v) for k, v in constrain(raw).items()}}
+        posterior = _run_filter(session, config, theta, seed)
+        runs += 1
+        evidences.append(float(posterior[-1]))
+        completed = _completed_log_likelihood(session, posterior, _posterior_draws(posterior, samples, seed + runs),
+                                              config.tie_tol)
+        loss_and_grad = jax.jit(jax.value_and_grad(lambda r, f=completed: -f({**fixed, **constrain(r)})))
+        before = raw
+        for _ in range(min(refresh, steps - done)):
+            loss, grads = loss_and_grad(raw)
+            losses.append(float(loss))
+            raw, state = update(raw, state, grads)
+            done += 1
+        moved = max(float(jnp.max(jnp.abs(raw[k] - before[k]))) for k in raw)
+        if moved < tol:
+            break
+    return ParticleFit({k: float(v) for k, v in constrain(raw).items()}, np.asarray(losses), np.asarray(evidences),
+                       runs)
+
+
+class FitReport(NamedTuple):
+    """A session's fit: what ``birl-jax fit --json`` prints (``as_dict``)."""
+
+    params: dict[str, float]  # the fitted ones
+    epsilon: float
+    eta: float | None  # None: the hard model
+    log_evidence_start: float
+    log_evidence: float
+    stderr: dict[str, float | None]
+    interval: dict[str, list[float] | None]
+    iterations: int
+    losses: np.ndarray
+    method: str
+
+    def as_dict(self) -> dict:
+        def finite(x):
+            return None if x is None or not math.isfinite(x) else float(x)
+
+        return {"epsilon": self.epsilon, "eta": self.eta, "log_evidence": self.log_evidence,
+                "log_evidence_start": self.log_evidence_start,
+                "stderr": {k: finite(v) for k, v in self.stderr.items()},
+                "interval": {k: None if v is None or not all(map(math.isfinite, v)) else [float(x) for x in v]
+                             for k, v in self.interval.items()},
+                "iterations": self.iterations, "params": list(self.params), "method": self.method}
+
+
+def _intervals(raw: dict[str, jax.Array], hessian: np.ndarray):
+    """Standard errors and 95 % intervals from the Hessian ``[n, n]`` of ``-log p`` at ``raw`` (unconstrained,
+    the names sorted); None where the Hessian is not positive definite."""
+    names = sorted(raw)
+    stderr, interval = {}, {}
+    hessian = np.asarray(hessian, np.float64)
+    ok = bool(np.all(np.isfinite(hessian))) and bool(np.all(np.linalg.eigvalsh(hessian) > 0))
+    covariance = np.linalg.inv(hessian) if ok else None
+    for i, name in enumerate(names):
+        if not ok:
+            stderr[name], interval[name] = None, None
+            continue
+        spread, centre = math.sqrt(covariance[i, i]), float(raw[name])
+        value, ends = float(constrain({name: centre})[name]), [centre - _Z95 * spread, centre + _Z95 * spread]
+        slope = value * (1 - value) if name == "epsilon" else value  # d constrained / d unconstrained
+        stderr[name] = spread * slope
+        interval[name] = [float(constrain({name: end})[name]) for end in ends]
+    return stderr, interval
+
+
+def _finite_difference_hessian(function: Callable[[dict], float], raw: dict[str, float], step: float) -> np.ndarray:
+    """The central finite-difference Hessian of ``function`` (of unconstrained params) at ``raw``."""
+    names = sorted(raw)
+    centre = function(raw)
+
+    def at(offsets):
+        return function({n: raw[n] + offsets.get(n, 0.0) for n in names})
+
+    hessian = np.zeros((len(names), len(names)))
+    for i, a in enumerate(names):
+        hessian[i, i] = (at({a: step}) - 2 * centre + at({a: -step})) / step**2
+        for j in range(i):
+            b = names[j]
+            mixed = (at({a: step, b: step}) - at({a: step, b: -step}) - at({a: -step, b: step})
+                     + at({a: -step, b: -step})) / (4 * step**2)
+            hessian[i, j] = hessian[j, i] = mixed
+    return hessian
+
+
+def fit_session(session, *, params: Sequence[str] = ("epsilon",), method: str = "exact", steps: int = 200,
+                lr: float = 0.05, tol: float | None = None, init_eta: float = 1.0, config=None, refresh: int = 20,
+                samples: int = 512, seed: int = 0, fd_step: float = 0.3,
+                tie_tol: float = DEFAULT_TIE_TOL) -> FitReport:
+    """Fit ``params`` (of ``FIT_PARAMS``) of a logged session by maximising its log evidence.
+
+    ``method``: ``"exact"`` (``exact_log_evidence``, the Hessian by ``jax.hessian``)
+    or ``"particles"`` (``particle_fit`` with the learner ``config``; the Hessian
+    by central differences of step ``fd_step`` in the unconstrained space, the
+    learner rerun with the same seed at each point). The header's epsilon
+    (clipped into [0.001, 0.999]) starts the fit; eta starts at the header's,
+    else ``init_eta``. A parameter not fitted stays at the header's value (eta
+    None: the hard model). ``tol``: the gradient tolerance (exact, default
+    1e-4) or the per-rerun move (particles, default 1e-3). Every argument is
+    checked before any work.
+    """
+    params = tuple(params)
+    bad = [p for p in params if p not in FIT_PARAMS]
+    if bad or not params or len(set(params)) != len(params):
+        raise ValueError(f"--params: a comma-separated subset of {', '.join(FIT_PARAMS)}, each at most once; "
+                         f"got {','.join(params) or '(none)'}")
+    if method not in FIT_METHODS:
+        raise ValueError(f"--method: {method!r} is not allowed; allowed: {', '.join(FIT_METHODS)}")
+    for name, value in (("steps", steps), ("refresh", refresh), ("samples", samples)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"--{name}: must be an integer >= 1, got {value!r}")
+    for name, value in (("lr", lr), ("init_eta", init_eta), ("fd_step", fd_step)) + ((("tol", tol),) if tol is not
+                                                                                      None else ()):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+            raise ValueError(f"--{name.replace('_', '-')}: must be a number > 0, got {value!r}")
+    fixed = {"epsilon": float(session.epsilon), "eta": session.eta}
+    start = {"epsilon": min(max(float(session.epsilon), 1e-3), 1 - 1e-3),
+             "eta": float(session.eta) if session.eta is not None else float(init_eta)}
+    init = {name: start[name] for name in params}
+    if method == "exact":
+        evidence = exact_log_evidence(session.task, session.vocabulary, session.states, session.actions,
+                                      session.utterances, tie_tol=tie_tol)
+
+        def log_evidence(p):
+            merged = {**fixed, **p}
+            return evidence(merged["epsilon"], merged["eta"])
+
+        start_value = float(log_evidence(init))
+        fitted, losses = fit(log_evidence, init, steps=steps, lr=lr, tol=1e-4 if tol is None else tol)
+        raw = unconstrain(fitted)
+        names = sorted(raw)
+        hessian = jax.jit(jax.hessian(lambda v: -log_evidence(constrain(dict(zip(names, v))))))(
+            jnp.stack([raw[n] for n in names]))
+        end_value = float(log_evidence(fitted))
+    else:
+        config = _learner_config(session, config)
+        if "eta" in params and config.eta is None:
+            config = dataclasses.replace(config, eta=float(init["eta"]))
+        result = particle_fit(session, init, fixed={k: v for k, v in fixed.items() if k not in params}, config=config,
+                              steps=steps, lr=lr, refresh=refresh, samples=samples,
+                              tol=1e-3 if tol is None else tol, seed=seed)
+        fitted, losses, start_value = result.params, result.losses, float(result.log_evidences[0])
+        raw = {k: float(v) for k, v in unconstrain(fitted).items()}
+
+        def negative(r):
+            theta = {**{k: v for k, v in fixed.items() if v is not None}, **{k: float(v) for k, v in
+                                                                             constrain(r).items()}}
+            return -float(_run_filter(session, config, theta, seed)[-1])
+
+        end_value = -negative(raw)
+        hessian = _finite_difference_hessian(negative, raw, fd_step)
+    stderr, interval = _intervals(raw, np.asarray(hessian))
+    merged = {**fixed, **fitted}
+    return FitReport(params=fitted, epsilon=float(merged["epsilon"]),
+                     eta=None if merged["eta"] is None else float(merged["eta"]),
+                     log_evidence_start=start_value, log_evidence=end_value, stderr=stderr, interval=interval,
+                     iterations=int(losses.size), losses=losses, method=method)
