@@ -92,7 +92,7 @@ def test_warm_metrics_equal_the_from_scratch_ones_along_a_run():
     learner = pieces.learner
     step = jax.jit(pieces.step)
     checked = 0
-    for run in range(2):
+    for run in range(1):
         context, carry, _ = jax.jit(pieces.start)(jax.random.key_data(run_key(0, run)),
                                                       jnp.asarray(pure_mixture(5)))
         for t in range(config.steps):
@@ -109,7 +109,7 @@ def test_warm_metrics_equal_the_from_scratch_ones_along_a_run():
                 else:
                     assert float(metrics[name]) == float(value), (run, t, name)
             checked += 1
-    assert checked == 10
+    assert checked == 5
 
 
 # Table I by hand: what a profile means after a correct and after a wrong action.

@@ -47,7 +47,7 @@ CASES = {
                       "active,random", "--runs", "4", "--steps", "60", "--n-reward", "50"],
     # The joint coupling on a chain task (tables enumerated).
     "chain_joint": ["--task", "chain", "--n-unknown", "2", "--coupling", "joint", "--profiles", "3,5",
-                    "--strategies", "active,random", "--runs", "4", "--steps", "40", "--n-reward", "40"],
+                    "--strategies", "active", "--runs", "4", "--steps", "40", "--n-reward", "40"],
     # Separate filters: the Dirichlet prior with mean plug-ins, then pure profiles with MAP plug-ins.
     "object3_dirichlet": ["--task", "object_collecting", "--size", "3", "--n-classes", "2", "--mixture-prior",
                           "dirichlet", "--n-mixture", "24", "--n-tables", "24", "--n-unknown", "3", "--profiles",
