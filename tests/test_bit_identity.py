@@ -95,13 +95,17 @@ def _sweep(name: str, out: str) -> dict[str, np.ndarray]:
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_sweep_is_bit_identical_to_the_recorded_fixture(name, tmp_path):
+    """Each case also checks, on any platform, that its scheme runs with every metric finite at every step
+    (the object task under the history scheme with pure and Dirichlet priors and under table2)."""
+    got = _sweep(name, str(tmp_path / name))
+    for metric, values in got.items():
+        assert np.all(np.isfinite(values)), f"{name}: {metric}"
     with open(os.path.join(HERE, "platform.json")) as f:
         recorded = json.load(f)
     here = platform_fingerprint()
     if recorded != here:
         pytest.skip(f"the fixture was recorded on {recorded}, this is {here}: bits differ between platforms; "
                     "re-record with the commit named in this file's docstring: python tests/test_bit_identity.py record")
-    got = _sweep(name, str(tmp_path / name))
     with np.load(os.path.join(HERE, f"{name}.npz")) as expected:
         assert sorted(expected.files) == sorted(got)
         for metric in expected.files:

@@ -101,14 +101,8 @@ def test_a_run_in_a_batch_equals_the_run_alone():
         np.testing.assert_array_equal(batch[name], again[name])
 
 
-@pytest.mark.parametrize("scheme, prior", [("history", "pure"), ("history", "dirichlet"), ("table2", "dirichlet")])
-def test_schemes_run_on_the_object_task(scheme, prior):
-    task = object_collecting(size=3, n_classes=2)
-    config = dataclasses.replace(SMALL, learner=dataclasses.replace(SMALL.learner, scheme=scheme, mixture_prior=prior))
-    metrics = run_batch(make_runner(task, config), 0, [0], pure_mixture(5))
-    for name, values in metrics.items():
-        assert values.shape == (1, 7)
-        assert np.all(np.isfinite(np.asarray(values))), name
+# That each scheme runs on the object task with finite metrics is checked by the bit-identity cases
+# (tests/test_bit_identity.py: object4_pairs, object3_dirichlet, object3_table2), on any platform.
 
 
 @settings(max_examples=8)

@@ -1,0 +1,111 @@
+"""The full experiment's checks (issue 11), on a finished sweep or on the chunks a running one has written.
+
+    python benchmarks/full_experiment.py results/full [--known results/full/known] [--json]
+
+Prints, per condition and overall, at the last step: the fraction solved with its
+Wilson interval; the mean true-profile weight on all tasks and on the tasks with
+something to collect (an empty task makes every action optimal, so profiles
+that differ only after a wrong action cannot be told apart and the action names
+carry no information); ``heard_symbols_correct / heard_symbols`` (the ratio of
+the sums over runs) on all tasks and on the tasks with something to collect.
+Runs that have a chunk file in every condition are used (``runs_used``), so a
+partial sweep reads as a smaller one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+
+import jax
+import numpy as np
+
+from birl_jax.experiment import run_key, true_hypothesis
+from birl_jax.stats import wilson_interval
+from birl_jax.tasks import make_task
+
+NAMES = ("policy_loss", "true_profile_weight", "heard_symbols", "heard_symbols_correct", "symbols_correct")
+
+
+def read_partial(folder: str) -> tuple[dict, list[dict], dict, np.ndarray]:
+    """``(metrics [conditions, runs, steps + 1], conditions, config, run indices)`` from the chunk files,
+    keeping the runs present in every condition."""
+    with open(os.path.join(folder, "config.json")) as f:
+        config = json.load(f)
+    conditions = [{"profile": p, "strategy": s} for p in config["profiles"] for s in config["strategies"]]
+    by_condition: list[dict[int, dict]] = [{} for _ in conditions]
+    for path in sorted(glob.glob(os.path.join(folder, "chunks", "c*_r*.npz"))):
+        with np.load(path) as chunk:
+            c = int(chunk["condition"])
+            for i, run in enumerate(chunk["run_indices"]):
+                by_condition[c][int(run)] = {name: chunk[name][i] for name in NAMES}
+    runs = sorted(set.intersection(*(set(d) for d in by_condition))) if by_condition else []
+    metrics = {name: np.stack([np.stack([d[r][name] for r in runs]) for d in by_condition]) if runs else
+               np.zeros((len(conditions), 0, config["steps"] + 1)) for name in NAMES}
+    return metrics, conditions, config, np.asarray(runs, np.int64)
+
+
+def nonempty_tasks(config: dict, runs: np.ndarray) -> np.ndarray:
+    """``[runs]`` bool: the run's true task collects at least one class (object task; True elsewhere)."""
+    task = make_task(config["task"])
+    if config["task"]["name"] != "object_collecting":
+        return np.ones(runs.size, bool)
+    return np.asarray([bool(np.any(true_hypothesis(task, run_key(config["seed"], int(r))).collect)) for r in runs])
+
+
+def checks(folder: str) -> dict:
+    metrics, conditions, config, runs = read_partial(folder)
+    nonempty = nonempty_tasks(config, runs)
+    last = -1
+    rows = []
+    for c, condition in enumerate(conditions):
+        solved = metrics["policy_loss"][c, :, last] < 0.01
+        weight = metrics["true_profile_weight"][c, :, last]
+        heard, correct = metrics["heard_symbols"][c, :, last], metrics["heard_symbols_correct"][c, :, last]
+        rows.append({**condition, "runs": int(runs.size), "solved": float(solved.mean()) if runs.size else None,
+                     "solved_interval": list(wilson_interval(int(solved.sum()), runs.size)) if runs.size else None,
+                     "profile_weight": float(weight.mean()), "profile_weight_nonempty": float(weight[nonempty].mean()),
+                     "heard_ratio": float(correct.sum() / max(heard.sum(), 1)),
+                     "heard_ratio_nonempty": float(correct[nonempty].sum() / max(heard[nonempty].sum(), 1)),
+                     "heard": float(heard.mean()), "heard_correct": float(correct.mean())})
+    solved_all = metrics["policy_loss"][:, :, last] < 0.01
+    weights = metrics["true_profile_weight"][:, :, last]
+    return {"folder": folder, "runs_used": int(runs.size), "nonempty_runs": int(nonempty.sum()), "conditions": rows,
+            "solved": float(solved_all.mean()), "solved_interval": list(wilson_interval(int(solved_all.sum()),
+                                                                                        solved_all.size)),
+            "profile_weight_nonempty": float(weights[:, nonempty].mean()),
+            "seconds": sum(float(np.load(p)["seconds"]) for p in glob.glob(os.path.join(folder, "chunks", "*.npz")))}
+
+
+def markdown(result: dict) -> str:
+    lines = [f"{result['folder']}: {result['runs_used']} runs per condition ({result['nonempty_runs']} with something "
+             f"to collect); solved at the last step {result['solved']:.4f} [{result['solved_interval'][0]:.4f}, "
+             f"{result['solved_interval'][1]:.4f}]; mean true-profile weight on the tasks with something to collect "
+             f"{result['profile_weight_nonempty']:.4f}; {result['seconds'] / 3600:.2f} h of chunk time", "",
+             "| profile | strategy | solved [95 %] | profile weight (all / with something to collect) | "
+             "heard correct / heard (all / with something to collect) |", "|---|---|---|---|---|"]
+    for r in result["conditions"]:
+        lines.append(f"| {r['profile']} | {r['strategy']} | {r['solved']:.3f} [{r['solved_interval'][0]:.3f}, "
+                     f"{r['solved_interval'][1]:.3f}] | {r['profile_weight']:.3f} / {r['profile_weight_nonempty']:.3f} | "
+                     f"{r['heard_ratio']:.3f} / {r['heard_ratio_nonempty']:.3f} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("folder")
+    parser.add_argument("--known", default=None, help="the known-protocol baseline's folder")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    jax.config.update("jax_platforms", "cpu")
+    results = [checks(args.folder)] + ([checks(args.known)] if args.known and os.path.isdir(args.known) else [])
+    if args.json:
+        print(json.dumps(results, allow_nan=False))
+    else:
+        print("\n\n".join(markdown(r) for r in results))
+
+
+if __name__ == "__main__":
+    main()
