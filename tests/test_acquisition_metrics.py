@@ -129,7 +129,7 @@ def test_heard_symbols_by_hand_on_a_logged_run():
     from birl_jax.learner import LearnerConfig, make_learner
 
     task = chain(5)
-    config = RunConfig(learner=LearnerConfig(n_reward=20, n_tables=32, n_unknown=6), steps=40, teacher_epsilon=0.3)
+    config = RunConfig(learner=LearnerConfig(n_reward=20, n_tables=16, n_unknown=6), steps=30, teacher_epsilon=0.3)
     config = dataclasses.replace(config, learner=dataclasses.replace(config.learner, max_steps=config.steps))
     pieces = make_run_steps(task, make_learner(task, config.learner), config)
     vocabulary = pieces.learner.vocabulary

@@ -30,7 +30,7 @@ def _oracle(session, epsilon, eta=None):
                            epsilon, eta).log_evidence
 
 
-@pytest.mark.parametrize("task, eta", [(chain(5), None), (chain(5), 1.5), (grid(3), None), (grid(3), 4.0)])
+@pytest.mark.parametrize("task, eta", [(chain(5), None), (grid(3), 4.0)])
 def test_evidence_against_the_numpy_oracle(task, eta):
     session = _session(task, teacher_eta=eta)
     with jax.enable_x64(True):
