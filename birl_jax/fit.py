@@ -229,42 +229,40 @@ def particle_log_evidence(session, theta: dict, *, config=None, seed: int = 0) -
     return float(_run_filter(session, _learner_config(session, config), theta, seed)[-1])
 
 
-def _posterior_draws(posterior, samples: int, seed: int):
-    """Draws of (slot, profile, table) from the product of the posterior's marginals, as unique triples and
-    their frequencies: ``(slots[n], profiles[n], tables[n], weights[n])``."""
-    slot_weights, _, mixture, _, table_log_weights, _ = posterior
+def _posterior_draws(session, posterior, samples: int, seed: int):
+    """``samples`` draws of (slot, profile, table) from the product of the posterior's marginals, as the arrays
+    the completed log-likelihood reads: Q at the session's states ``[T, n, A]``, one-hot profiles ``[n, 8]``
+    and tables ``[n, n_u]`` (a fixed ``n = samples``, so its gradient compiles once per fit)."""
+    slot_weights, q_values, mixture, tables, table_log_weights, _ = posterior
     rng = np.random.default_rng(seed)
 
     def draw(p):
         p = np.asarray(p, np.float64)
-        return rng.choice(p.size, size=samples, p=p / p.sum())
+        return jnp.asarray(rng.choice(p.size, size=samples, p=p / p.sum()))
 
     table_weights = np.exp(np.asarray(table_log_weights, np.float64) - np.max(table_log_weights))
-    triples = np.stack([draw(slot_weights), draw(mixture), draw(table_weights)], axis=1)
-    unique, counts = np.unique(triples, axis=0, return_counts=True)
-    return unique[:, 0], unique[:, 1], unique[:, 2], counts / samples
+    slots, profiles, chosen = draw(slot_weights), draw(mixture), draw(table_weights)
+    states = _session_arrays(session)[0]
+    return (jnp.swapaxes(jnp.asarray(q_values)[slots][:, states, :], 0, 1),
+            jax.nn.one_hot(profiles, NUM_PROFILES), jnp.asarray(tables)[chosen])
 
 
-def _completed_log_likelihood(session, posterior, draws, tie_tol: float) -> Callable:
-    """``theta -> sum_i w_i log p(D | R_i, k_i, m_i, theta)`` over the posterior draws (jittable); its gradient
-    at the filter's theta is Fisher's estimate of the evidence's."""
-    _, q_values, _, tables, _, _ = posterior
-    slots, profiles, table_index, weights = draws
-    states, actions, utterances = _session_arrays(session)
-    q_steps = jnp.swapaxes(jnp.asarray(q_values)[jnp.asarray(slots)][:, states, :], 0, 1)  # [T, n, A]
-    mixtures = jax.nn.one_hot(jnp.asarray(profiles), NUM_PROFILES)  # [n, 8]
-    chosen = jnp.asarray(tables)[jnp.asarray(table_index)]  # [n, n_u]
-    weights = jnp.asarray(weights, jnp.float32)
+def _completed_log_likelihood(session, tie_tol: float) -> Callable:
+    """``(theta, draws) -> mean_i log p(D | R_i, k_i, m_i, theta)`` over posterior draws (``_posterior_draws``);
+    its gradient at the filter's theta is Fisher's estimate of the evidence's."""
+    _, actions, utterances = _session_arrays(session)
     vocabulary = session.vocabulary
 
-    def completed(theta):
+    def completed(theta, draws):
+        q_steps, mixtures, chosen = draws
+
         def add_step(total, step):
             q, a, g = step
             return total + observation_log_likelihood(vocabulary, q, a, g, mixtures, chosen, theta["epsilon"],
                                                       theta.get("eta"), tie_tol), None
 
-        total, _ = jax.lax.scan(add_step, jnp.zeros(weights.shape), (q_steps, actions, utterances))
-        return jnp.sum(weights * total)
+        total, _ = jax.lax.scan(add_step, jnp.zeros(mixtures.shape[0]), (q_steps, actions, utterances))
+        return jnp.mean(total)
 
     return completed
 
@@ -300,6 +298,9 @@ def particle_fit(session, init: dict[str, float], *, fixed: dict | None = None, 
     raw = unconstrain(init)
     state = optimizer.init(raw)
 
+    completed = _completed_log_likelihood(session, config.tie_tol)
+    loss_and_grad = jax.jit(jax.value_and_grad(lambda r, draws: -completed({**fixed, **constrain(r)}, draws)))
+
     @jax.jit
     def update(raw, state, grads):
         updates, state = optimizer.update(grads, state, raw)
@@ -311,12 +312,10 @@ def particle_fit(session, init: dict[str, float], *, fixed: dict | None = None, 
         posterior = _run_filter(session, config, theta, seed)
         runs += 1
         evidences.append(float(posterior[-1]))
-        completed = _completed_log_likelihood(session, posterior, _posterior_draws(posterior, samples, seed + runs),
-                                              config.tie_tol)
-        loss_and_grad = jax.jit(jax.value_and_grad(lambda r, f=completed: -f({**fixed, **constrain(r)})))
+        draws = _posterior_draws(session, posterior, samples, seed + runs)
         before = raw
         for _ in range(min(refresh, steps - done)):
-            loss, grads = loss_and_grad(raw)
+            loss, grads = loss_and_grad(raw, draws)
             losses.append(float(loss))
             raw, state = update(raw, state, grads)
             done += 1
