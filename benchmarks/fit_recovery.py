@@ -44,6 +44,8 @@ def simulated(task, epsilon, eta, steps, seed, unknown=2, profile=3):
 
 def recovery(logs: int, steps: int) -> list[dict]:
     rows = []
+    if logs == 0:
+        return rows
     for label, task, epsilon, eta, params, scored, tolerance, relative in SETTINGS:
         truth = {"epsilon": epsilon, "eta": eta}[scored]
         estimates, covered, start = [], 0, time.perf_counter()
@@ -114,15 +116,18 @@ def figure(path: str, steps: int) -> None:
 
 
 def markdown(rows: list[dict], particle_rows: list[dict]) -> str:
-    lines = ["| setting | fitted | truth | within tolerance | median error | 95 % intervals covering the truth |",
-             "|---|---|---|---|---|---|"]
+    lines = []
+    if rows:
+        lines += ["| setting | fitted | truth | within tolerance | median error | 95 % intervals covering the truth |",
+                  "|---|---|---|---|---|---|"]
     for r in rows:
         tol = f"{r['tolerance']:.0%}" if r["relative"] else f"{r['tolerance']}"
         error = f"{r['median_error']:.1%}" if r["relative"] else f"{r['median_error']:.4f}"
         lines.append(f"| {r['setting']} | {r['scored']} | {r['truth']} | {r['within']} / {r['logs']} (±{tol}) | "
                      f"{error} | {r['covered']} / {r['logs']} |")
     if particle_rows:
-        lines += ["", "| log | truth | particle fit [95 %] | exact fit |", "|---|---|---|---|"]
+        lines += [""] if lines else []
+        lines += ["| log | truth | particle fit [95 %] | exact fit |", "|---|---|---|---|"]
         for r in particle_rows:
             interval = "n/a" if r["interval"] is None else f"[{r['interval'][0]:.3f}, {r['interval'][1]:.3f}]"
             exact = "n/a (not enumerable)" if r["exact"] is None else f"{r['exact']:.4f}"

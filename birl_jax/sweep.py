@@ -38,7 +38,8 @@ import jax
 import numpy as np
 
 from birl_jax.experiment import RunConfig, describe, make_runner, run_local
-from birl_jax.learner import StepInfo
+from birl_jax.learner import LearnerConfig, StepInfo
+from birl_jax.learner.config import resolve
 from birl_jax.metrics import METRIC_NAMES
 from birl_jax.teacher import pure_mixture
 
@@ -144,6 +145,13 @@ def _machine() -> dict[str, Any]:
     }
 
 
+def resolved_learner(task, learner: LearnerConfig) -> dict[str, str]:
+    """What the learner's ``auto`` settings resolve to (part of a sweep's identity: a version that resolves
+    them otherwise computes other numbers, and its chunks must not be mixed with these on ``--resume``)."""
+    spec = resolve(task, learner)
+    return {"coupling": spec.coupling, "reward_scoring": spec.reward_scoring}
+
+
 def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequence[str], *, runs: int,
               seed: int, out: str, first_run: int = 0, chunk_runs: int | None = None, resume: bool = False,
               progress: Callable[[int, int], None] | None = None) -> tuple[dict[str, np.ndarray], list[dict]]:
@@ -169,7 +177,8 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
     multiple = next(iter(runners.values())).multiple
     identity = {"task": task.spec, "profiles": [int(p) for p in profiles],
                 "strategies": list(strategies), "first_run": first_run, "runs": runs,
-                "steps": config.steps, "seed": seed, "run_config": describe(config)}
+                "steps": config.steps, "seed": seed, "run_config": describe(config),
+                "resolved": resolved_learner(task, config.learner)}
     stored, chunk_runs = _check_folder(out, identity, resume, chunk_runs, multiple)
     document = {**identity, "chunk_runs": chunk_runs, **_machine()}
     start_time = time.perf_counter()

@@ -22,7 +22,10 @@ pure profiles, a tenth of the reward proposals drawn from the prior, each
 profile's table plug-in computed in log space, 8 Metropolis-Hastings sweeps
 over the tables per step instead of 2, and the profile prior carried in the
 state (a normalised log prior where a constant 1/8 was), so the
-fixtures were recorded again.
+fixtures were recorded again. Issue 11 made the collapsed scoring of the reward
+slots the default (the unknown words summed out of each slot's likelihood), which
+changes the numbers of ``object4_pairs``; all six were recorded again then, on
+the machine of that session (the other five paths are unchanged).
 
 Bit identity holds for one platform: XLA compiles for the host CPU and JAX's
 version fixes its random streams and lowering. The fixture stores both; on

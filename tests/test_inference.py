@@ -50,7 +50,7 @@ def test_marginal_reward_scores_equal_the_enumerated_marginal():
     task = chain(5)
     vocabulary, _ = default_vocabulary(task.action_names, 2)
     spec = resolve(task, LearnerConfig(n_reward=5, reward_moves=1, coupling="mean", n_unknown=2, max_steps=8,
-                                       history_block=3))
+                                       history_block=3, reward_scoring="marginal"))
     assert spec.reward_scoring == "marginal"
     rng = np.random.default_rng(0)
     steps = [(int(rng.integers(5)), int(rng.integers(3)), int(rng.integers(vocabulary.num_utterances)))
@@ -82,7 +82,7 @@ def test_a_profile_whose_weight_underflows_keeps_a_proper_emission():
         state, _ = step(jax.random.key(t), state, t % 5, t % 3, ok)
     assert float(jnp.exp(state.mixtures.log_weights[0])) < 1e-30
     np.testing.assert_allclose(np.asarray(state.profile_emission.sum(-1)), 1.0, atol=1e-4)
-    assert spec.reward_scoring == "marginal" and spec.pairs  # the emission comes from ``pairs_update``
+    assert spec.pairs  # the emission comes from ``pairs_update``
 
 
 # ---------------------------------------------------------------------------------------------
@@ -107,7 +107,7 @@ def test_prior_proposals_zero_are_the_mutation_and_one_the_prior():
 def test_config_validation_of_the_new_fields():
     with pytest.raises(ValueError, match="LearnerConfig.prior_proposals"):
         LearnerConfig(prior_proposals=1.5)
-    with pytest.raises(ValueError, match="LearnerConfig.reward_scoring must be one of auto, marginal, plugin"):
+    with pytest.raises(ValueError, match="LearnerConfig.reward_scoring must be one of auto, marginal, collapsed, plugin"):
         LearnerConfig(reward_scoring="exact")
     with pytest.raises(ValueError, match="needs mixture_prior 'pure'"):
         resolve(chain(5), LearnerConfig(reward_scoring="marginal", mixture_prior="dirichlet"))

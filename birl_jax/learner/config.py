@@ -29,7 +29,7 @@ __all__ = ["COUPLINGS", "MIXTURE_PRIORS", "REWARD_SCORINGS", "SCHEMES", "Learner
 SCHEMES = ("history", "table2")
 COUPLINGS = ("auto", "map", "mean", "joint")
 MIXTURE_PRIORS = ("dirichlet", "pure")
-REWARD_SCORINGS = ("auto", "marginal", "plugin")
+REWARD_SCORINGS = ("auto", "marginal", "collapsed", "plugin")
 
 
 def option(default, help: str, type: Any = None) -> Any:
@@ -49,11 +49,14 @@ class LearnerConfig:
       scheme: ``"history"`` or ``"table2"`` (see ``birl_jax.learner``).
       coupling: ``"auto"``, ``"map"``, ``"mean"`` or ``"joint"``.
       mixture_prior: ``"dirichlet"`` (Dirichlet(1) over the simplex) or ``"pure"``.
-      reward_scoring: how a reward slot is scored on the history: ``"marginal"`` (its
-        likelihood marginalised over the 8 pure profiles, each with its own table
-        plug-in), ``"plugin"`` (under the posterior-mean mixture: the scheme before the
-        marginal one, kept for comparison), or ``"auto"``: ``marginal`` under the pure
-        prior with the ``mean`` coupling, ``plugin`` otherwise (``joint`` is exact anyway).
+      reward_scoring: how a reward slot is scored on the history: ``"collapsed"`` (its
+        likelihood marginalised over the 8 pure profiles and, word by word, over what the
+        unknown words mean: ``birl_jax.learner.collapsed``, the fix of issue 11's lock-in),
+        ``"marginal"`` (over the 8 pure profiles, each with the table filter's emission
+        plug-in: issue 10's scoring), ``"plugin"`` (under the posterior-mean mixture and
+        emission, kept for comparison), or ``"auto"``: under the pure prior with the ``mean``
+        coupling, ``collapsed`` (history scheme, unknown words) or ``marginal``; ``plugin``
+        otherwise (``joint`` is exact anyway).
       vocabulary: the utterances; default: the task's default with ``n_unknown`` words.
       known_table: None, or the meanings (indices ``0..F-1``) of the unknown words, given to
         the learner (a baseline that knows the words): the one table, never moved.
@@ -87,7 +90,7 @@ class LearnerConfig:
     scheme: str = option("history", "history (default) or table2 (the paper's Table II)", str)
     coupling: str = option("auto", "auto, map, mean or joint", str)
     mixture_prior: str = option("pure", "pure (default) or dirichlet", str)
-    reward_scoring: str = option("auto", "auto, marginal (over the pure profiles) or plugin (the mean mixture)", str)
+    reward_scoring: str = option("auto", "auto, collapsed (over profiles and words), marginal (over profiles) or plugin", str)
     vocabulary: Vocabulary | None = None
     n_unknown: int = option(10, "unknown words in the default vocabulary", int)
     known_table: tuple[int, ...] | None = None
@@ -214,11 +217,19 @@ def _reward_scoring(config: LearnerConfig, coupling: str) -> str:
             raise ValueError(f"LearnerConfig.reward_scoring {scoring!r} needs a coupling other than 'joint' "
                              "(which scores the rewards by their exact marginal); allowed with 'joint': auto")
         return "joint"
-    if scoring == "marginal" and config.mixture_prior != "pure":
-        raise ValueError("LearnerConfig.reward_scoring 'marginal' needs mixture_prior 'pure' "
+    if scoring in ("marginal", "collapsed") and config.mixture_prior != "pure":
+        raise ValueError(f"LearnerConfig.reward_scoring {scoring!r} needs mixture_prior 'pure' "
                          "(it marginalises the 8 pure profiles); allowed with 'dirichlet': auto, plugin")
+    if scoring == "collapsed" and config.known_table is not None:
+        raise ValueError("LearnerConfig.reward_scoring 'collapsed' marginalises what the unknown words mean, "
+                         "so it needs known_table None; allowed with a known table: auto, marginal, plugin")
+    if scoring == "collapsed" and config.scheme != "history":
+        raise ValueError("LearnerConfig.reward_scoring 'collapsed' needs scheme 'history' (it caches each slot's "
+                         "terms step by step); allowed with 'table2': auto, marginal, plugin")
     if scoring == "auto":
-        return "marginal" if config.mixture_prior == "pure" and coupling == "mean" else "plugin"
+        if config.mixture_prior != "pure" or coupling != "mean":
+            return "plugin"
+        return "collapsed" if config.scheme == "history" and config.known_table is None else "marginal"
     return scoring
 
 

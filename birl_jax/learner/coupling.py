@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 
 from birl_jax.feedback import NUM_PROFILES
+from birl_jax.learner import collapsed
 from birl_jax.learner.config import LearnerSpec
 from birl_jax.learner.moves import propose_mixtures, propose_tables, reweight_resample_move
 from birl_jax.learner.scoring import (
@@ -159,6 +160,15 @@ def marginal_reward_scores(spec: LearnerSpec, features: Features, history: Histo
     per_profile = filled_log_sum(likelihoods, history, spec.config.history_block,
                                  (NUM_PROFILES, *features.p_correct.shape[-1:]))
     return jax.nn.logsumexp(per_profile + _log_prior(profile_log_prior)[:, None], axis=0)
+
+
+def collapsed_reward_scores(spec: LearnerSpec, features: Features, history: History, mixture, profile_emission,
+                            profile_log_prior=None):
+    """``[N]``: each slot's likelihood marginalised over the 8 pure profiles and, word by word, over what the
+    unknown words mean (``birl_jax.learner.collapsed``; the history scheme caches its terms per slot)."""
+    del mixture, profile_emission
+    return collapsed.collapsed_reward_scores(spec.vocabulary, spec.config.epsilon, spec.config.history_block,
+                                             features, history, _log_prior(profile_log_prior))
 
 
 def _log_prior(profile_log_prior) -> jax.Array:
@@ -301,6 +311,8 @@ def make_coupling(spec: LearnerSpec) -> Coupling:
         return Coupling(*plugins, bind(joint_reward_scores, spec), joint_log_predictive, bind(joint_update, spec))
     if spec.reward_scoring == "marginal":
         scoring = (bind(marginal_reward_scores, spec), joint_log_predictive)
+    elif spec.reward_scoring == "collapsed":
+        scoring = (bind(collapsed_reward_scores, spec), joint_log_predictive)
     else:
         scoring = (bind(plugin_reward_scores, spec), plugin_log_predictive)
     partial_coupling = Coupling(*plugins, *scoring, None)

@@ -156,13 +156,16 @@ def propose_rewards(rng_key, spec: LearnerSpec, hypotheses):
 
 def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: History,
                  score: Callable[[Features], jax.Array], *, accept_all: bool = False,
-                 allowed: jax.Array | bool = True) -> tuple[RewardFilter, jax.Array, jax.Array]:
+                 allowed: jax.Array | bool = True, terms: Callable | None = None,
+                 ) -> tuple[RewardFilter, jax.Array, jax.Array]:
     """Move ``reward_moves`` particles: propose, solve (or reuse), score, accept, write into free slots.
 
     Args:
       score: maps the proposals' history features ``Features[T, ..., M]`` to their log targets ``[M]``.
       accept_all: accept every proposal (the jitter of ``table2``), else Metropolis-Hastings
         against the parents' ``log_lik``.
+      terms: with a cached scoring (``collapsed``): maps the proposals' features to their terms,
+        which are written into ``rewards.terms``; ``score`` then maps those terms to the log targets.
       allowed: ``[]`` bool, no move at all where False (the history step passes "the newest
         utterance had a finite predictive probability"). Besides its meaning, this makes every
         read of the slot caches earlier in the step lead to their in-place writes here; XLA
@@ -186,7 +189,8 @@ def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: His
         solutions = solve_or_reuse(spec, proposals, rewards)
     q_new = solutions.q_values
     features_new = filled_history_features(q_new, history, config.eta, config.tie_tol, config.history_block)
-    score_new = score(features_new)
+    terms_new = None if terms is None else terms(features_new)
+    score_new = score(features_new if terms is None else terms_new)
     # Where each proposal's hypothesis lives after the move: the slot that holds it, or (for the newly solved,
     # rejected ones too, so they can be reused) a free slot, shared by repeated proposals. The slots held
     # proposals may point to are kept out of the free ones.
@@ -213,6 +217,7 @@ def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: His
         log_lik=write(rewards.log_lik, score_new),
         slot=rewards.slot.at[movers].set(jnp.where(accept, target, parents)),
         log_weights=rewards.log_weights,
+        terms=None if terms is None else jax.tree.map(write_last, rewards.terms, terms_new),
     )
     return moved, jnp.mean(accept), jnp.sum(solutions.new)
 

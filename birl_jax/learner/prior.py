@@ -9,6 +9,7 @@ import jax.numpy as jnp
 
 from birl_jax.acquisition import query_cache
 from birl_jax.feedback import NUM_PROFILES
+from birl_jax.learner.collapsed import empty_terms
 from birl_jax.learner.config import LearnerSpec
 from birl_jax.learner.moves import solve
 from birl_jax.learner.state import Features, History, LearnerState, MixtureFilter, RewardFilter, TableFilter
@@ -40,6 +41,7 @@ def init_state(spec: LearnerSpec, rng_key, profiles=None) -> LearnerState:
         log_lik=jnp.zeros(spec.num_slots),
         slot=jnp.arange(config.n_reward, dtype=jnp.int32),
         log_weights=jnp.full(config.n_reward, -math.log(config.n_reward), jnp.float32),
+        terms=empty_terms(vocabulary, spec.num_slots) if spec.reward_scoring == "collapsed" else None,
     )
     if profiles is not None and config.mixture_prior != "pure":
         raise ValueError("a known profile (init's profiles) needs LearnerConfig.mixture_prior 'pure', "

@@ -50,6 +50,7 @@ __all__ = [
     "mixture_likelihoods",
     "profile_likelihoods",
     "profile_likelihoods_each",
+    "profile_meanings",
     "profile_meaning_average",
     "table_log_lik",
     "table_log_lik_from_terms",
@@ -91,6 +92,17 @@ def profile_likelihoods_each(features: Features, emission_at_g: jax.Array) -> ja
     on_wrong = responses[:, profiles, PROFILE_TABLE[:, 1]]
     p = features.p_correct[:, None]
     return p * on_correct + (1 - p) * on_wrong
+
+
+def profile_meanings(features: Features) -> jax.Array:
+    """``p_k(f | x_t, a_t, R_s)``, what profile k means at each step under each slot: ``[T, 8, F, N]``."""
+    named, p = features.named, features.p_correct[:, None, None]  # [T, A, N], [T, 1, 1, N]
+    num_t, _, num = named.shape
+    fixed = jnp.broadcast_to(jnp.eye(3, dtype=named.dtype)[None, :, :, None], (num_t, 3, 3, num))
+    name = jnp.concatenate([named, jnp.zeros((num_t, 3, num), named.dtype)], axis=1)[:, None]  # [T, 1, F, N]
+    responses = jnp.concatenate([name, jnp.pad(fixed, ((0, 0), (0, 0), (named.shape[1], 0), (0, 0)))],
+                                axis=1)  # [T, 4, F, N]
+    return p * responses[:, PROFILE_TABLE[:, 0]] + (1 - p) * responses[:, PROFILE_TABLE[:, 1]]
 
 
 def mixture_likelihoods(features: Features, emission_at_g: jax.Array, mixture: jax.Array) -> jax.Array:
