@@ -3,7 +3,7 @@
 Usage::
 
     python benchmarks/bench_history.py [--filled 10,150,295] [--stretch 5] [--repeats 5] [--n-reward 1000]
-        [--reward-scoring auto|marginal|plugin] [--prior-proposals F] [--table-moves N]
+        [--reward-scoring auto|collapsed|marginal|plugin] [--prior-proposals F] [--table-moves N]
 
 One full-size run (the 8 x 8 object task, active queries, metrics every step,
 profile 3) is advanced to each ``--filled`` count; then ``--stretch`` more
@@ -36,7 +36,7 @@ def main() -> None:
     parser.add_argument("--stretch", type=int, default=5)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--n-reward", type=int, default=1000)
-    parser.add_argument("--reward-scoring", default="auto", help="auto (marginal), marginal or plugin")
+    parser.add_argument("--reward-scoring", default="auto", help="auto (collapsed), collapsed, marginal or plugin")
     parser.add_argument("--prior-proposals", type=float, default=None, help="default: LearnerConfig's")
     parser.add_argument("--table-moves", type=int, default=None, help="default: LearnerConfig's")
     args = parser.parse_args()

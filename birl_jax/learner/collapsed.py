@@ -35,7 +35,7 @@ from birl_jax.language import Vocabulary
 from birl_jax.learner.scoring import feature_steps, filled_sum, profile_meanings
 from birl_jax.learner.state import Features, History
 
-__all__ = ["CollapsedTerms", "add_step", "empty_terms", "history_terms", "inverse_synonyms", "scores",
+__all__ = ["CollapsedTerms", "add_step", "drop_step", "empty_terms", "history_terms", "inverse_synonyms", "scores",
            "collapsed_reward_scores"]
 
 _LOG_ZERO = -1e30  # a log term below this is an impossible step's (epsilon 0); kept finite inside the sums
@@ -103,6 +103,29 @@ def history_terms(vocabulary: Vocabulary, epsilon, features: Features, history: 
     return filled_sum(block_terms, history, block, empty_terms(vocabulary, features.p_correct.shape[-1]))
 
 
+class _StepTerms(NamedTuple):
+    """One step's terms: its known-word part, and the row of the unknown word it heard."""
+
+    known: jax.Array  # [8, N], zero where the step heard an unknown word
+    row: jax.Array  # [] int32, that word's index (0 where it heard a known one)
+    words: jax.Array  # [8, F, N], zero where it heard a known word
+
+
+def _step_terms(vocabulary: Vocabulary, epsilon, features: Features, utterance, valid) -> _StepTerms:
+    """The terms of one step: ``Features[1, ..., N]``, its utterance, ``valid`` [] bool."""
+    word_of = np.full(vocabulary.num_utterances, -1)
+    word_of[list(vocabulary.unknown_indices)] = np.arange(vocabulary.num_unknown)
+    word = jnp.asarray(word_of)[utterance]
+    terms = _block_terms(vocabulary, epsilon, features, utterance[None], valid[None])
+    row = jnp.maximum(word, 0)
+    return _StepTerms(terms.known, row, jnp.where(word >= 0, terms.words[row], 0.0))
+
+
+def _apply(terms: CollapsedTerms, step: _StepTerms, sign) -> CollapsedTerms:
+    """``terms`` plus ``sign`` times one step's: the unknown word's row updated in place."""
+    return CollapsedTerms(terms.known + sign * step.known, terms.words.at[step.row].add(sign * step.words))
+
+
 def add_step(vocabulary: Vocabulary, epsilon, terms: CollapsedTerms, newest: Features, history: History,
              before: History, replaced: Features) -> CollapsedTerms:
     """``terms`` with the newest step of ``history`` added (``newest: Features[1, ..., N]``).
@@ -111,12 +134,22 @@ def add_step(vocabulary: Vocabulary, epsilon, terms: CollapsedTerms, newest: Fea
     its last step), that step's terms (``replaced: Features[1, ..., N]``, its features
     before the step) are taken out.
     """
-    one = jnp.ones(1, bool)
-    added = _block_terms(vocabulary, epsilon, newest, history.utterances[history.count - 1][None], one)
     last = before.states.shape[0] - 1
-    full = before.count == last + 1
-    removed = _block_terms(vocabulary, epsilon, replaced, before.utterances[last][None], one & full)
-    return jax.tree.map(lambda t, a, r: t + a - r, terms, added, removed)
+    added = _step_terms(vocabulary, epsilon, newest, history.utterances[history.count - 1], jnp.bool_(True))
+    removed = _step_terms(vocabulary, epsilon, replaced, before.utterances[last], before.count == last + 1)
+    return _apply(_apply(terms, added, 1.0), removed, -1.0)
+
+
+def drop_step(vocabulary: Vocabulary, epsilon, terms: CollapsedTerms, features: Features, history: History,
+              dropped) -> CollapsedTerms:
+    """``terms`` without the newest step of ``history`` where ``dropped`` ([] bool, an impossible step that
+    ``state.drop_impossible_step`` undoes), read from every slot's cached features of that step (moved slots
+    included). Where such a step also overwrote a full history's last step, that step is not put back: the
+    feature caches have lost it too."""
+    i = history.count - 1
+    newest = Features(*(jax.lax.dynamic_slice_in_dim(x, i, 1) for x in features))
+    step = _step_terms(vocabulary, epsilon, newest, history.utterances[i], jnp.bool_(True))
+    return _apply(terms, step, -jnp.asarray(dropped, jnp.float32))
 
 
 def scores(terms: CollapsedTerms, profile_log_prior) -> jax.Array:

@@ -118,8 +118,7 @@ def drop_impossible_step(impossible, before: LearnerState, after: LearnerState) 
 
     rewards = after.rewards._replace(
         log_lik=keep(after.rewards.log_lik, before.rewards.log_lik), slot=keep(after.rewards.slot, before.rewards.slot),
-        log_weights=keep(after.rewards.log_weights, before.rewards.log_weights),
-        terms=keep(after.rewards.terms, before.rewards.terms))
+        log_weights=keep(after.rewards.log_weights, before.rewards.log_weights))
     return LearnerState(rewards, keep(after.mixtures, before.mixtures), keep(after.tables, before.tables),
                         keep(after.history, before.history), keep(after.profile_emission, before.profile_emission),
                         keep(after.log_evidence, before.log_evidence), after.profile_log_prior)
