@@ -18,6 +18,11 @@ its sufficient statistics (``CollapsedTerms``, the per-word sums of the log term
 a step adds the newest step's terms to every slot, and only the moved slots are
 scored on the whole history. The table and profile filters are unchanged; they now
 see a reward posterior no wrong reading of the words holds in place.
+
+It needs epsilon > 0 (``resolve`` refuses it otherwise, and ``auto`` picks
+``marginal``): then every utterance has probability at least ``e / U`` under every
+slot, profile and table, so no step is ever impossible and dropped
+(``state.drop_impossible_step``), which a running sum could not undo.
 """
 
 from __future__ import annotations
@@ -35,7 +40,7 @@ from birl_jax.language import Vocabulary
 from birl_jax.learner.scoring import feature_steps, filled_sum, profile_meanings
 from birl_jax.learner.state import Features, History
 
-__all__ = ["CollapsedTerms", "add_step", "drop_step", "empty_terms", "history_terms", "inverse_synonyms", "scores",
+__all__ = ["CollapsedTerms", "add_step", "empty_terms", "history_terms", "inverse_synonyms", "scores",
            "collapsed_reward_scores"]
 
 _LOG_ZERO = -1e30  # a log term below this is an impossible step's (epsilon 0); kept finite inside the sums
@@ -138,18 +143,6 @@ def add_step(vocabulary: Vocabulary, epsilon, terms: CollapsedTerms, newest: Fea
     added = _step_terms(vocabulary, epsilon, newest, history.utterances[history.count - 1], jnp.bool_(True))
     removed = _step_terms(vocabulary, epsilon, replaced, before.utterances[last], before.count == last + 1)
     return _apply(_apply(terms, added, 1.0), removed, -1.0)
-
-
-def drop_step(vocabulary: Vocabulary, epsilon, terms: CollapsedTerms, features: Features, history: History,
-              dropped) -> CollapsedTerms:
-    """``terms`` without the newest step of ``history`` where ``dropped`` ([] bool, an impossible step that
-    ``state.drop_impossible_step`` undoes), read from every slot's cached features of that step (moved slots
-    included). Where such a step also overwrote a full history's last step, that step is not put back: the
-    feature caches have lost it too."""
-    i = history.count - 1
-    newest = Features(*(jax.lax.dynamic_slice_in_dim(x, i, 1) for x in features))
-    step = _step_terms(vocabulary, epsilon, newest, history.utterances[i], jnp.bool_(True))
-    return _apply(terms, step, -jnp.asarray(dropped, jnp.float32))
 
 
 def scores(terms: CollapsedTerms, profile_log_prior) -> jax.Array:

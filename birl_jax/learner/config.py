@@ -55,7 +55,7 @@ class LearnerConfig:
         ``"marginal"`` (over the 8 pure profiles, each with the table filter's emission
         plug-in: issue 10's scoring), ``"plugin"`` (under the posterior-mean mixture and
         emission, kept for comparison), or ``"auto"``: under the pure prior with the ``mean``
-        coupling, ``collapsed`` (history scheme, unknown words) or ``marginal``; ``plugin``
+        coupling, ``collapsed`` (history scheme, unknown words, epsilon > 0) or ``marginal``; ``plugin``
         otherwise (``joint`` is exact anyway).
       vocabulary: the utterances; default: the task's default with ``n_unknown`` words.
       known_table: None, or the meanings (indices ``0..F-1``) of the unknown words, given to
@@ -226,10 +226,16 @@ def _reward_scoring(config: LearnerConfig, coupling: str) -> str:
     if scoring == "collapsed" and config.scheme != "history":
         raise ValueError("LearnerConfig.reward_scoring 'collapsed' needs scheme 'history' (it caches each slot's "
                          "terms step by step); allowed with 'table2': auto, marginal, plugin")
+    noiseless = not isinstance(config.epsilon, jax.core.Tracer) and config.epsilon == 0
+    if scoring == "collapsed" and noiseless:
+        raise ValueError("LearnerConfig.reward_scoring 'collapsed' needs epsilon > 0 (its cached terms cannot undo "
+                         "a step of probability zero, which epsilon 0 allows); allowed with epsilon 0: auto, "
+                         "marginal, plugin")
     if scoring == "auto":
         if config.mixture_prior != "pure" or coupling != "mean":
             return "plugin"
-        return "collapsed" if config.scheme == "history" and config.known_table is None else "marginal"
+        collapsible = config.scheme == "history" and config.known_table is None and not noiseless
+        return "collapsed" if collapsible else "marginal"
     return scoring
 
 

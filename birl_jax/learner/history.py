@@ -111,10 +111,6 @@ def build_kernel(spec: LearnerSpec, coupling: Coupling):
                         accept_reward, protocol.accept_mixture, protocol.accept_tables, solved, impossible)
         new_state = LearnerState(rewards, protocol.mixtures, protocol.tables, history, protocol.profile_emission,
                                  state.log_evidence + predictive, state.profile_log_prior)
-        if spec.reward_scoring == "collapsed":  # the slot caches are not restored by drop_impossible_step
-            rewards = rewards._replace(terms=collapsed.drop_step(spec.vocabulary, spec.config.epsilon, rewards.terms,
-                                                                 rewards.features, history, impossible))
-            new_state = new_state._replace(rewards=rewards)
         return drop_impossible_step(impossible, state, new_state), info
 
     return step
