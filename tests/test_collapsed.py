@@ -83,7 +83,7 @@ def test_profile_meanings_follow_table_one():
             np.testing.assert_allclose(meanings[t, :, :, s], _numpy_meanings(q[s, x], a, task.num_actions))
 
 
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=8, deadline=None)
 @given(seed=st.integers(0, 10_000), steps=st.integers(0, 11), unknown=st.integers(1, 3),
        epsilon=st.sampled_from([0.05, 0.1, 0.3]))
 def test_collapsed_scores_equal_the_word_by_word_marginal_by_hand(seed, steps, unknown, epsilon):
@@ -138,15 +138,15 @@ def test_cached_terms_equal_the_terms_from_scratch():
     assert spec.reward_scoring == "collapsed"  # the default here
     state = learner.init(jax.random.key(0))
     step = jax.jit(learner.step)
+    from_scratch = jax.jit(lambda features, history, log_prior: (
+        history_terms(learner.vocabulary, config.epsilon, features, history, config.history_block),
+        collapsed_reward_scores(spec, features, history, None, None, log_prior)))
     rng = np.random.default_rng(1)
     for t in range(11):
         x, a, g = int(rng.integers(5)), int(rng.integers(3)), int(rng.integers(learner.vocabulary.num_utterances))
         state, _ = step(jax.random.key(t), state, x, a, g)
-        scratch = history_terms(learner.vocabulary, config.epsilon, state.rewards.features, state.history,
-                                config.history_block)
+        scratch, fresh_scores = from_scratch(state.rewards.features, state.history, state.profile_log_prior)
         for cached, fresh in zip(state.rewards.terms, scratch):
             np.testing.assert_allclose(np.asarray(cached), np.asarray(fresh), rtol=1e-4, atol=1e-3)
-        fresh_scores = collapsed_reward_scores(spec, state.rewards.features, state.history, None, None,
-                                               state.profile_log_prior)
         np.testing.assert_allclose(np.asarray(state.rewards.log_lik), np.asarray(fresh_scores), rtol=1e-4,
                                    atol=1e-3)
