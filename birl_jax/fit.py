@@ -173,6 +173,7 @@ def _particle_program(task, config):
     the one-step predictives) and ``refused [T]`` (steps no particle could explain).
     """
     from birl_jax.learner import make_learner
+    from birl_jax.replay import replay_scan
 
     cache_key = (repr(task.spec), config)
     if cache_key not in _PROGRAMS:
@@ -181,15 +182,7 @@ def _particle_program(task, config):
         def replay(theta, key, states, actions, utterances):
             learner = make_learner(task, dataclasses.replace(config, epsilon=theta["epsilon"],
                                                              eta=theta.get("eta", config.eta)))
-            init_key, steps_key = jax.random.split(key)
-
-            def body(state, inputs):
-                t, x, a, g = inputs
-                state, info = learner.step(jax.random.fold_in(steps_key, t), state, x, a, g)
-                return state, (info.impossible | ~jnp.isfinite(info.log_predictive))
-
-            state, refused = jax.lax.scan(body, learner.init(init_key),
-                                          (jnp.arange(states.shape[0]), states, actions, utterances))
+            state, refused = replay_scan(learner, key, states, actions, utterances)
             return (learner.slot_weights(state), state.rewards.q_values, learner.mixture_mean(state),
                     state.tables.tables, state.tables.log_weights, state.log_evidence, refused)
 

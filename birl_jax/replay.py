@@ -22,6 +22,20 @@ __all__ = ["particle_posterior"]
 _PROGRAMS: dict = {}
 
 
+def replay_scan(learner, key, states, actions, utterances):
+    """The learner over a logged session: ``(final state, refused[T])``, ``refused`` marking the steps no
+    particle could explain. ``init_key, steps_key = split(key)``; step t uses ``fold_in(steps_key, t)``.
+    Traceable (``_replay_program`` and ``fit``'s particle program jit it)."""
+    init_key, steps_key = jax.random.split(key)
+
+    def body(state, inputs):
+        t, x, a, g = inputs
+        state, info = learner.step(jax.random.fold_in(steps_key, t), state, x, a, g)
+        return state, (info.impossible | ~jnp.isfinite(info.log_predictive))
+
+    return jax.lax.scan(body, learner.init(init_key), (jnp.arange(states.shape[0]), states, actions, utterances))
+
+
 def _replay_program(task, config: LearnerConfig):
     """``(learner, replay(key, states[T], actions[T], utterances[T]))``, compiled once per task and config
     (so replaying many logs of one length, or one log with many seeds, compiles once)."""
@@ -31,16 +45,7 @@ def _replay_program(task, config: LearnerConfig):
 
         @jax.jit
         def replay(key, states, actions, utterances):
-            init_key, steps_key = jax.random.split(key)
-            state = learner.init(init_key)
-
-            def body(state, inputs):
-                t, x, a, g = inputs
-                state, info = learner.step(jax.random.fold_in(steps_key, t), state, x, a, g)
-                return state, (info.impossible | ~jnp.isfinite(info.log_predictive))
-
-            xs = (jnp.arange(states.shape[0]), states, actions, utterances)
-            state, refused = jax.lax.scan(body, state, xs)
+            state, refused = replay_scan(learner, key, states, actions, utterances)
             return (learner.slot_weights(state), state.rewards.hypotheses, learner.mixture_mean(state),
                     learner.meaning_marginals(state), state.log_evidence, refused)
 

@@ -9,7 +9,7 @@ import pytest
 
 from birl_jax.cli import main
 from birl_jax.exact import exact_posterior
-from birl_jax.fit import constrain, exact_log_evidence, fit, fit_session, unconstrain
+from birl_jax.fit import constrain, exact_log_evidence, fit, fit_session, particle_log_evidence, unconstrain
 from birl_jax.language import default_vocabulary
 from birl_jax.learner import LearnerConfig
 from birl_jax.likelihood import utterance_distribution
@@ -116,6 +116,12 @@ def test_particle_fit_agrees_with_the_exact_fit():
     assert particles.method == "particles" and particles.iterations == 60
     low, high = particles.interval["epsilon"]
     assert low < particles.epsilon < high
+    # The particle estimate of the evidence itself (the same compiled replay) against the exact one.
+    evidence = exact_log_evidence(session.task, session.vocabulary, session.states, session.actions,
+                                  session.utterances)
+    for epsilon in (0.1, 0.3):
+        estimate = particle_log_evidence(session, {"epsilon": epsilon}, config=LearnerConfig(n_reward=20, n_tables=16))
+        assert estimate == pytest.approx(float(evidence(epsilon)), abs=1.0)
 
 
 def test_fit_and_replay_commands(tmp_path, capsys):
