@@ -35,6 +35,9 @@ def test_sweep_writes_the_contract_files(tmp_path, capsys):
     config = json.loads((out / "config.json").read_text())
     assert config["seed"] == 0 and config["runs"] == 3 and "jax" in config["versions"] and config["device"]
     assert config["run_config"]["learner"]["n_reward"] == 20
+    # What "auto" resolved to is part of the identity (a resume never mixes two scorings' chunks).
+    assert set(config["resolved"]) == {"coupling", "reward_scoring"}
+    assert config["resolved"]["reward_scoring"] in ("collapsed", "marginal", "plugin", "joint")
 
 
 def test_sweep_is_a_pure_function_of_config_and_seed(tmp_path):

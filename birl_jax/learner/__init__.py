@@ -11,6 +11,7 @@ look:
 | ``state`` | the NamedTuples: ``History``, ``Features``, the three filters, ``LearnerState``, ``StepInfo`` |
 | ``scoring`` | every whole-history likelihood (the batched form of ``birl_jax.likelihood``) |
 | ``coupling`` | how a filter sees the other two (``map``, ``mean``, profile-table pairs, ``joint``) |
+| ``collapsed`` | the default reward scoring: profiles and words summed out, per-slot terms cached |
 | ``moves`` | reward-slot moves, one Metropolis-Hastings sweep, the proposals |
 | ``prior`` | the initial state |
 | ``history``, ``table2`` | each scheme's ``build_kernel(spec, coupling) -> step`` |

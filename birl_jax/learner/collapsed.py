@@ -3,8 +3,8 @@
 Under the ``marginal`` scoring a slot is judged under the emission the table filter
 plugs in; a wrong task and a wrong reading of the words can then hold each other in
 place (MODEL.md section 5, failure (a)): at full size, 5 of the first 320 runs of
-``results/full`` ended with "collect everything, and the synonym of ok means
-silence" 500 nats below the truth (docs/results.md). Here the unknown words are
+``results/full`` ended in such a pair ("collect everything, and the synonym of ok
+means silence"), 140-520 nats below the truth (docs/results.md). Here the unknown words are
 summed out of each slot's likelihood, word by word under their uniform prior:
 
     p(D | R, k) = prod_{t: g_t known} l_t(k, m(g_t)) * prod_w (1/F) sum_f prod_{t: g_t = w} l_t(k, f)
@@ -43,7 +43,7 @@ from birl_jax.learner.state import Features, History
 __all__ = ["CollapsedTerms", "add_step", "empty_terms", "history_terms", "inverse_synonyms", "scores",
            "collapsed_reward_scores"]
 
-_LOG_ZERO = -1e30  # a log term below this is an impossible step's (epsilon 0); kept finite inside the sums
+_LOG_ZERO = -1e30  # a guard: log terms kept finite inside the sums (only epsilon 0, refused, could reach it)
 
 
 class CollapsedTerms(NamedTuple):
