@@ -269,7 +269,8 @@ def _write_chunks(out: str, condition: int, lo: int, rows: np.ndarray, per_run: 
 
 def _write_sweep(out: str, metrics: dict[str, np.ndarray], conditions: list[dict], config: dict) -> None:
     """A finished sweep's three files, each written atomically."""
-    _atomic_write(os.path.join(out, "metrics.npz"), lambda f: np.savez(f, **metrics), binary=True)
+    # Compressed: the full experiment's metrics are 15 MB raw, about 1.5 MB deflated, and are committed with the docs.
+    _atomic_write(os.path.join(out, "metrics.npz"), lambda f: np.savez_compressed(f, **metrics), binary=True)
     _atomic_write(os.path.join(out, "conditions.json"), lambda f: json.dump(conditions, f, indent=1, allow_nan=False))
     _atomic_write(os.path.join(out, "config.json"), lambda f: json.dump(config, f, indent=1, allow_nan=False))
 

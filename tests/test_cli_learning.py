@@ -1,6 +1,7 @@
 """birl-jax run, sweep and replay --method particles, in-process at tiny sizes."""
 
 import json
+import zipfile
 
 import numpy as np
 import pytest
@@ -27,6 +28,8 @@ def test_sweep_writes_the_contract_files(tmp_path, capsys):
                  "--steps", "5", "--seed", "0", "--chunk-runs", "2", "--out", str(out), *TINY]) == 0
     metrics = np.load(out / "metrics.npz")
     assert sorted(metrics.files) == sorted(METRIC_NAMES)
+    with zipfile.ZipFile(out / "metrics.npz") as archive:  # deflated: the full experiment's file is committed
+        assert {info.compress_type for info in archive.infolist()} == {zipfile.ZIP_DEFLATED}
     for name in METRIC_NAMES:
         assert metrics[name].shape == (4, 3, 6)
         assert np.all(np.isfinite(metrics[name]))
