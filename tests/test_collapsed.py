@@ -68,11 +68,8 @@ def _setup(seed, steps, unknown, epsilon, capacity=12):
     rows[2, :steps] = rng.integers(0, vocabulary.num_utterances, steps)
     history = History(*(jnp.asarray(r) for r in rows), jnp.int32(steps))
     q, _ = value_iteration(task.mdp, task.reward(task.all_hypotheses()), max_iters=80)
-    tables = rng.integers(0, vocabulary.num_meanings, (8, 3, unknown))  # three tables per profile, mixed
-    mix = rng.dirichlet(np.ones(3), 8)
-    emission = np.einsum("kj,kjfu->kfu", mix, np.asarray(vocabulary.emission_probs(jnp.asarray(tables), epsilon)))
     log_prior = np.log(rng.dirichlet(np.ones(8)))
-    return task, vocabulary, spec, rows[:, :steps].T, history, np.asarray(q), emission, log_prior
+    return task, vocabulary, spec, rows[:, :steps].T, history, np.asarray(q), log_prior
 
 
 def test_profile_meanings_follow_table_one():
@@ -88,9 +85,9 @@ def test_profile_meanings_follow_table_one():
        epsilon=st.sampled_from([0.05, 0.1, 0.3]))
 def test_collapsed_scores_equal_the_word_by_word_marginal_by_hand(seed, steps, unknown, epsilon):
     """``log sum_k pi_k prod_known l_t(k, m(g_t)) prod_w (1/F) sum_f prod_{t: g_t = w} l_t(k, f)``, in NumPy."""
-    task, vocabulary, spec, log, history, q, emission, log_prior = _setup(seed, steps, unknown, epsilon)
+    task, vocabulary, spec, log, history, q, log_prior = _setup(seed, steps, unknown, epsilon)
     scores = np.asarray(collapsed_reward_scores(spec, history_features(jnp.asarray(q), history, None, 1e-4),
-                                                history, None, jnp.asarray(emission), jnp.asarray(log_prior)))
+                                                history, None, None, jnp.asarray(log_prior)))
     num_u, num_f = vocabulary.num_utterances, vocabulary.num_meanings
     known = np.asarray(vocabulary.known_meanings)
     inverse_known, inverse_unknown = _mean_inverse_synonyms(vocabulary)

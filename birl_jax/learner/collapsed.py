@@ -78,15 +78,20 @@ def empty_terms(vocabulary: Vocabulary, num_slots: int) -> CollapsedTerms:
                           jnp.zeros((vocabulary.num_unknown, NUM_PROFILES, vocabulary.num_meanings, num_slots)))
 
 
+def _word_of(vocabulary: Vocabulary) -> jax.Array:
+    """``[U]`` each utterance's unknown-word index (its row of ``CollapsedTerms.words``); W for a known one."""
+    word_of = np.full(vocabulary.num_utterances, vocabulary.num_unknown)
+    word_of[list(vocabulary.unknown_indices)] = np.arange(vocabulary.num_unknown)
+    return jnp.asarray(word_of)
+
+
 def _block_terms(vocabulary: Vocabulary, epsilon, features: Features, utterances, valid) -> CollapsedTerms:
     """The terms of a block of steps: ``Features[B, ..., N]``, ``utterances[B]``, ``valid[B]`` bool."""
     num_u, num_w = vocabulary.num_utterances, vocabulary.num_unknown
     known_meanings = np.asarray(vocabulary.known_meanings)
-    word_of = np.full(num_u, num_w)  # each utterance's unknown-word index; W for a known one
-    word_of[list(vocabulary.unknown_indices)] = np.arange(num_w)
     inverse_known, inverse_unknown = (jnp.asarray(a) for a in inverse_synonyms(vocabulary))
     meanings = profile_meanings(features)  # [B, 8, F, N]
-    word = jnp.asarray(word_of)[utterances]
+    word = _word_of(vocabulary)[utterances]
     is_known = valid & (word == num_w)
     meaning = jnp.asarray(np.maximum(known_meanings, 0))[utterances]  # [B]
     at_known = jnp.take_along_axis(meanings, meaning[:, None, None, None], axis=2)[:, :, 0]  # [B, 8, N]
@@ -118,12 +123,10 @@ class _StepTerms(NamedTuple):
 
 def _step_terms(vocabulary: Vocabulary, epsilon, features: Features, utterance, valid) -> _StepTerms:
     """The terms of one step: ``Features[1, ..., N]``, its utterance, ``valid`` [] bool."""
-    word_of = np.full(vocabulary.num_utterances, -1)
-    word_of[list(vocabulary.unknown_indices)] = np.arange(vocabulary.num_unknown)
-    word = jnp.asarray(word_of)[utterance]
+    word = _word_of(vocabulary)[utterance]
     terms = _block_terms(vocabulary, epsilon, features, utterance[None], valid[None])
-    row = jnp.maximum(word, 0)
-    return _StepTerms(terms.known, row, jnp.where(word >= 0, terms.words[row], 0.0))
+    row = jnp.minimum(word, vocabulary.num_unknown - 1)
+    return _StepTerms(terms.known, row, jnp.where(word < vocabulary.num_unknown, terms.words[row], 0.0))
 
 
 def _apply(terms: CollapsedTerms, step: _StepTerms, sign) -> CollapsedTerms:

@@ -89,16 +89,17 @@ def build_kernel(spec: LearnerSpec, coupling: Coupling):
             state.profile_log_prior, cached)
         predictive = coupling.log_predictive(coupling.reward_weights(state.rewards), state.rewards.log_weights,
                                              newest, increment, history, mixture, state.profile_emission)
-        score = functools.partial(coupling.score_rewards, history=history, mixture=mixture,
-                                  profile_emission=state.profile_emission,
-                                  profile_log_prior=state.profile_log_prior)
         impossible = no_particle_left(state.rewards.log_weights + increment)  # every particle's likelihood is 0
-        terms = None
-        if spec.reward_scoring == "collapsed":
+        if spec.reward_scoring == "collapsed":  # proposals: their terms on the whole history, scored from them
             config = spec.config
             terms = functools.partial(collapsed.history_terms, spec.vocabulary, config.epsilon, history=history,
                                       block=config.history_block)
             score = functools.partial(collapsed.scores, profile_log_prior=normalize(state.profile_log_prior))
+        else:
+            terms = None
+            score = functools.partial(coupling.score_rewards, history=history, mixture=mixture,
+                                      profile_emission=state.profile_emission,
+                                      profile_log_prior=state.profile_log_prior)
         rewards, accept_reward, solved = move_rewards(move_key, spec, rewards, history, score,
                                                       allowed=jnp.isfinite(predictive) & ~impossible, terms=terms)
         protocol = coupling.update_protocol(
