@@ -12,6 +12,8 @@ Subcommands:
 - ``summary``: Markdown tables of a sweep's metrics at chosen steps.
 - ``plot``: Figure 2 or 3 of the paper from a sweep's folder.
 - ``bench``: the engine's jit micro-benchmarks (whole runs, value iteration, the step piece by piece).
+- ``fit``: fit the teacher's noise and rationality to a session log.
+- ``teach``: a person teaches the learner, in a web page or the terminal, every step logged.
 
 Every option is validated before any JAX work starts; a bad value exits with
 status 2 and a message naming the option and what is allowed.
@@ -135,7 +137,7 @@ def _print_posterior(result: dict, session) -> None:
         print(f"  {word!r:>8s} -> {best} ({dist[best]:.3f})" + (f"  truth {true}" if true else ""))
 
 
-def _fit_of(args, session, method: str, params: str, config=None):
+def _fit_of(args, session, method: str, params: str, config, seed: int):
     """The fit of a session for ``fit`` and ``replay --fit`` (usage errors named by flag)."""
     from birl_jax.fit import fit_session
 
@@ -143,9 +145,17 @@ def _fit_of(args, session, method: str, params: str, config=None):
     try:
         return fit_session(session, params=names, method=method, steps=args.steps, lr=args.lr, tol=args.tol,
                            init_eta=args.init_eta, config=config, refresh=args.refresh, samples=args.samples,
-                           seed=args.seed)
+                           seed=seed)
     except ValueError as err:
         raise UsageError(str(err)) from None
+
+
+def _taught_defaults(args, session) -> tuple[dict, int]:
+    """``(learner option defaults, seed)`` of a replay or fit: a log ``birl-jax teach`` wrote records its learner's
+    size and seed (the header's ``teach``), so that its replay is the session's own posterior; flags override."""
+    taught = session.teach or {}
+    defaults = {"n_reward": taught["n_reward"]} if taught else {}
+    return defaults, args.seed if args.seed is not None else taught.get("seed", 0)
 
 
 def _cmd_fit(args) -> int:
@@ -154,13 +164,14 @@ def _cmd_fit(args) -> int:
 
     if args.method not in FIT_METHODS:
         raise UsageError(f"--method: {args.method!r} is not allowed; allowed: {', '.join(FIT_METHODS)}")
-    config = _run_config(_resolve(args, {}), 1, mixture_prior=args.mixture_prior or "pure").learner \
-        if args.method == "particles" else None
     try:
         session = read_session(args.log)
     except SessionLogError as err:
         raise UsageError(str(err)) from None
-    report = _fit_of(args, session, args.method, args.params, config)
+    defaults, seed = _taught_defaults(args, session)
+    config = _run_config(_resolve(args, defaults), 1, mixture_prior=args.mixture_prior or "pure").learner \
+        if args.method == "particles" else None
+    report = _fit_of(args, session, args.method, args.params, config, seed=seed)
     result = report.as_dict()
     if args.json:
         print(json.dumps(result, allow_nan=False))
@@ -190,16 +201,17 @@ def _cmd_replay(args) -> int:
 
     if args.method not in ("exact", "particles"):
         raise UsageError(f"--method: unknown method {args.method!r}; allowed: exact, particles")
-    if args.method == "particles":
-        config = _run_config(_resolve(args, {}), 1, mixture_prior=args.mixture_prior or "pure")
     try:
         session = read_session(args.log)
     except SessionLogError as err:
         raise UsageError(str(err)) from None
+    defaults, seed = _taught_defaults(args, session)
+    if args.method == "particles":
+        config = _run_config(_resolve(args, defaults), 1, mixture_prior=args.mixture_prior or "pure")
     fitted = None
     if args.fit:
         report = _fit_of(args, session, args.method, args.fit_params,
-                         config.learner if args.method == "particles" else None)
+                         config.learner if args.method == "particles" else None, seed=seed)
         fitted = report.as_dict()
         session = dataclasses.replace(session, epsilon=report.epsilon, eta=report.eta)
     if args.method == "exact":
@@ -215,7 +227,7 @@ def _cmd_replay(args) -> int:
         from birl_jax.replay import particle_posterior
 
         try:
-            result = particle_posterior(session, config.learner, seed=args.seed)
+            result = particle_posterior(session, config.learner, seed=seed)
         except ValueError as err:
             raise UsageError(str(err)) from None
     if fitted is not None:
@@ -657,6 +669,62 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+_TEACH_DEFAULTS = {"task": "object_collecting", "size": 4, "strategy": "active", "n_reward": 200, "max_steps": 200,
+                   "seed": 0}
+
+
+def _cmd_teach(args) -> int:
+    import os
+    import time
+
+    from birl_jax.language import UNKNOWN_WORDS
+    from birl_jax.session import SessionLogError
+    from birl_jax.teach import TeachOptions, TeachSession
+
+    if args.ui not in ("web", "terminal"):
+        raise UsageError(f"--ui: {args.ui!r} is not allowed; allowed: web, terminal")
+    if not 0 <= args.port <= 65535:
+        raise UsageError(f"--port: must be in 0..65535 (0: any free port), got {args.port}")
+    words = None if args.words is None else tuple(w.strip() for w in args.words.split(","))
+    given = {"task": args.task, "size": args.size, "words": words, "strategy": args.strategy,
+             "n_reward": args.n_reward, "max_steps": args.max_steps, "seed": args.seed}
+    try:
+        if args.resume is not None:
+            if args.log is not None and os.path.abspath(args.log) != os.path.abspath(args.resume):
+                raise UsageError(f"--log: {args.log} is not the file --resume continues ({args.resume}); "
+                                 "omit --log or name the same file")
+            session = TeachSession.resume(args.resume, given)
+        else:
+            options = {name: _TEACH_DEFAULTS[name] if value is None else value
+                       for name, value in given.items() if name != "words"}
+            task = {"name": options["task"], "size": options["size"]}
+            if options["task"] != "object_collecting":
+                raise UsageError(f"--task: teach supports object_collecting, got {options['task']!r}")
+            teach_options = TeachOptions(task=task, words=UNKNOWN_WORDS if words is None else words,
+                                         strategy=options["strategy"], n_reward=options["n_reward"],
+                                         max_steps=options["max_steps"], seed=options["seed"])
+            log = args.log or time.strftime("session-%Y%m%d-%H%M%S.jsonl")
+            session = TeachSession.start(teach_options, log)
+    except (ValueError, FileExistsError, SessionLogError) as err:
+        raise UsageError(str(err)) from None
+    if args.ui == "terminal":
+        from birl_jax.teach.terminal import run_terminal
+
+        return run_terminal(session)
+    from birl_jax.teach.terminal import print_summary
+    from birl_jax.teach.web import serve
+
+    try:
+        result = serve(session, host=args.host, port=args.port, announce=lambda text: print(text, flush=True))
+    except OSError as err:
+        raise UsageError(str(err)) from None
+    if result is None:  # interrupted (Ctrl-C): every answered step is in the log already
+        result = session.done("the server was interrupted") if session.ready else {"log": session.log_path}
+    if "summary" in result:
+        print_summary(result, lambda text="": print(text, flush=True))
+    return 0
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -715,7 +783,8 @@ def _add_replay_command(sub) -> None:
     replay.add_argument("log", help="a session log (JSON Lines)")
     replay.add_argument("--method", default="exact", help="exact (enumeration) or particles (the learner)")
     replay.add_argument("--json", action="store_true", help="print one JSON object")
-    replay.add_argument("--seed", type=_non_negative_int, default=0, help="the particle learner's seed")
+    replay.add_argument("--seed", type=_non_negative_int, default=None,
+                        help="the particle learner's seed (default: a taught session's own, else 0)")
     replay.add_argument("--fit", action="store_true",
                         help="fit the teacher's parameters first (as birl-jax fit, by the same method) and replay "
                              "with the fitted values; the JSON then carries fitted")
@@ -749,7 +818,8 @@ def _add_fit_command(sub) -> None:
     fit.add_argument("--method", default="exact",
                      help="exact (enumeration, chain/grid/small tasks) or particles (the learner, any task)")
     fit.add_argument("--json", action="store_true", help="print one JSON object")
-    fit.add_argument("--seed", type=_non_negative_int, default=0, help="the particle learner's seed")
+    fit.add_argument("--seed", type=_non_negative_int, default=None,
+                     help="the particle learner's seed (default: a taught session's own, else 0)")
     _add_fit_options(fit)
     _add_learning_options(fit)
     fit.set_defaults(handler=_cmd_fit)
@@ -848,12 +918,35 @@ def _add_bench_command(sub) -> None:
     bench.set_defaults(handler=_cmd_bench)
 
 
+def _add_teach_command(sub) -> None:
+    teach = sub.add_parser("teach", help="a person teaches the learner, in a web page or in the terminal; every "
+                                          "step is logged (a session log) before the learner updates")
+    teach.add_argument("--task", default=None, help="the task (object_collecting)")
+    teach.add_argument("--size", type=_positive_int, default=None, help="the grid's side (default 4)")
+    teach.add_argument("--words", default=None,
+                       help="the unknown words, comma-separated (default: ba,ko,mi,zu,te,ro,ni,fa,pe,lo)")
+    teach.add_argument("--strategy", default=None, help="active (default) or random query states")
+    teach.add_argument("--n-reward", dest="n_reward", type=_positive_int, default=None,
+                       help="reward particles (default 200)")
+    teach.add_argument("--max-steps", dest="max_steps", type=_positive_int, default=None,
+                       help="the learner's history capacity: the session ends when it is full (default 200)")
+    teach.add_argument("--seed", type=_non_negative_int, default=None, help="the session's seed (default 0)")
+    teach.add_argument("--log", default=None,
+                       help="the session log to write (default session-DATE-TIME.jsonl); never overwritten")
+    teach.add_argument("--resume", default=None, metavar="LOG",
+                       help="continue the session of this log (its task, words and seed come from its header)")
+    teach.add_argument("--ui", default="web", help="web (default) or terminal")
+    teach.add_argument("--port", type=int, default=8765, help="the web page's port (default 8765; 0: any free)")
+    teach.add_argument("--host", default="127.0.0.1", help="the web page's address (default 127.0.0.1)")
+    teach.set_defaults(handler=_cmd_teach)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="birl-jax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_add_solve_command, _add_simulate_command, _add_replay_command, _add_run_command, _add_sweep_command,
                 _add_plot_command, _add_summary_command, _add_diagnose_command, _add_merge_command,
-                _add_bench_command, _add_fit_command):
+                _add_bench_command, _add_fit_command, _add_teach_command):
         add(sub)
     return parser
 

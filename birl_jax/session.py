@@ -50,6 +50,8 @@ class Session:
       states, actions, utterances: ``[T]`` int arrays (canonical state, action
         index, utterance index).
       truth: the header's ``truth`` object, or None.
+      teach: the header's ``teach`` object, or None: a session a person taught (``birl-jax teach``)
+        records ``{"seed", "strategy", "n_reward", "max_steps"}``, which a replay takes as its defaults.
     """
 
     task: Task
@@ -60,6 +62,7 @@ class Session:
     actions: np.ndarray
     utterances: np.ndarray
     truth: dict[str, Any] | None = None
+    teach: dict[str, Any] | None = None
 
     def __post_init__(self):
         for name in ("states", "actions", "utterances"):
@@ -79,6 +82,8 @@ class Session:
         }
         if self.truth is not None:
             header["truth"] = self.truth
+        if self.teach is not None:
+            header["teach"] = self.teach
         return header
 
     def step_records(self) -> list[dict[str, Any]]:
@@ -164,7 +169,22 @@ def _check_truth(path, truth, task: Task, vocabulary: Vocabulary) -> None:
                  f"must be null (a hard teacher) or a number > 0, got {truth['eta']!r}")
 
 
-def _parse_header(path, record) -> tuple[Task, Vocabulary, float, float | None, dict | None]:
+TEACH_FIELDS = {"seed": 0, "strategy": None, "n_reward": 1, "max_steps": 1}  # field -> lowest integer (None: a name)
+
+
+def _check_teach(path, teach) -> None:
+    _require(isinstance(teach, dict), path, 1, "teach", "must be an object")
+    for field, low in TEACH_FIELDS.items():
+        _require(field in teach, path, 1, f"teach.{field}", "is missing")
+        value = teach[field]
+        if low is None:
+            _require(isinstance(value, str), path, 1, f"teach.{field}", f"must be a string, got {value!r}")
+        else:
+            _require(is_integer(value) and value >= low, path, 1, f"teach.{field}",
+                     f"must be an integer >= {low}, got {value!r}")
+
+
+def _parse_header(path, record) -> tuple[Task, Vocabulary, float, float | None, dict | None, dict | None]:
     _require(isinstance(record, dict), path, 1, "header", "line 1 must be a JSON object")
     _require(record.get("format") == FORMAT, path, 1, "format",
              f"must be {FORMAT!r}, got {record.get('format')!r}")
@@ -184,7 +204,10 @@ def _parse_header(path, record) -> tuple[Task, Vocabulary, float, float | None, 
     truth = record.get("truth")
     if truth is not None:
         _check_truth(path, truth, task, vocabulary)
-    return task, vocabulary, float(epsilon), None if eta is None else float(eta), truth
+    teach = record.get("teach")
+    if teach is not None:
+        _check_teach(path, teach)
+    return task, vocabulary, float(epsilon), None if eta is None else float(eta), truth, teach
 
 
 def _parse_step(path, line: int, record, task: Task, vocabulary: Vocabulary) -> tuple[int, int, int]:
@@ -227,9 +250,9 @@ def read_session(path) -> Session:
         else:
             steps.append(_parse_step(path, number, record, header[0], header[1]))
     _require(header is not None, path, 1, "header", "the file is empty")
-    task, vocabulary, epsilon, eta, truth = header
+    task, vocabulary, epsilon, eta, truth, teach = header
     arrays = np.asarray(steps, np.int64).reshape(-1, 3).T
-    return Session(task, vocabulary, epsilon, eta, arrays[0], arrays[1], arrays[2], truth)
+    return Session(task, vocabulary, epsilon, eta, arrays[0], arrays[1], arrays[2], truth, teach)
 
 
 def simulate_session(

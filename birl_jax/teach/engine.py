@@ -1,0 +1,408 @@
+"""A person teaches the learner: one step per answer, each step logged before the learner updates.
+
+``TeachSession`` is the engine both user interfaces drive (``birl_jax.teach.web`` and
+``birl_jax.teach.terminal``). It holds the learner's state, the query it is asking
+now, and the session log (MODEL.md section 7), and it is safe to call from several
+threads: one lock orders the answers, so two answers are never interleaved.
+
+Keys, so that ``birl-jax replay LOG --method particles`` gives the posterior the session
+ended with: with ``root = key(seed)``, the learner uses ``init_key, steps_key = split(root)``
+and step t ``fold_in(steps_key, t)``, exactly as ``birl_jax.replay`` does; the query and
+the robot's action of step t use ``fold_in(fold_in(root, 1), t)``. The header records
+the seed and the learner's size (its ``"teach"`` object), which replay takes as defaults.
+
+The learner's step is one jitted function called once per answer (the same kernel
+``run`` scans); a resumed session replays its log through that same function, so it
+goes on from the very state it was killed in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import threading
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from birl_jax.acquisition import STRATEGIES, choose_action, choose_query
+from birl_jax.feedback import NUM_PROFILES
+from birl_jax.language import Vocabulary, default_vocabulary
+from birl_jax.learner import LearnerConfig, make_learner
+from birl_jax.session import FORMAT, Session, SessionLogError, read_session
+from birl_jax.tasks import Task, make_task
+
+__all__ = ["AnswerError", "StaleAnswer", "TeachOptions", "TeachSession", "teach_vocabulary"]
+
+PROFILE_NAMES = (
+    "1: names the action / names the action",
+    "2: names the action / silent",
+    "3: names the action / 'wrong'",
+    "4: silent / names the action",
+    "5: silent / 'wrong'",
+    "6: 'correct' / names the action",
+    "7: 'correct' / silent",
+    "8: 'correct' / 'wrong'",
+)
+TOP_TASKS = 5
+ACTION_TEMPERATURE = 10.0  # the robot's Boltzmann action choice, as in ``run`` (``RunConfig``)
+
+
+class AnswerError(ValueError):
+    """An answer the session refuses (not in the vocabulary): nothing was recorded."""
+
+
+class StaleAnswer(RuntimeError):
+    """An answer to a step that is no longer current, or after the session ended: nothing was recorded."""
+
+
+def teach_vocabulary(task: Task, words) -> Vocabulary:
+    """The default vocabulary's known utterances (action names, ``ok``, ``error``, silence) and ``words`` unknown."""
+    known = [pair for pair in default_vocabulary(task.action_names, 0)[0].pairs()]
+    taken = {u for u, _ in known}
+    words = list(words)
+    for word in words:
+        if not isinstance(word, str) or not word.strip() or word != word.strip():
+            raise ValueError(f"--words: each word must be a non-empty string without surrounding spaces, got {word!r}")
+        if word.startswith(":") or "," in word:
+            raise ValueError(f"--words: {word!r} may not start with ':' or hold a comma")
+        if word in taken:
+            raise ValueError(f"--words: {word!r} is already a known utterance ({', '.join(map(repr, sorted(taken)))})")
+        taken.add(word)
+    return Vocabulary.from_pairs(known + [(w, None) for w in words], task.action_names)
+
+
+@dataclasses.dataclass(frozen=True)
+class TeachOptions:
+    """What a teaching session is: the task, the words, the learner's size, the query strategy, the seed.
+
+    Attributes:
+      task: the task's spec (``{"name": "object_collecting", "size": 4, ...}``).
+      words: the unknown words.
+      strategy: ``"active"`` or ``"random"`` query states.
+      n_reward: reward particles.
+      max_steps: the learner's history capacity: the session ends when it is full.
+      seed: the session's seed (see the module docstring).
+      epsilon: the learner's perceptual noise, written to the header.
+    """
+
+    task: dict
+    words: tuple[str, ...]
+    strategy: str = "active"
+    n_reward: int = 200
+    max_steps: int = 200
+    seed: int = 0
+    epsilon: float = 0.1
+
+    def __post_init__(self):
+        if self.strategy not in STRATEGIES:
+            raise ValueError(f"--strategy: {self.strategy!r} is not allowed; allowed: {', '.join(STRATEGIES)}")
+        for name in ("n_reward", "max_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"--{name.replace('_', '-')}: must be an integer >= 1, got {value!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ValueError(f"--seed: must be an integer >= 0, got {self.seed!r}")
+        if self.task.get("name") != "object_collecting":
+            raise ValueError(f"--task: teach supports object_collecting, got {self.task.get('name')!r}")
+
+    def header_record(self) -> dict[str, Any]:
+        """The header's ``"teach"`` object."""
+        return {"seed": self.seed, "strategy": self.strategy, "n_reward": self.n_reward, "max_steps": self.max_steps}
+
+
+class TeachSession:
+    """One teaching session: the learner, the current query and the log.
+
+    Construct with ``TeachSession.start(options, log_path)`` (a new log) or
+    ``TeachSession.resume(log_path)``; then ``prepare()`` compiles and (on resume)
+    replays, ``state()`` is the page's ``/api/state`` object, ``answer(utterance, step)``
+    records one step and updates, ``done()`` ends the session.
+    """
+
+    def __init__(self, options: TeachOptions, log_path: str, session: Session | None = None):
+        self.options = options
+        self.task = make_task(options.task)
+        self.vocabulary = teach_vocabulary(self.task, options.words)
+        self.log_path = os.path.abspath(log_path)
+        self._resumed = session
+        self._lock = threading.Lock()
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self.is_done = False
+        self.reason = ""
+        self.step = 0
+        self.latencies: list[float] = []  # seconds per answered step (learner update and the next query)
+        self.config = LearnerConfig(n_reward=options.n_reward, vocabulary=self.vocabulary,
+                                    max_steps=options.max_steps, epsilon=options.epsilon)
+        self.learner = make_learner(self.task, self.config)
+        root = jax.random.key(options.seed)
+        self._init_key, self._steps_key = jax.random.split(root)
+        self._choices_key = jax.random.fold_in(root, 1)
+        self._build_programs()
+
+    # --- construction -------------------------------------------------------------------------------------
+
+    @classmethod
+    def start(cls, options: TeachOptions, log_path: str) -> TeachSession:
+        """A new session; refuses to overwrite an existing file."""
+        if os.path.exists(log_path):
+            raise FileExistsError(f"--log: {log_path} exists; continue it with --resume {log_path}, or name a new file")
+        session = cls(options, log_path)
+        header = {
+            "format": FORMAT,
+            "task": dict(session.task.spec),
+            "vocabulary": [{"utterance": u, "meaning": m} for u, m in session.vocabulary.pairs()],
+            "epsilon": options.epsilon,
+            "eta": None,
+            "teach": options.header_record(),
+        }
+        parent = os.path.dirname(session.log_path)
+        os.makedirs(parent, exist_ok=True)
+        with open(session.log_path, "x", encoding="utf-8") as out:
+            out.write(_json_line(header))
+            out.flush()
+            os.fsync(out.fileno())
+        return session
+
+    @classmethod
+    def resume(cls, log_path: str, given: dict[str, Any] | None = None) -> TeachSession:
+        """A session continued from its log. ``given``: the flags given on the command line (name -> value),
+        each checked against the header; one that differs is refused, naming it."""
+        _drop_partial_last_line(log_path)
+        session = read_session(log_path)
+        options = options_of_log(log_path, session)
+        differ = []
+        for name, value in (given or {}).items():
+            if value is None:
+                continue
+            recorded = {"task": options.task["name"], "size": options.task.get("size"),
+                        "words": options.words, "strategy": options.strategy, "n_reward": options.n_reward,
+                        "max_steps": options.max_steps, "seed": options.seed}[name]
+            if (tuple(value) if name == "words" else value) != recorded:
+                differ.append(f"--{name.replace('_', '-')} {_flag_text(value)} (the log has {_flag_text(recorded)})")
+        if differ:
+            raise ValueError(f"--resume {log_path}: these flags differ from the log's header: {'; '.join(differ)}")
+        if session.num_steps > options.max_steps:
+            raise ValueError(f"--resume {log_path}: the log holds {session.num_steps} steps, more than its "
+                             f"max_steps {options.max_steps}")
+        return cls(options, log_path, session)
+
+    def _build_programs(self) -> None:
+        learner, task, strategy = self.learner, self.task, self.options.strategy
+
+        def propose(key, state):
+            query_key, action_key = jax.random.split(key)
+            weights = learner.slot_weights(state)
+            q_values = state.rewards.q_values
+            x = choose_query(query_key, strategy, task.query_states, q_values, weights,
+                             tie_tol=learner.config.tie_tol, cache=state.rewards.queries)
+            a = choose_action(action_key, "boltzmann", q_values[:, x, :], weights, temperature=ACTION_TEMPERATURE)
+            return x, a
+
+        def beliefs(state):
+            weights = learner.slot_weights(state)
+            hypotheses = state.rewards.hypotheses
+            collect = hypotheses.collect.astype(jnp.float32)  # [N, C]
+            cells = jax.nn.one_hot(hypotheses.dest, task.size * task.size)  # [N, C, cells]
+            return {"weights": weights, "collect": hypotheses.collect, "dest": hypotheses.dest,
+                    "p_collect": weights @ collect,
+                    "delivery": jnp.einsum("n,nc,ncx->cx", weights, collect, cells),
+                    "profiles": learner.mixture_mean(state), "meanings": learner.meaning_marginals(state)}
+
+        self._init = jax.jit(learner.init)
+        self._step = jax.jit(learner.step)
+        self._propose = jax.jit(propose)
+        self._beliefs = jax.jit(beliefs)
+
+    # --- the learner ----------------------------------------------------------------------------------------
+
+    def prepare(self) -> None:
+        """Compile, replay a resumed log, and choose the first query (call once, from any thread)."""
+        try:
+            self._state = self._init(self._init_key)
+            # compile the step now (its result discarded), so that the first answer does not wait for it
+            jax.block_until_ready(self._step(self._init_key, self._state, jnp.int32(0), jnp.int32(0), jnp.int32(0)))
+            if self._resumed is not None:
+                s = self._resumed
+                for t in range(s.num_steps):
+                    self._learn(t, int(s.states[t]), int(s.actions[t]), int(s.utterances[t]))
+                self.step = s.num_steps
+            self._next_query()
+        except BaseException as err:  # the UI reports it (a web page would otherwise wait for ever)
+            self._error = err
+            raise
+        finally:
+            self._ready.set()
+
+    def wait_ready(self, timeout: float | None = None) -> bool:
+        """Block until ``prepare`` has finished; re-raise its error."""
+        ready = self._ready.wait(timeout)
+        if self._error is not None:
+            raise RuntimeError(f"the learner failed to start: {self._error}") from self._error
+        return ready
+
+    @property
+    def ready(self) -> bool:
+        return self._ready.is_set() and self._error is None
+
+    @property
+    def error(self) -> str | None:
+        """What stopped ``prepare``, if it failed."""
+        return None if self._error is None else str(self._error)
+
+    def _learn(self, t: int, x: int, a: int, g: int) -> None:
+        self._state, _ = self._step(jax.random.fold_in(self._steps_key, t), self._state, jnp.int32(x),
+                                    jnp.int32(a), jnp.int32(g))
+
+    def _next_query(self) -> None:
+        if self.step >= self.options.max_steps:
+            self.is_done, self.reason = True, f"the learner's history is full ({self.options.max_steps} steps)"
+        x, a = self._propose(jax.random.fold_in(self._choices_key, self.step), self._state)
+        self.query = (int(x), int(a))
+        self._belief = jax.device_get(self._beliefs(self._state))
+
+    # --- what the interfaces call ------------------------------------------------------------------------------
+
+    def answer(self, utterance: str, step: int | None = None) -> dict[str, Any]:
+        """Record the answer to the current step, then update the learner; returns the new ``state()``.
+
+        Raises:
+          AnswerError: ``utterance`` is not in the vocabulary (nothing recorded).
+          StaleAnswer: ``step`` is not the current step, or the session has ended (nothing recorded).
+        """
+        self.wait_ready()
+        if not isinstance(utterance, str) or utterance not in self.vocabulary.utterances:
+            raise AnswerError(f"{utterance!r} is not an utterance of this session; allowed: "
+                              f"{', '.join(repr(u) for u in self.vocabulary.utterances)} ('' is silence)")
+        if step is not None and (not isinstance(step, int) or isinstance(step, bool)):
+            raise AnswerError(f"step must be an integer, got {step!r}")
+        with self._lock:
+            if self.is_done:
+                raise StaleAnswer(f"the session has ended ({self.reason}); nothing was recorded")
+            if step is not None and step != self.step:
+                raise StaleAnswer(f"step {step} is not the current step ({self.step}): it was answered already; "
+                                  "nothing was recorded")
+            start = time.perf_counter()
+            x, a = self.query
+            g = self.vocabulary.utterances.index(utterance)
+            record = {"state": x, "action": self.task.action_names[a], "utterance": utterance}
+            with open(self.log_path, "a", encoding="utf-8") as out:  # logged before the learner updates
+                out.write(_json_line(record))
+                out.flush()
+                os.fsync(out.fileno())
+            self._learn(self.step, x, a, g)
+            self.step += 1
+            self._next_query()
+            self.latencies.append(time.perf_counter() - start)
+            return self._state_locked()
+
+    def done(self, reason: str = "the teacher said they were done") -> dict[str, Any]:
+        """End the session: ``{"log": path, "summary": {...}}`` (later answers are refused)."""
+        self.wait_ready()
+        with self._lock:
+            if not self.is_done:
+                self.is_done, self.reason = True, reason
+            return {"log": self.log_path, "summary": self.summary()}
+
+    def state(self) -> dict[str, Any]:
+        """The ``GET /api/state`` object (waits for ``prepare``)."""
+        self.wait_ready()
+        with self._lock:
+            return self._state_locked()
+
+    def _state_locked(self) -> dict[str, Any]:
+        x, a = self.query
+        decoded = self.task.decode_state(x)
+        return {
+            "step": self.step,
+            "state": x,
+            "action": self.task.action_names[a],
+            "world": {"robot": [decoded["row"], decoded["col"]], "visible": decoded["visible"] or None,
+                      "held": decoded["held"] or None, "size": self.task.size, "n_classes": self.task.n_classes},
+            "vocabulary": list(self.vocabulary.utterances),
+            "known": {u: m for u, m in self.vocabulary.pairs() if m is not None},
+            "beliefs": self.beliefs(),
+            "done": self.is_done,
+            "reason": self.reason,
+            "log": self.log_path,
+        }
+
+    def beliefs(self) -> dict[str, Any]:
+        """``tasks`` (the top hypotheses, ``[[label, probability], ...]``), ``profiles`` (8 weights), ``meanings``
+        (word -> meaning -> probability), and per object class ``collect`` (P(collect)) and ``delivery``
+        (``[cells]``: P(collect and deliver to the cell), row-major)."""
+        b = self._belief
+        labels: dict[str, float] = {}
+        for i in np.nonzero(b["weights"] > 0)[0]:
+            label = (f"collect={','.join(str(int(c)) for c in b['collect'][i])} "
+                     f"dest={','.join(str(int(d)) for d in b['dest'][i])}")
+            labels[label] = labels.get(label, 0.0) + float(b["weights"][i])
+        top = sorted(labels.items(), key=lambda item: -item[1])[:TOP_TASKS]
+        return {
+            "tasks": [[label, p] for label, p in top],
+            "profiles": [float(p) for p in b["profiles"]],
+            "meanings": {word: {name: float(p) for name, p in zip(self.vocabulary.meanings, row)}
+                         for word, row in zip(self.vocabulary.unknown_utterances, b["meanings"])},
+            "collect": [float(p) for p in b["p_collect"]],
+            "delivery": [[float(p) for p in row] for row in b["delivery"]],
+        }
+
+    def summary(self) -> dict[str, Any]:
+        """The learner's belief now: its most probable task, profile and meanings."""
+        beliefs = self.beliefs()
+        profiles = beliefs["profiles"]
+        best_profile = int(np.argmax(profiles))
+        label, p_task = beliefs["tasks"][0] if beliefs["tasks"] else (None, 0.0)
+        meanings = {word: max(row.items(), key=lambda item: item[1]) for word, row in beliefs["meanings"].items()}
+        return {
+            "steps": self.step,
+            "task": label,
+            "task_probability": p_task,
+            "profile": best_profile + 1,
+            "profile_weight": profiles[best_profile],
+            "meanings": {word: meaning for word, (meaning, _) in meanings.items()},
+            "meaning_probabilities": {word: p for word, (_, p) in meanings.items()},
+            "reason": self.reason,
+            "median_step_seconds": float(np.median(self.latencies)) if self.latencies else None,
+        }
+
+
+def options_of_log(path, session: Session) -> TeachOptions:
+    """A teaching session's options, from its log (the header's task, unknown words, epsilon and ``"teach"``)."""
+    teach = session.teach
+    if teach is None:
+        raise SessionLogError(path, 1, "teach", "is missing: this log was not written by birl-jax teach")
+    try:
+        return TeachOptions(task=dict(session.task.spec), words=tuple(session.vocabulary.unknown_utterances),
+                            strategy=teach["strategy"], n_reward=teach["n_reward"], max_steps=teach["max_steps"],
+                            seed=teach["seed"], epsilon=session.epsilon)
+    except ValueError as err:
+        raise SessionLogError(path, 1, "teach", str(err).replace("--", "")) from None
+
+
+def _json_line(record) -> str:
+    return json.dumps(record, allow_nan=False) + "\n"
+
+
+def _flag_text(value) -> str:
+    return ",".join(value) if isinstance(value, (list, tuple)) else str(value)
+
+
+def _drop_partial_last_line(path) -> None:
+    """A session killed while writing a step leaves a last line without its newline: that step was never
+    learned from (the log is written first), so it is dropped."""
+    try:
+        with open(path, "rb+") as f:
+            data = f.read()
+            if data and not data.endswith(b"\n"):
+                f.truncate(data.rfind(b"\n") + 1)
+    except OSError as err:
+        raise SessionLogError(path, 0, "file", err.strerror or str(err)) from None
+
+
+assert len(PROFILE_NAMES) == NUM_PROFILES

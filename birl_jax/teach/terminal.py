@@ -1,0 +1,133 @@
+"""The terminal interface of ``birl-jax teach``: the world and the beliefs as plain text, answers on stdin.
+
+One answer a line: an utterance of the vocabulary, an empty line for silence, ``:done``
+to finish (the end of input finishes too, with exit status 0), ``:help`` for the
+allowed answers. It works over ssh and in a pipe (``birl-jax teach --ui terminal <
+answers.txt``); on a terminal the screen is cleared between steps.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any, TextIO
+
+from birl_jax.teach.engine import PROFILE_NAMES, AnswerError, StaleAnswer, TeachSession
+
+__all__ = ["print_summary", "render", "run_terminal"]
+
+ARROWS = {"up": "^", "down": "v", "left": "<", "right": ">", "stay": "o", "collect": "+", "release": "-"}
+DONE, HELP = ":done", ":help"
+
+
+def _bar(p: float, width: int = 20) -> str:
+    filled = int(round(max(0.0, min(1.0, p)) * width))
+    return "#" * filled + "." * (width - filled)
+
+
+def _heat_maps(collect, delivery, size: int) -> list[str]:
+    """One small grid per class, side by side."""
+    width = max(2 * size, 16)
+    heads = [f"class {k} ({p:.2f})".ljust(width) for k, p in enumerate(collect, start=1)]
+    rows = ["  " + "  ".join(heads)]
+    for r in range(size):
+        grids = []
+        for cells in delivery:
+            marks = ["." if p < 0.05 else str(min(9, int(p * 10))) for p in cells[r * size:(r + 1) * size]]
+            grids.append(" ".join(marks).ljust(width))
+        rows.append("  " + "  ".join(grids))
+    return rows
+
+
+def render(state: dict[str, Any]) -> str:
+    """The screen of one step: the grid (R the robot, its action's arrow beside it), what it sees and holds,
+    then the beliefs."""
+    world, beliefs = state["world"], state["beliefs"]
+    size, (row, col) = world["size"], world["robot"]
+    action = state["action"]
+    lines = [f"step {state['step'] + 1}: the robot does '{action}' here"]
+    border = "+" + "---+" * size
+    for r in range(size):
+        cells = []
+        for c in range(size):
+            if (r, c) == (row, col):
+                cells.append(f"R{ARROWS[action]}" + (str(world["visible"]) if world["visible"] else " "))
+            else:
+                cells.append(" . ")
+        lines += [border, "|" + "|".join(cells) + "|"]
+    lines.append(border)
+    seen = f"object {world['visible']}" if world["visible"] else "no object"
+    held = f"object {world['held']}" if world["held"] else "nothing"
+    lines.append(f"the robot at row {row}, col {col} sees {seen} and holds {held};  "
+                 f"action: {action} ({ARROWS[action]})")
+    lines.append("")
+    lines.append("most probable tasks:")
+    for label, p in beliefs["tasks"]:
+        lines.append(f"  {p:6.3f}  {label}")
+    lines.append("where each class is delivered (0-9: tenths of P(collect and deliver to the cell); '.' < 0.05):")
+    lines += _heat_maps(beliefs["collect"], beliefs["delivery"], size)
+    lines.append("feedback profile (correct action / wrong action):")
+    for name, w in zip(PROFILE_NAMES, beliefs["profiles"]):
+        lines.append(f"  {_bar(w)} {w:5.3f}  {name}")
+    lines.append("what the words mean (most probable meaning, its probability):")
+    for word, row_ in beliefs["meanings"].items():
+        meaning, p = max(row_.items(), key=lambda item: item[1])
+        lines.append(f"  {word:>8s}: {meaning:<8s} {p:5.2f}")
+    return "\n".join(lines)
+
+
+def _allowed(session: TeachSession) -> str:
+    words = [u for u in session.vocabulary.utterances if u]
+    return f"answer with one of: {', '.join(words)}; an empty line for silence; {DONE} to finish"
+
+
+def run_terminal(session: TeachSession, stdin: TextIO | None = None, stdout: TextIO | None = None) -> int:
+    """The interactive loop; returns the exit status (0 when the session ends by ``:done`` or end of input)."""
+    stdin, stdout = stdin or sys.stdin, stdout or sys.stdout
+    clear = stdout.isatty()
+
+    def say(text: str = "") -> None:
+        stdout.write(text + "\n")
+        stdout.flush()
+
+    say(f"birl-jax teach: logging to {session.log_path}")
+    say("compiling the learner...")
+    session.prepare()
+    state = session.state()
+    if state["step"]:
+        say(f"resumed: {state['step']} steps replayed from the log")
+    while not state["done"]:
+        if clear:
+            stdout.write("\x1b[2J\x1b[H")
+        say(render(state))
+        say(_allowed(session))
+        stdout.write(f"answer {state['step'] + 1}> ")
+        stdout.flush()
+        line = stdin.readline()
+        if not line:  # end of input: as ':done'
+            say("")
+            break
+        answer = line.rstrip("\r\n").strip()
+        if answer == DONE:
+            break
+        if answer == HELP:
+            continue
+        try:
+            state = session.answer(answer, state["step"])
+        except (AnswerError, StaleAnswer) as err:
+            say(f"not recorded: {err}")
+    ended = session.done() if not state["done"] else session.done(state["reason"])
+    print_summary(ended, say)
+    return 0
+
+
+def print_summary(ended: dict[str, Any], say) -> None:
+    summary = ended["summary"]
+    say(f"session over after {summary['steps']} steps ({summary['reason']})")
+    say(f"  task: {summary['task']} (probability {summary['task_probability']:.3f})")
+    say(f"  profile: {PROFILE_NAMES[summary['profile'] - 1]} (weight {summary['profile_weight']:.3f})")
+    meanings = ", ".join(f"{w} = {m} ({summary['meaning_probabilities'][w]:.2f})"
+                         for w, m in summary["meanings"].items())
+    say(f"  meanings: {meanings}")
+    if summary["median_step_seconds"] is not None:
+        say(f"  median step latency: {summary['median_step_seconds'] * 1000:.0f} ms")
+    say(f"the log: {ended['log']} (birl-jax replay {ended['log']} --method particles)")

@@ -1,0 +1,165 @@
+"""The web interface of ``birl-jax teach``: one page and a small JSON API, served by Starlette on uvicorn.
+
+Every request needs the session's token, as ``?token=`` or an ``X-Token`` header (403
+without it). The API (a contract: scripts drive it too):
+
+- ``GET /api/state`` -> the engine's ``TeachSession.state()`` (waits while the learner compiles);
+- ``GET /api/status`` -> ``{"ready": bool, "step": int | null, "done": bool}`` (never waits);
+- ``POST /api/answer`` ``{"utterance": "ok", "step": N}`` -> the new state; 400 (an utterance not
+  in the vocabulary, nothing recorded), 409 (``step`` no longer current, or the session over);
+- ``POST /api/done`` -> ``{"log": path, "summary": {...}}``; the server then stops.
+
+One session per server; every tab sees it. The engine's lock orders the answers; the
+blocking calls run in Starlette's thread pool, so the server stays responsive.
+"""
+
+from __future__ import annotations
+
+import hmac
+import json
+import secrets
+import socket
+import threading
+from importlib import resources
+
+from starlette.applications import Starlette
+from starlette.concurrency import run_in_threadpool
+from starlette.requests import Request
+from starlette.responses import HTMLResponse, JSONResponse, Response
+from starlette.routing import Route
+
+from birl_jax.teach.engine import PROFILE_NAMES, AnswerError, StaleAnswer, TeachSession
+
+__all__ = ["make_app", "new_token", "serve"]
+
+
+def new_token() -> str:
+    return secrets.token_urlsafe(24)
+
+
+def _page() -> str:
+    return resources.files("birl_jax.teach").joinpath("teach.html").read_text(encoding="utf-8")
+
+
+def make_app(session: TeachSession, token: str, on_done=None) -> Starlette:
+    """The ASGI app of one session. ``on_done(result)`` is called after ``POST /api/done`` answers."""
+    page = _page().replace("__PROFILE_NAMES__", json.dumps(list(PROFILE_NAMES)))
+
+    def authorised(request: Request) -> bool:
+        given = request.query_params.get("token") or request.headers.get("x-token") or ""
+        return hmac.compare_digest(given.encode(), token.encode())
+
+    def forbidden() -> Response:
+        return JSONResponse({"error": "a valid token is required (?token= or the X-Token header)"}, status_code=403)
+
+    async def index(request: Request) -> Response:
+        if not authorised(request):
+            return forbidden()
+        return HTMLResponse(page, headers={"Cache-Control": "no-store"})
+
+    async def status(request: Request) -> Response:
+        if not authorised(request):
+            return forbidden()
+        ready = session.ready
+        return JSONResponse({"ready": ready, "step": session.step if ready else None, "done": session.is_done,
+                             "error": session.error})
+
+    async def state(request: Request) -> Response:
+        if not authorised(request):
+            return forbidden()
+        try:
+            return JSONResponse(await run_in_threadpool(session.state))
+        except RuntimeError as err:
+            return JSONResponse({"error": str(err)}, status_code=500)
+
+    async def answer(request: Request) -> Response:
+        if not authorised(request):
+            return forbidden()
+        try:
+            body = await request.json()
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            return JSONResponse({"error": 'the body must be JSON: {"utterance": "...", "step": N}'}, status_code=400)
+        if not isinstance(body, dict) or "utterance" not in body:
+            return JSONResponse({"error": 'the body must be {"utterance": "...", "step": N} ("" is silence)'},
+                                status_code=400)
+        try:
+            return JSONResponse(await run_in_threadpool(session.answer, body["utterance"], body.get("step")))
+        except AnswerError as err:
+            return JSONResponse({"error": str(err), "allowed": list(session.vocabulary.utterances)}, status_code=400)
+        except StaleAnswer as err:
+            return JSONResponse({"error": str(err), "step": session.step}, status_code=409)
+
+    async def done(request: Request) -> Response:
+        if not authorised(request):
+            return forbidden()
+        result = await run_in_threadpool(session.done)
+        if on_done is not None:
+            on_done(result)
+        return JSONResponse(result)
+
+    async def not_found(request: Request) -> Response:
+        if not authorised(request):
+            return forbidden()
+        return JSONResponse({"error": f"no such page: {request.url.path}"}, status_code=404)
+
+    async def on_405(request: Request, exc) -> Response:
+        if not authorised(request):
+            return forbidden()
+        return JSONResponse({"error": f"{request.method} is not allowed on {request.url.path}"}, status_code=405)
+
+    routes = [Route("/", index), Route("/api/status", status), Route("/api/state", state),
+              Route("/api/answer", answer, methods=["POST"]), Route("/api/done", done, methods=["POST"])]
+    async def on_404(request: Request, exc) -> Response:
+        return await not_found(request)
+
+    return Starlette(routes=routes, exception_handlers={404: on_404, 405: on_405})
+
+
+def serve(session: TeachSession, host: str = "127.0.0.1", port: int = 8765, token: str | None = None,
+          announce=print) -> dict | None:
+    """Serve the session until ``POST /api/done`` (or Ctrl-C); returns the done result (None if interrupted).
+
+    The learner compiles in a background thread while the page is already served. ``port=0`` picks a free
+    port; the URL printed (``announce``) carries the token.
+    """
+    import uvicorn
+
+    token = token or new_token()
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as err:
+        sock.close()
+        raise OSError(f"--port {port}: cannot listen on {host}:{port}: {err.strerror}") from None
+    sock.listen(64)
+    actual = sock.getsockname()[1]
+    shown_host = f"[{host}]" if family == socket.AF_INET6 else host
+    result: dict = {}
+    server: uvicorn.Server | None = None
+
+    def on_done(done_result):
+        result.update(done_result)
+        if server is not None:
+            server.should_exit = True
+
+    app = make_app(session, token, on_done)
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
+    announce(f"birl-jax teach: open http://{shown_host}:{actual}/?token={token}")
+    announce(f"birl-jax teach: logging to {session.log_path}; compiling the learner...")
+    threading.Thread(target=_prepare_quietly, args=(session, announce), daemon=True).start()
+    try:
+        server.run(sockets=[sock])
+    finally:
+        sock.close()
+    return result or None
+
+
+def _prepare_quietly(session: TeachSession, announce) -> None:
+    try:
+        session.prepare()
+    except BaseException as err:  # noqa: BLE001 (the page shows it through /api/state)
+        announce(f"birl-jax teach: the learner failed to start: {err}")
+    else:
+        announce(f"birl-jax teach: ready (step {session.step})")

@@ -1,0 +1,79 @@
+"""What the teach tests share: a scripted teacher, a server started as a subprocess, its URL."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+
+import numpy as np
+
+from birl_jax.mdp import optimal_action_mask, value_iteration
+
+# A small session, so that a test compiles quickly: 3 x 3 grid, 60 reward particles, two unknown words.
+SMALL = ["--size", "3", "--n-reward", "60", "--words", "ba,ko"]
+WRONG_WORD = "ba"  # the scripted teacher says "ba" for WRONG: a word the learner must learn
+
+
+def optimal_mask(task, collect, dest) -> np.ndarray:
+    """``[S, A]`` the optimal actions of the true task (collect flags, delivery cells)."""
+    reward = task.reward(task.hypothesis(collect, dest))
+    q, _ = value_iteration(task.mdp, reward, max_iters=400)
+    return np.asarray(optimal_action_mask(q))
+
+
+def profile3_answer(mask: np.ndarray, state: dict) -> str:
+    """What a profile-3 teacher says to the page's ``state``: an optimal action's name after a correct action
+    (the robot's own), ``WRONG_WORD`` after a wrong one."""
+    action = state["action"]
+    names = ("up", "down", "left", "right", "stay", "collect", "release")
+    return action if mask[state["state"], names.index(action)] else WRONG_WORD
+
+
+def start_server(args, cwd) -> tuple[subprocess.Popen, str, str]:
+    """``birl-jax teach ARGS --port 0`` in the background: ``(process, base URL, token)``."""
+    process = subprocess.Popen([sys.executable, "-m", "birl_jax.cli", "teach", "--port", "0", *args], cwd=cwd,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
+    line = process.stdout.readline()
+    match = re.search(r"(http://[^/\s]+)/\?token=(\S+)", line)
+    if match is None:
+        process.kill()
+        raise AssertionError(f"no URL in the server's first line: {line!r}{process.stdout.read()}")
+    return process, match.group(1), match.group(2)
+
+
+def call(base: str, path: str, token: str | None, body=None, timeout: float = 120.0) -> tuple[int, dict]:
+    """One API request: ``(status, JSON)``; ``token`` in the ``X-Token`` header (None: no token)."""
+    headers = {"Content-Type": "application/json"}
+    if token is not None:
+        headers["X-Token"] = token
+    data = None if body is None else json.dumps(body).encode()
+    request = urllib.request.Request(base + path, data=data, headers=headers, method="GET" if body is None else "POST")
+    try:
+        with urllib.request.urlopen(request, timeout=timeout) as response:
+            return response.status, json.loads(response.read())
+    except urllib.error.HTTPError as err:
+        return err.code, json.loads(err.read() or b"{}")
+
+
+def wait_ready(base: str, token: str, timeout: float = 180.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        status, data = call(base, "/api/status", token)
+        assert status == 200, data
+        if data["ready"]:
+            return
+        assert data["error"] is None, data["error"]
+        time.sleep(0.2)
+    raise AssertionError("the server did not get ready")
+
+
+def log_steps(path) -> list[dict]:
+    with open(path, encoding="utf-8") as f:
+        lines = [json.loads(line) for line in f if line.strip()]
+    return lines[1:]

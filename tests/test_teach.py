@@ -1,0 +1,367 @@
+"""birl-jax teach: the engine, its log, resume, the JSON API, the terminal and the page in a real browser."""
+
+from __future__ import annotations
+
+import json
+import os
+import pty
+import select
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from teach_helpers import (
+    SMALL,
+    WRONG_WORD,
+    call,
+    log_steps,
+    optimal_mask,
+    profile3_answer,
+    start_server,
+    wait_ready,
+)
+
+from birl_jax.learner import LearnerConfig
+from birl_jax.replay import particle_posterior
+from birl_jax.session import read_session
+from birl_jax.tasks import object_collecting
+from birl_jax.teach import AnswerError, StaleAnswer, TeachOptions, TeachSession, teach_vocabulary
+
+TASK = {"name": "object_collecting", "size": 3}
+WORDS = ("ba", "ko")
+
+
+def small_options(**changes) -> TeachOptions:
+    return TeachOptions(**{"task": TASK, "words": WORDS, "n_reward": 60, "max_steps": 40, **changes})
+
+
+@pytest.fixture(scope="module")
+def mask():
+    task = object_collecting(3)
+    return optimal_mask(task, (True, False, True), (2, 0, 6))
+
+
+def teach(session: TeachSession, mask, steps: int) -> dict:
+    """Answer ``steps`` steps as the scripted profile-3 teacher; the last state."""
+    state = session.state()
+    for _ in range(steps):
+        state = session.answer(profile3_answer(mask, state), state["step"])
+    return state
+
+
+def replayed(log_path) -> dict:
+    """``birl-jax replay LOG --method particles``'s posterior, with the defaults a taught log records."""
+    session = read_session(log_path)
+    return particle_posterior(session, LearnerConfig(n_reward=session.teach["n_reward"]), seed=session.teach["seed"])
+
+
+def assert_same_posterior(beliefs: dict, posterior: dict) -> None:
+    np.testing.assert_allclose(beliefs["profiles"], posterior["profiles"], rtol=0, atol=1e-6)
+    for word, row in beliefs["meanings"].items():
+        np.testing.assert_allclose([row[m] for m in row], [posterior["meanings"][word][m] for m in row], atol=1e-6)
+    for label, p in beliefs["tasks"]:
+        assert posterior["task"][label] == pytest.approx(p, abs=1e-6)
+
+
+# --- the engine ------------------------------------------------------------------------------------------------
+
+
+def test_vocabulary_and_options_name_the_bad_field():
+    task = object_collecting(3)
+    vocabulary = teach_vocabulary(task, ["ba", "ko"])
+    assert vocabulary.unknown_utterances == ("ba", "ko")
+    assert "" in vocabulary.utterances and "ok" in vocabulary.utterances and "error" in vocabulary.utterances
+    for words, message in ((["ok"], "already a known"), (["ba", "ba"], "already a known"), ([":x"], "':'"),
+                           ([""], "non-empty"), ([" ba"], "surrounding")):
+        with pytest.raises(ValueError, match=message):
+            teach_vocabulary(task, words)
+    with pytest.raises(ValueError, match="--strategy.*active, random"):
+        small_options(strategy="clever")
+    with pytest.raises(ValueError, match="--task: teach supports object_collecting"):
+        small_options(task={"name": "grid", "size": 3})
+    with pytest.raises(ValueError, match="--n-reward"):
+        small_options(n_reward=0)
+
+
+def test_a_session_logs_each_step_before_learning_and_replays_to_its_posterior(tmp_path, mask):
+    log = tmp_path / "s.jsonl"
+    session = TeachSession.start(small_options(), str(log))
+    header = json.loads(log.read_text().splitlines()[0])
+    assert header["format"] == "birl-session/1" and "truth" not in header
+    assert header["teach"] == {"seed": 0, "strategy": "active", "n_reward": 60, "max_steps": 40}
+    with pytest.raises(FileExistsError, match="--resume"):
+        TeachSession.start(small_options(), str(log))
+    session.prepare()
+    first = session.state()
+    assert first["step"] == 0 and first["done"] is False
+    assert set(first) >= {"step", "state", "action", "world", "vocabulary", "beliefs", "done"}
+    assert set(first["world"]) >= {"robot", "visible", "held"}
+    np.testing.assert_allclose(first["beliefs"]["profiles"], np.full(8, 0.125), atol=1e-6)
+    # the log gets the step the moment it is answered, before the learner's update returns
+    seen_in_log = []
+    original = session._learn
+    session._learn = lambda *a: (seen_in_log.append(len(log_steps(log))), original(*a))[1]
+    state = teach(session, mask, 12)
+    assert seen_in_log == list(range(1, 13))
+    assert state["step"] == 12
+    steps = log_steps(log)
+    assert len(steps) == 12 and all(set(s) == {"state", "action", "utterance"} for s in steps)
+    assert state["beliefs"]["profiles"][2] > 0.125  # profile 3 gains
+    assert_same_posterior(state["beliefs"], replayed(log))
+    ended = session.done()
+    assert ended["log"] == str(log) and ended["summary"]["steps"] == 12
+    assert ended["summary"]["profile"] in range(1, 9) and set(ended["summary"]["meanings"]) == set(WORDS)
+    with pytest.raises(StaleAnswer, match="ended"):
+        session.answer("ok")
+
+
+def test_bad_and_stale_answers_record_nothing(tmp_path):
+    log = tmp_path / "s.jsonl"
+    session = TeachSession.start(small_options(), str(log))
+    session.prepare()
+    before = log.read_text()
+    with pytest.raises(AnswerError, match=r"'nope' is not an utterance.*'ok'.*'ba'"):
+        session.answer("nope")
+    with pytest.raises(StaleAnswer, match="step 3 is not the current step"):
+        session.answer("ok", step=3)
+    assert log.read_text() == before and session.step == 0
+    # two answers to one step at once: one is recorded, the other refused, never interleaved
+    outcomes = []
+
+    def answer():
+        try:
+            outcomes.append(session.answer("ok", step=0)["step"])
+        except StaleAnswer:
+            outcomes.append("stale")
+
+    threads = [threading.Thread(target=answer) for _ in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert sorted(outcomes, key=str) == [1, "stale"] and len(log_steps(log)) == 1
+
+
+def test_resume_goes_on_from_the_very_state(tmp_path, mask):
+    whole, cut = tmp_path / "whole.jsonl", tmp_path / "cut.jsonl"
+    a = TeachSession.start(small_options(seed=3), str(whole))
+    a.prepare()
+    full = teach(a, mask, 8)
+    # a session killed after 5 steps (and halfway through writing a sixth) ...
+    lines = whole.read_text().splitlines(keepends=True)
+    cut.write_text("".join(lines[:6]) + lines[6][:10])
+    b = TeachSession.resume(str(cut))
+    b.prepare()
+    state = b.state()
+    assert state["step"] == 5 and len(log_steps(cut)) == 5
+    # ... asks what the uninterrupted one asked, and ends where it ended
+    sixth = json.loads(lines[6])
+    assert (state["state"], state["action"]) == (sixth["state"], sixth["action"])
+    state = teach(b, mask, 3)
+    assert state["beliefs"] == full["beliefs"] and state["state"] == full["state"]
+    assert log_steps(cut) == log_steps(whole)
+    with pytest.raises(ValueError, match=r"--seed 4 \(the log has 3\).*--words ba \(the log has ba,ko\)"):
+        TeachSession.resume(str(cut), {"seed": 4, "words": ("ba",), "size": 3, "strategy": None})
+
+
+# --- the JSON API, in process ------------------------------------------------------------------------------------
+
+
+def test_api_contract_token_and_errors(tmp_path):
+    from starlette.testclient import TestClient
+
+    from birl_jax.teach.web import make_app
+
+    session = TeachSession.start(small_options(), str(tmp_path / "s.jsonl"))
+    session.prepare()
+    done = []
+    client = TestClient(make_app(session, "secret", on_done=done.append))
+    for method, path in (("get", "/"), ("get", "/api/state"), ("get", "/api/status"), ("post", "/api/answer"),
+                         ("post", "/api/done"), ("get", "/nowhere")):
+        assert getattr(client, method)(path).status_code == 403
+        assert getattr(client, method)(path + "?token=wrong").status_code == 403
+    assert "birl-jax teach" in client.get("/?token=secret").text
+    state = client.get("/api/state", headers={"X-Token": "secret"}).json()
+    assert isinstance(state["step"], int) and isinstance(state["state"], int) and state["action"] in (
+        "up", "down", "left", "right", "stay", "collect", "release")
+    assert len(state["world"]["robot"]) == 2 and len(state["beliefs"]["profiles"]) == 8
+    assert all(isinstance(label, str) and 0 <= p <= 1 for label, p in state["beliefs"]["tasks"])
+    assert set(state["beliefs"]["meanings"]) == set(WORDS)
+    for row in state["beliefs"]["meanings"].values():
+        assert sum(row.values()) == pytest.approx(1, abs=1e-5)
+    bad = client.post("/api/answer?token=secret", json={"utterance": "hello"})
+    assert bad.status_code == 400 and "'hello'" in bad.json()["error"] and "'ok'" in bad.json()["error"]
+    assert client.post("/api/answer?token=secret", content=b"not json").status_code == 400
+    ok = client.post("/api/answer?token=secret", json={"utterance": "", "step": 0})
+    assert ok.status_code == 200 and ok.json()["step"] == 1
+    stale = client.post("/api/answer?token=secret", json={"utterance": "ok", "step": 0})
+    assert stale.status_code == 409 and len(log_steps(tmp_path / "s.jsonl")) == 1
+    assert client.post("/api/answer?token=secret", json={"utterance": WRONG_WORD}).json()["step"] == 2
+    ended = client.post("/api/done", headers={"X-Token": "secret"}).json()
+    assert ended["log"] == str(tmp_path / "s.jsonl") and ended["summary"]["steps"] == 2 and done
+    assert client.post("/api/answer?token=secret", json={"utterance": "ok"}).status_code == 409
+
+
+# --- the server as a process: killed, resumed ------------------------------------------------------------------------
+
+
+def test_killed_server_leaves_its_steps_and_resumes_with_the_next(tmp_path, mask):
+    log = tmp_path / "s.jsonl"
+    process, base, token = start_server([*SMALL, "--log", str(log)], tmp_path)
+    try:
+        assert call(base, "/api/state", None)[0] == 403
+        wait_ready(base, token)
+        _, state = call(base, "/api/state", token)
+        for _ in range(5):
+            status, state = call(base, "/api/answer", token, {"utterance": profile3_answer(mask, state),
+                                                               "step": state["step"]})
+            assert status == 200
+    finally:
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+    assert len(log_steps(log)) == 5
+    process, base, token = start_server(["--resume", str(log), "--size", "3"], tmp_path)
+    try:
+        wait_ready(base, token)
+        status, state = call(base, "/api/state", token)
+        assert status == 200 and state["step"] == 5
+        status, state = call(base, "/api/answer", token, {"utterance": "ok", "step": 5})
+        assert status == 200 and state["step"] == 6
+        status, ended = call(base, "/api/done", token, {})
+        assert status == 200 and ended["summary"]["steps"] == 6
+        assert process.wait(timeout=60) == 0
+    finally:
+        process.kill()
+    assert len(log_steps(log)) == 6
+    # the replay command, with the defaults the header records (n_reward, seed), gives the session's posterior
+    result = subprocess.run([sys.executable, "-m", "birl_jax.cli", "replay", str(log), "--method", "particles",
+                             "--json"], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert_same_posterior(state["beliefs"], json.loads(result.stdout))
+
+
+def test_resume_refuses_differing_flags_and_another_log(tmp_path):
+    log = tmp_path / "s.jsonl"
+    TeachSession.start(small_options(), str(log))
+    for extra, message in ((["--seed", "1"], "--seed 1 (the log has 0)"), (["--size", "4"], "--size 4 (the log has 3)"),
+                           (["--log", str(tmp_path / "other.jsonl")], "is not the file --resume continues")):
+        result = subprocess.run([sys.executable, "-m", "birl_jax.cli", "teach", "--resume", str(log), *extra],
+                                capture_output=True, text=True, timeout=120)
+        assert result.returncode == 2 and message in result.stderr, result.stderr
+    result = subprocess.run([sys.executable, "-m", "birl_jax.cli", "teach", "--ui", "tv", "--log", str(log)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and "--ui: 'tv' is not allowed; allowed: web, terminal" in result.stderr
+    result = subprocess.run([sys.executable, "-m", "birl_jax.cli", "teach", "--log", str(log)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and "exists; continue it with --resume" in result.stderr
+
+
+# --- the terminal --------------------------------------------------------------------------------------------------
+
+
+def test_terminal_through_a_pipe(tmp_path):
+    log = tmp_path / "s.jsonl"
+    answers = "ok\n\nnonsense\nba\nleft\n"  # an invalid line in the middle: refused, nothing recorded
+    result = subprocess.run([sys.executable, "-m", "birl_jax.cli", "teach", "--ui", "terminal", *SMALL, "--log",
+                             str(log)], input=answers, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "not recorded: 'nonsense' is not an utterance" in result.stdout and "'ok'" in result.stdout
+    assert "session over after 4 steps" in result.stdout and str(log) in result.stdout
+    assert [s["utterance"] for s in log_steps(log)] == ["ok", "", "ba", "left"]
+    assert "feedback profile" in result.stdout and "+---+---+---+" in result.stdout
+
+
+def _read_until(fd, text: str, timeout: float = 240.0) -> str:
+    seen, deadline = b"", time.monotonic() + timeout
+    while text.encode() not in seen:
+        ready, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
+        if not ready:
+            raise AssertionError(f"timed out waiting for {text!r}; the screen so far:\n{seen.decode(errors='replace')}")
+        try:
+            chunk = os.read(fd, 4096)
+        except OSError:  # the child closed the terminal
+            break
+        if not chunk:
+            break
+        seen += chunk
+    return seen.decode(errors="replace")
+
+
+def test_terminal_in_a_pseudo_terminal(tmp_path):
+    log = tmp_path / "s.jsonl"
+    leader, follower = pty.openpty()
+    process = subprocess.Popen([sys.executable, "-m", "birl_jax.cli", "teach", "--ui", "terminal", *SMALL,
+                                "--log", str(log)], stdin=follower, stdout=follower, stderr=follower, close_fds=True)
+    os.close(follower)
+    try:
+        screen = _read_until(leader, "answer 1> ")
+        assert "\x1b[2J" in screen and "feedback profile" in screen  # a terminal: the screen is redrawn
+        os.write(leader, b"error\n")
+        _read_until(leader, "answer 2> ")
+        os.write(leader, b"what?\n")
+        assert "not recorded" in _read_until(leader, "answer 2> ")
+        os.write(leader, b"\n")
+        _read_until(leader, "answer 3> ")
+        os.write(leader, b":done\n")
+        assert "session over after 2 steps" in _read_until(leader, "the log:")
+        assert process.wait(timeout=60) == 0
+    finally:
+        process.kill()
+        os.close(leader)
+    assert [s["utterance"] for s in log_steps(log)] == ["error", ""]
+
+
+# --- the page, in a real browser ---------------------------------------------------------------------------------------
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+if CHROMIUM is None and os.environ.get("BIRL_JAX_REQUIRE_BROWSER"):  # .ci/run sets it: there, a missing browser fails
+    raise RuntimeError("BIRL_JAX_REQUIRE_BROWSER is set but no chromium is installed")
+needs_browser = pytest.mark.skipif(
+    CHROMIUM is None, reason="no Chromium here: `apt-get install chromium` (as .ci/run does) to run the browser tests")
+
+
+@needs_browser
+def test_the_page_in_headless_chromium(tmp_path, mask):
+    from matplotlib.image import imread
+    from playwright.sync_api import sync_playwright
+
+    log = tmp_path / "s.jsonl"
+    process, base, token = start_server([*SMALL, "--log", str(log)], tmp_path)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=[
+                "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+                "--disable-component-update", "--disable-sync"])
+            page = browser.new_page(viewport={"width": 1280, "height": 900})
+            assert page.goto(f"{base}/").status == 403  # no token
+            assert page.goto(f"{base}/?token={token}").status == 200
+            page.wait_for_function("document.getElementById('status').textContent === 'your turn'", timeout=240_000)
+            first = page.evaluate("() => current.beliefs.profiles")
+            for step in range(20):
+                state = page.evaluate("() => current")
+                assert state["step"] == step
+                utterance = profile3_answer(mask, state)
+                page.click(f'#answers button[data-utterance="{utterance}"]')
+                page.wait_for_selector(f'body[data-step="{step + 1}"]', timeout=60_000)
+            state = page.evaluate("() => current")
+            assert state["beliefs"]["profiles"] != first  # the beliefs moved with the answers ...
+            assert page.locator('#profiles tr[data-profile="3"] td').nth(1).inner_text() == (
+                f"{state['beliefs']['profiles'][2]:.3f}")  # ... and the page shows them
+            assert len(page.locator("#meanings tr[data-word]").all()) == 2
+            shot = tmp_path / "page.png"
+            page.screenshot(path=str(shot), full_page=True)
+            pixels = imread(str(shot))[..., :3]
+            assert pixels.std() > 0.05 and len(np.unique(pixels.reshape(-1, 3), axis=0)) > 50  # not blank
+            page.click("#done")
+            page.wait_for_function("document.getElementById('summary').textContent.includes('Session over')")
+            browser.close()
+        assert process.wait(timeout=60) == 0
+    finally:
+        process.kill()
+    assert len(log_steps(log)) == 20
+    assert_same_posterior(state["beliefs"], replayed(log))
