@@ -673,6 +673,17 @@ _TEACH_DEFAULTS = {"task": "object_collecting", "size": 4, "strategy": "active",
                    "seed": 0}
 
 
+def _new_log_name(stem: str) -> str:
+    """``STEM.jsonl``, or ``STEM-2.jsonl``, ... if taken (two sessions started in the same second)."""
+    import os
+
+    name, n = f"{stem}.jsonl", 1
+    while os.path.exists(name):
+        n += 1
+        name = f"{stem}-{n}.jsonl"
+    return name
+
+
 def _cmd_teach(args) -> int:
     import os
     import time
@@ -703,7 +714,7 @@ def _cmd_teach(args) -> int:
             teach_options = TeachOptions(task=task, words=UNKNOWN_WORDS if words is None else words,
                                          strategy=options["strategy"], n_reward=options["n_reward"],
                                          max_steps=options["max_steps"], seed=options["seed"])
-            log = args.log or time.strftime("session-%Y%m%d-%H%M%S.jsonl")
+            log = args.log or _new_log_name(time.strftime("session-%Y%m%d-%H%M%S"))
             session = TeachSession.start(teach_options, log)
     except (ValueError, FileExistsError, SessionLogError) as err:
         raise UsageError(str(err)) from None

@@ -365,3 +365,13 @@ def test_the_page_in_headless_chromium(tmp_path, mask):
         process.kill()
     assert len(log_steps(log)) == 20
     assert_same_posterior(state["beliefs"], replayed(log))
+
+
+def test_default_log_names_never_collide(tmp_path, monkeypatch):
+    from birl_jax.cli import _new_log_name
+
+    monkeypatch.chdir(tmp_path)
+    assert _new_log_name("session-x") == "session-x.jsonl"
+    (tmp_path / "session-x.jsonl").write_text("")
+    (tmp_path / "session-x-2.jsonl").write_text("")
+    assert _new_log_name("session-x") == "session-x-3.jsonl"

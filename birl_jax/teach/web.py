@@ -7,7 +7,7 @@ without it). The API (a contract: scripts drive it too):
 - ``GET /api/status`` -> ``{"ready": bool, "step": int | null, "done": bool}`` (never waits);
 - ``POST /api/answer`` ``{"utterance": "ok", "step": N}`` -> the new state; 400 (an utterance not
   in the vocabulary, nothing recorded), 409 (``step`` no longer current, or the session over);
-- ``POST /api/done`` -> ``{"log": path, "summary": {...}}``; the server then stops.
+- ``POST /api/done`` -> ``{"log": path, "summary": {...}}``; the server stops ``STOP_DELAY_S`` later.
 
 One session per server; every tab sees it. The engine's lock orders the answers; the
 blocking calls run in Starlette's thread pool, so the server stays responsive.
@@ -31,6 +31,8 @@ from starlette.routing import Route
 from birl_jax.teach.engine import PROFILE_NAMES, AnswerError, StaleAnswer, TeachSession
 
 __all__ = ["make_app", "new_token", "serve"]
+
+STOP_DELAY_S = 1.5  # the server stops this long after ``POST /api/done``
 
 
 def new_token() -> str:
@@ -141,8 +143,8 @@ def serve(session: TeachSession, host: str = "127.0.0.1", port: int = 8765, toke
 
     def on_done(done_result):
         result.update(done_result)
-        if server is not None:
-            server.should_exit = True
+        if server is not None:  # a moment for the other tabs to see the session end, then stop
+            threading.Timer(STOP_DELAY_S, lambda: setattr(server, "should_exit", True)).start()
 
     app = make_app(session, token, on_done)
     server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
