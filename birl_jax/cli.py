@@ -164,6 +164,8 @@ def _cmd_fit(args) -> int:
 
     if args.method not in FIT_METHODS:
         raise UsageError(f"--method: {args.method!r} is not allowed; allowed: {', '.join(FIT_METHODS)}")
+    if args.method == "particles":  # the flags checked first, before the log is read
+        _run_config(_resolve(args, {}), 1, mixture_prior=args.mixture_prior or "pure")
     try:
         session = read_session(args.log)
     except SessionLogError as err:
@@ -201,6 +203,8 @@ def _cmd_replay(args) -> int:
 
     if args.method not in ("exact", "particles"):
         raise UsageError(f"--method: unknown method {args.method!r}; allowed: exact, particles")
+    if args.method == "particles":  # the flags checked first, before the log is read
+        _run_config(_resolve(args, {}), 1, mixture_prior=args.mixture_prior or "pure")
     try:
         session = read_session(args.log)
     except SessionLogError as err:
