@@ -169,8 +169,10 @@ def _particle_program(task, config):
     ``theta = {"epsilon": [], "eta": []}`` (``eta`` absent: the config's), compiled once per task and config.
 
     Returns the final posterior's pieces: slot weights ``[P]``, the slots' Q ``[P, S, A]``, the mean
-    mixture ``[8]``, the tables ``[P_g, n_u]`` and their log weights, the log evidence ``[]`` (the sum of
-    the one-step predictives) and ``refused [T]`` (steps no particle could explain).
+    mixture ``[8]``, the tables ``[P_g, n_u]`` and their log weights, the collapsed scoring's per-slot terms
+    and the profiles' log prior (``(CollapsedTerms, [8])``, or None under another scoring), the log
+    evidence ``[]`` (the sum of the one-step predictives) and ``refused [T]`` (steps no particle could
+    explain).
     """
     from birl_jax.learner import make_learner
     from birl_jax.replay import replay_scan
@@ -183,8 +185,9 @@ def _particle_program(task, config):
             learner = make_learner(task, dataclasses.replace(config, epsilon=theta["epsilon"],
                                                              eta=theta.get("eta", config.eta)))
             state, refused = replay_scan(learner, key, states, actions, utterances)
+            collapsed = None if state.rewards.terms is None else (state.rewards.terms, state.profile_log_prior)
             return (learner.slot_weights(state), state.rewards.q_values, learner.mixture_mean(state),
-                    state.tables.tables, state.tables.log_weights, state.log_evidence, refused)
+                    state.tables.tables, state.tables.log_weights, collapsed, state.log_evidence, refused)
 
         if len(_PROGRAMS) >= 8:
             _PROGRAMS.pop(next(iter(_PROGRAMS)))
@@ -223,21 +226,45 @@ def particle_log_evidence(session, theta: dict, *, config=None, seed: int = 0) -
 
 
 def _posterior_draws(session, posterior, samples: int, seed: int):
-    """``samples`` draws of (slot, profile, table) from the product of the posterior's marginals, as the arrays
-    the completed log-likelihood reads: Q at the session's states ``[T, n, A]``, one-hot profiles ``[n, 8]``
-    and tables ``[n, n_u]`` (a fixed ``n = samples``, so its gradient compiles once per fit)."""
-    slot_weights, q_values, mixture, tables, table_log_weights, _ = posterior
+    """``samples`` draws of (slot, profile, table) from the posterior, as the arrays the completed
+    log-likelihood reads: Q at the session's states ``[T, n, A]``, one-hot profiles ``[n, 8]`` and tables
+    ``[n, n_u]`` (a fixed ``n = samples``, so its gradient compiles once per fit).
+
+    Under the collapsed scoring (the default) the draws are joint: a slot from its weight, then a profile
+    from ``p(k | R, D)`` and each word's meaning from ``p(f | R, k, D)``, both read off the slot's collapsed
+    terms (``learner.collapsed``). Otherwise from the product of the filters' marginals, which breaks
+    their correlation: a profile and a reading of a word that explain the log only together (profile 3
+    and ``ba`` = WRONG, against profile 2 and ``ba`` = NONE) are then drawn apart, and the completed
+    likelihood explains the mismatched pairs by noise (measured on a 30-step taught log: the fit moved
+    epsilon from 0.1 to 0.51 and the evidence down by 6.4 nats; docs/fit.md).
+    """
+    slot_weights, q_values, mixture, tables, table_log_weights, collapsed, _ = posterior
     rng = np.random.default_rng(seed)
 
     def draw(p):
         p = np.asarray(p, np.float64)
-        return jnp.asarray(rng.choice(p.size, size=samples, p=p / p.sum()))
+        return rng.choice(p.size, size=samples, p=p / p.sum())
 
-    table_weights = np.exp(np.asarray(table_log_weights, np.float64) - np.max(table_log_weights))
-    slots, profiles, chosen = draw(slot_weights), draw(mixture), draw(table_weights)
+    def categorical(log_p):  # one draw per row of log_p[n, K] (Gumbel-max)
+        return np.argmax(log_p + rng.gumbel(size=log_p.shape), axis=-1)
+
+    slots = draw(slot_weights)
+    if collapsed is not None:
+        terms, profile_log_prior = collapsed
+        known = np.asarray(terms.known, np.float64)[:, slots].T  # [n, 8]
+        words = np.moveaxis(np.asarray(terms.words, np.float64)[..., slots], -1, 0)  # [n, W, 8, F]
+        log_p_profile = np.asarray(profile_log_prior, np.float64) + known + np.sum(
+            np.logaddexp.reduce(words, axis=-1), axis=1)
+        profiles = categorical(log_p_profile)
+        chosen = categorical(words[np.arange(samples), :, profiles])  # [n, W]
+        table_draws = jnp.asarray(chosen, jnp.int32)
+    else:
+        table_weights = np.exp(np.asarray(table_log_weights, np.float64) - np.max(table_log_weights))
+        profiles = draw(mixture)
+        table_draws = jnp.asarray(tables)[draw(table_weights)]
     states = _session_arrays(session)[0]
     return (jnp.swapaxes(jnp.asarray(q_values)[slots][:, states, :], 0, 1),
-            jax.nn.one_hot(profiles, NUM_PROFILES), jnp.asarray(tables)[chosen])
+            jax.nn.one_hot(profiles, NUM_PROFILES), table_draws)
 
 
 def _completed_log_likelihood(session, tie_tol: float) -> Callable:

@@ -124,6 +124,34 @@ def test_particle_fit_agrees_with_the_exact_fit():
         assert estimate == pytest.approx(float(evidence(epsilon)), abs=1.0)
 
 
+def test_particle_draws_keep_the_profile_and_the_words_together():
+    """A teacher who names correct actions and says only the unknown "ba" after wrong ones: profile 3 with
+    ba = WRONG and profile 2 with ba = NONE explain the log equally. The fit's posterior draws must keep
+    each profile with its reading (drawn apart, the mismatched pairs pull epsilon up: docs/fit.md)."""
+    from birl_jax.fit import _learner_config, _posterior_draws, _run_filter
+    from birl_jax.mdp import optimal_action_mask
+    from birl_jax.session import Session
+    from birl_jax.tasks import object_collecting
+
+    task = object_collecting(3)
+    vocabulary, _ = default_vocabulary(task.action_names, 2)
+    q, _ = value_iteration(task.mdp, task.reward(task.hypothesis((True, False, True), (2, 0, 6))), max_iters=400)
+    mask = np.asarray(optimal_action_mask(q))
+    rng = np.random.default_rng(0)
+    states, actions = rng.integers(0, task.num_states, 40), rng.integers(0, task.num_actions, 40)
+    utterances = [vocabulary.index(task.action_names[a] if mask[x, a] else "ba") for x, a in zip(states, actions)]
+    session = Session(task, vocabulary, 0.1, None, states, actions, utterances)
+    config = _learner_config(session, LearnerConfig(n_reward=60, coupling="mean", reward_scoring="collapsed"))
+    posterior = _run_filter(session, config, {"epsilon": 0.1}, seed=0)
+    _, profiles, tables = _posterior_draws(session, posterior, 2000, seed=1)
+    profile = np.argmax(np.asarray(profiles), axis=1) + 1
+    ba = np.asarray(tables)[:, 0]
+    wrong, none = vocabulary.meaning_index("WRONG"), vocabulary.meaning_index("NONE")
+    assert 0.1 < np.mean(profile == 3) < 0.9 and 0.1 < np.mean(profile == 2) < 0.9  # the posterior is split ...
+    assert np.mean(ba[profile == 3] == wrong) > 0.95  # ... and each profile keeps its own reading of "ba"
+    assert np.mean(ba[profile == 2] == none) > 0.95
+
+
 def test_fit_and_replay_commands(tmp_path, capsys):
     log = tmp_path / "soft.jsonl"
     write_session(log, _session(chain(5), steps=40, epsilon=0.1, teacher_eta=2.0, seed=3))
