@@ -165,6 +165,9 @@ def test_resume_goes_on_from_the_very_state(tmp_path, mask):
     state = teach(b, mask, 3)
     assert state["beliefs"] == full["beliefs"] and state["state"] == full["state"]
     assert log_steps(cut) == log_steps(whole)
+    # a whole last line that only lost its newline is kept
+    cut.write_text("".join(lines[:6]).rstrip("\n"))
+    assert TeachSession.resume(str(cut))._resumed.num_steps == 5 and cut.read_text().endswith("}\n")
     with pytest.raises(ValueError, match=r"--seed 4 \(the log has 3\).*--words ba \(the log has ba,ko\)"):
         TeachSession.resume(str(cut), {"seed": 4, "words": ("ba",), "size": 3, "strategy": None})
 

@@ -394,13 +394,21 @@ def _flag_text(value) -> str:
 
 
 def _drop_partial_last_line(path) -> None:
-    """A session killed while writing a step leaves a last line without its newline: that step was never
-    learned from (the log is written first), so it is dropped."""
+    """A session killed while writing a step leaves a last line without its newline and cut short: that step
+    was never learned from (the log is written first), so it is dropped. A whole last line that only lacks its
+    newline (a file edited by hand) gets it back instead."""
     try:
         with open(path, "rb+") as f:
             data = f.read()
-            if data and not data.endswith(b"\n"):
-                f.truncate(data.rfind(b"\n") + 1)
+            if not data or data.endswith(b"\n"):
+                return
+            start = data.rfind(b"\n") + 1
+            try:
+                json.loads(data[start:])
+            except ValueError:
+                f.truncate(start)
+            else:
+                f.write(b"\n")
     except OSError as err:
         raise SessionLogError(path, 0, "file", err.strerror or str(err)) from None
 

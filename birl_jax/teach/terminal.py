@@ -1,7 +1,7 @@
 """The terminal interface of ``birl-jax teach``: the world and the beliefs as plain text, answers on stdin.
 
 One answer a line: an utterance of the vocabulary, an empty line for silence, ``:done``
-to finish (the end of input finishes too, with exit status 0), ``:help`` for the
+to finish (the end of input and Ctrl-C finish too, with exit status 0), ``:help`` for the
 allowed answers. It works over ssh and in a pipe (``birl-jax teach --ui terminal <
 answers.txt``); on a terminal the screen is cleared between steps.
 """
@@ -102,7 +102,10 @@ def run_terminal(session: TeachSession, stdin: TextIO | None = None, stdout: Tex
         say(_allowed(session))
         stdout.write(f"answer {state['step'] + 1}> ")
         stdout.flush()
-        line = stdin.readline()
+        try:
+            line = stdin.readline()
+        except KeyboardInterrupt:  # Ctrl-C: as ':done' (every answered step is in the log already)
+            line = ""
         if not line:  # end of input: as ':done'
             say("")
             break
