@@ -677,6 +677,19 @@ _TEACH_DEFAULTS = {"task": "object_collecting", "size": 4, "strategy": "active",
                    "seed": 0}
 
 
+def _use_compilation_cache() -> None:
+    """JAX's persistent compilation cache for ``teach`` (unless ``JAX_COMPILATION_CACHE_DIR`` names one), so
+    that a person's second session starts in seconds: ``$XDG_CACHE_HOME/birl_jax/jax`` (``~/.cache``)."""
+    import os
+
+    import jax
+
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    jax.config.update("jax_compilation_cache_dir", os.path.join(base, "birl_jax", "jax"))
+
+
 def _new_log_name(stem: str) -> str:
     """``STEM.jsonl``, or ``STEM-2.jsonl``, ... if taken (two sessions started in the same second)."""
     import os
@@ -722,6 +735,7 @@ def _cmd_teach(args) -> int:
             session = TeachSession.start(teach_options, log)
     except (ValueError, FileExistsError, SessionLogError) as err:
         raise UsageError(str(err)) from None
+    _use_compilation_cache()
     if args.ui == "terminal":
         from birl_jax.teach.terminal import run_terminal
 
