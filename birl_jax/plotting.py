@@ -143,7 +143,7 @@ def plot_figure(series, path: str, *, title: str = "", symbols: str | None = Non
         first = next(iter(series.values()), {})
         symbols = "heard" if "heard_symbols_correct" in first and "symbols_correct" not in first else "all"
     panels = _panels(symbols)
-    fig, axes = plt.subplots(len(panels), 1, figsize=(6, 7), sharex=True)
+    fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 7.5), sharex=True)
     for (label, lines), colour in zip(series.items(), ("tab:blue", "tab:orange", "tab:green", "tab:red")):
         for ax, panel in zip(axes, panels):
             for k, (name, _) in enumerate(panel):
@@ -152,13 +152,13 @@ def plot_figure(series, path: str, *, title: str = "", symbols: str | None = Non
                         label=(label or None) if k == 0 else None)
                 if line.low is not None:
                     ax.fill_between(line.steps, line.low, line.high, color=colour, alpha=0.2)
-            ax.set_ylabel(panel[0][1])
+            ax.set_ylabel(panel[0][1], fontsize=9)
             ax.grid(alpha=0.3)
     if any(series):
         axes[0].legend(loc="best")
     axes[-1].set_xlabel("interaction step")
     if title:
-        axes[0].set_title(title)
+        axes[0].set_title(title, fontsize=10, wrap=True)  # a long title (the band named) stays on the page
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

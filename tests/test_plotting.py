@@ -44,7 +44,7 @@ def test_plot_command_writes_a_png_of_the_expected_size(tmp_path, capsys):
     assert main(["plot", str(tmp_path), "--out", str(out), "--figure", "3", "--profile", "5"]) == 0
     header = out.read_bytes()[:24]
     assert header[:8] == b"\x89PNG\r\n\x1a\n"
-    assert struct.unpack(">II", header[16:24]) == (600, 700)
+    assert struct.unpack(">II", header[16:24]) == (750, 750)
     assert main(["plot", str(tmp_path / "missing"), "--out", str(out)]) == 2
     assert "cannot read a sweep" in capsys.readouterr().err
 
