@@ -30,11 +30,16 @@ NAMES = ("policy_loss", "true_profile_weight", "heard_symbols", "heard_symbols_c
 
 
 def read_partial(folder: str) -> tuple[dict, list[dict], dict, np.ndarray]:
-    """``(metrics [conditions, runs, steps + 1], conditions, config, run indices)`` from the chunk files,
-    keeping the runs present in every condition."""
+    """``(metrics [conditions, runs, steps + 1], conditions, config, run indices)``: a finished sweep's
+    ``metrics.npz``, else the chunk files, keeping the runs present in every condition."""
     with open(os.path.join(folder, "config.json")) as f:
         config = json.load(f)
     conditions = [{"profile": p, "strategy": s} for p in config["profiles"] for s in config["strategies"]]
+    assembled = os.path.join(folder, "metrics.npz")
+    if os.path.exists(assembled):
+        with np.load(assembled) as data:
+            metrics = {name: data[name] for name in NAMES}
+        return metrics, conditions, config, np.arange(config["first_run"], config["first_run"] + config["runs"])
     by_condition: list[dict[int, dict]] = [{} for _ in conditions]
     for path in sorted(glob.glob(os.path.join(folder, "chunks", "c*_r*.npz"))):
         with np.load(path) as chunk:
@@ -76,7 +81,17 @@ def checks(folder: str) -> dict:
             "solved": float(solved_all.mean()), "solved_interval": list(wilson_interval(int(solved_all.sum()),
                                                                                         solved_all.size)),
             "profile_weight_nonempty": float(weights[:, nonempty].mean()),
-            "seconds": sum(float(np.load(p)["seconds"]) for p in glob.glob(os.path.join(folder, "chunks", "*.npz")))}
+            "seconds": chunk_seconds(folder)}
+
+
+def chunk_seconds(folder: str) -> float:
+    """The sweep's compute time: the sum of its chunks' seconds (``config.json``'s ``chunk_seconds`` once the
+    chunks are gone, where recorded; else the chunks on disk)."""
+    paths = glob.glob(os.path.join(folder, "chunks", "*.npz"))
+    if paths:
+        return sum(float(np.load(p)["seconds"]) for p in paths)
+    with open(os.path.join(folder, "config.json")) as f:
+        return float(json.load(f).get("chunk_seconds", float("nan")))
 
 
 def markdown(result: dict) -> str:
