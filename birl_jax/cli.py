@@ -726,8 +726,6 @@ def _cmd_teach(args) -> int:
             options = {name: _TEACH_DEFAULTS[name] if value is None else value
                        for name, value in given.items() if name != "words"}
             task = {"name": options["task"], "size": options["size"]}
-            if options["task"] != "object_collecting":
-                raise UsageError(f"--task: teach supports object_collecting, got {options['task']!r}")
             teach_options = TeachOptions(task=task, words=UNKNOWN_WORDS if words is None else words,
                                          strategy=options["strategy"], n_reward=options["n_reward"],
                                          max_steps=options["max_steps"], seed=options["seed"])

@@ -16,7 +16,7 @@ import numpy as np
 
 from birl_jax.learner import LearnerConfig, make_learner
 
-__all__ = ["particle_posterior"]
+__all__ = ["hypothesis_marginal", "particle_posterior"]
 
 
 _PROGRAMS: dict = {}
@@ -55,6 +55,22 @@ def _replay_program(task, config: LearnerConfig):
     return _PROGRAMS[cache_key]
 
 
+def hypothesis_marginal(task, hypotheses, weights) -> dict[str, float]:
+    """``{label: probability}`` of the slots' hypotheses (leaves ``[N, ...]``) under their weights ``[N]``, the
+    slots that share a hypothesis summed; only labels of positive weight."""
+    hypotheses, weights = jax.device_get((hypotheses, weights))  # one transfer, then NumPy rows
+    kept = np.nonzero(np.asarray(weights) > 0)[0]
+    rows = np.concatenate([np.asarray(x)[kept].reshape(kept.size, -1).astype(np.int64)
+                           for x in jax.tree.leaves(hypotheses)], axis=1)
+    _, first, which = np.unique(rows, axis=0, return_index=True, return_inverse=True)  # each hypothesis labelled once
+    totals = np.bincount(which.reshape(-1), weights=np.asarray(weights, np.float64)[kept], minlength=first.size)
+    marginal: dict[str, float] = {}
+    for j, i in enumerate(kept[first]):
+        label = task.label(jax.tree.map(lambda x, i=i: x[i], hypotheses))
+        marginal[label] = marginal.get(label, 0.0) + float(totals[j])
+    return marginal
+
+
 def particle_posterior(session, config: LearnerConfig, seed: int = 0) -> dict[str, Any]:
     """The particle learner's posterior after a logged session, as the replay JSON.
 
@@ -83,15 +99,13 @@ def particle_posterior(session, config: LearnerConfig, seed: int = 0) -> dict[st
             f"particle posterior: step {t + 1} of the session (state {int(session.states[t])}, action "
             f"{task.action_names[int(session.actions[t])]}, utterance {utterance!r}) has probability zero under "
             "every particle of the learner (epsilon = 0 with contradicting feedback?)")
-    weights = np.asarray(weights, np.float64)
     task_marginal: dict[str, float] = {}
     if task.num_hypotheses <= 10_000:  # list every hypothesis, as the exact method does
         every = task.all_hypotheses()
         for i in range(task.num_hypotheses):
             task_marginal[task.label(jax.tree.map(lambda x, i=i: x[i], every))] = 0.0
-    for i in np.nonzero(weights > 0)[0]:
-        label = task.label(jax.tree.map(lambda x, i=i: x[i], hypotheses))
-        task_marginal[label] = task_marginal.get(label, 0.0) + float(weights[i])
+    for label, p in hypothesis_marginal(task, hypotheses, weights).items():
+        task_marginal[label] = task_marginal.get(label, 0.0) + p
     return {
         "task": task_marginal,
         "profiles": [float(p) for p in np.asarray(mixture)],

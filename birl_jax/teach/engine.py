@@ -30,24 +30,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from birl_jax.acquisition import STRATEGIES, choose_action, choose_query
-from birl_jax.feedback import NUM_PROFILES
+from birl_jax.feedback import PROFILE_TABLE, RESPONSES
 from birl_jax.language import Vocabulary, default_vocabulary
 from birl_jax.learner import LearnerConfig, make_learner
+from birl_jax.replay import hypothesis_marginal
 from birl_jax.session import FORMAT, Session, SessionLogError, read_session
 from birl_jax.tasks import Task, make_task
+from birl_jax.validation import require_choice, require_integer
 
 __all__ = ["AnswerError", "StaleAnswer", "TeachOptions", "TeachSession", "teach_vocabulary"]
 
-PROFILE_NAMES = (
-    "1: names the action / names the action",
-    "2: names the action / silent",
-    "3: names the action / 'wrong'",
-    "4: silent / names the action",
-    "5: silent / 'wrong'",
-    "6: 'correct' / names the action",
-    "7: 'correct' / silent",
-    "8: 'correct' / 'wrong'",
-)
+_SAYS = {"A": "names the action", "CORRECT": "'correct'", "WRONG": "'wrong'", "NONE": "silent"}
+PROFILE_NAMES = tuple(f"{k}: {_SAYS[RESPONSES[after_correct]]} / {_SAYS[RESPONSES[after_wrong]]}"
+                      for k, (after_correct, after_wrong) in enumerate(PROFILE_TABLE, start=1))  # Table I
 TOP_TASKS = 5
 ACTION_TEMPERATURE = 10.0  # the robot's Boltzmann action choice, as in ``run`` (``RunConfig``)
 
@@ -99,14 +94,10 @@ class TeachOptions:
     epsilon: float = 0.1
 
     def __post_init__(self):
-        if self.strategy not in STRATEGIES:
-            raise ValueError(f"--strategy: {self.strategy!r} is not allowed; allowed: {', '.join(STRATEGIES)}")
-        for name in ("n_reward", "max_steps"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"--{name.replace('_', '-')}: must be an integer >= 1, got {value!r}")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise ValueError(f"--seed: must be an integer >= 0, got {self.seed!r}")
+        require_choice("--strategy", self.strategy, STRATEGIES)
+        require_integer("--n-reward", self.n_reward, low=1)
+        require_integer("--max-steps", self.max_steps, low=1)
+        require_integer("--seed", self.seed, low=0)
         if self.task.get("name") != "object_collecting":
             raise ValueError(f"--task: teach supports object_collecting, got {self.task.get('name')!r}")
 
@@ -209,8 +200,7 @@ class TeachSession:
             hypotheses = state.rewards.hypotheses
             collect = hypotheses.collect.astype(jnp.float32)  # [N, C]
             cells = jax.nn.one_hot(hypotheses.dest, task.size * task.size)  # [N, C, cells]
-            return {"weights": weights, "collect": hypotheses.collect, "dest": hypotheses.dest,
-                    "p_collect": weights @ collect,
+            return {"weights": weights, "hypotheses": hypotheses, "p_collect": weights @ collect,
                     "delivery": jnp.einsum("n,nc,ncx->cx", weights, collect, cells),
                     "profiles": learner.mixture_mean(state), "meanings": learner.meaning_marginals(state)}
 
@@ -264,7 +254,7 @@ class TeachSession:
             self.is_done, self.reason = True, f"the learner's history is full ({self.options.max_steps} steps)"
         x, a = self._propose(jax.random.fold_in(self._choices_key, self.step), self._state)
         self.query = (int(x), int(a))
-        self._belief = jax.device_get(self._beliefs(self._state))
+        self._belief = self._belief_summary(jax.device_get(self._beliefs(self._state)))
 
     # --- what the interfaces call ------------------------------------------------------------------------------
 
@@ -335,14 +325,12 @@ class TeachSession:
     def beliefs(self) -> dict[str, Any]:
         """``tasks`` (the top hypotheses, ``[[label, probability], ...]``), ``profiles`` (8 weights), ``meanings``
         (word -> meaning -> probability), and per object class ``collect`` (P(collect)) and ``delivery``
-        (``[cells]``: P(collect and deliver to the cell), row-major)."""
-        b = self._belief
-        labels: dict[str, float] = {}
-        for i in np.nonzero(b["weights"] > 0)[0]:
-            label = (f"collect={','.join(str(int(c)) for c in b['collect'][i])} "
-                     f"dest={','.join(str(int(d)) for d in b['dest'][i])}")
-            labels[label] = labels.get(label, 0.0) + float(b["weights"][i])
-        top = sorted(labels.items(), key=lambda item: -item[1])[:TOP_TASKS]
+        (``[cells]``: P(collect and deliver to the cell), row-major). Computed once per step."""
+        return self._belief
+
+    def _belief_summary(self, b: dict) -> dict[str, Any]:
+        marginal = hypothesis_marginal(self.task, b["hypotheses"], b["weights"])
+        top = sorted(marginal.items(), key=lambda item: -item[1])[:TOP_TASKS]
         return {
             "tasks": [[label, p] for label, p in top],
             "profiles": [float(p) for p in b["profiles"]],
@@ -412,5 +400,3 @@ def _drop_partial_last_line(path) -> None:
     except OSError as err:
         raise SessionLogError(path, 0, "file", err.strerror or str(err)) from None
 
-
-assert len(PROFILE_NAMES) == NUM_PROFILES

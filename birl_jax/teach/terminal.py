@@ -118,7 +118,7 @@ def run_terminal(session: TeachSession, stdin: TextIO | None = None, stdout: Tex
             state = session.answer(answer, state["step"])
         except (AnswerError, StaleAnswer) as err:
             say(f"not recorded: {err}")
-    ended = session.done() if not state["done"] else session.done(state["reason"])
+    ended = session.done()  # an ended session keeps its reason
     print_summary(ended, say)
     return 0
 
