@@ -19,7 +19,7 @@ from birl_jax.language import Vocabulary
 from birl_jax.likelihood import observation_log_likelihood
 from birl_jax.mdp import DEFAULT_TIE_TOL, value_iteration
 
-__all__ = ["diagnose_sweep", "session_log_likelihood"]
+__all__ = ["diagnose_sweep", "heard_from_logs", "session_log_likelihood"]
 
 
 def session_log_likelihood(task, vocabulary: Vocabulary, states, actions, utterances, hypothesis, mixture, table,
@@ -116,3 +116,52 @@ def diagnose_sweep(folder: str, run: int | None = None, condition: int | None = 
             records.append({"condition": c, "profile": cond["profile"], "strategy": cond["strategy"], "run": r,
                             "policy_loss": float(loss[c, i]), **entries, "verdict": verdict})
     return records
+
+
+def heard_from_logs(folder: str) -> dict[str, np.ndarray]:
+    """The hearing counts of every run of a sweep, recomputed from its logged ``(x, a, g)`` and its truths.
+
+    For a sweep written before the ``heard_distinguishable_*`` metrics: which
+    words were heard with their true meaning (``metrics.heard_increment``, the
+    run's own rule), and which of them are distinguishable under the run's
+    truth (``metrics.distinguishable_meanings``).
+
+    Returns:
+      ``heard`` ``[conditions, runs, steps + 1, n_unknown]`` bool, each word heard at least ``HEARD_TIMES``
+      times by that step; ``distinguishable`` ``[conditions, runs, n_unknown]`` bool; ``final_table``
+      ``[conditions, runs, n_unknown]``, the learner's heaviest table particle at the end.
+
+    Raises:
+      SweepError: not a finished sweep with its chunk files.
+    """
+    from birl_jax.experiment import run_key, true_hypothesis, true_meaning_table
+    from birl_jax.metrics import HEARD_TIMES, heard_increment, make_truth
+    from birl_jax.sweep import read_diagnostics, read_sweep
+    from birl_jax.tasks import make_task
+    from birl_jax.teacher import pure_mixture
+
+    _, conditions, config = read_sweep(folder)
+    diagnostics = read_diagnostics(folder)
+    task = make_task(config["task"])
+    vocabulary, *_, tie_tol = _learner_model(config, task)
+    table = jnp.asarray(true_meaning_table(vocabulary))
+    runs = jnp.arange(config["first_run"], config["first_run"] + config["runs"])
+    rewards = jax.vmap(lambda r: task.reward(true_hypothesis(task, run_key(config["seed"], r))))(runs)
+
+    @jax.jit
+    def one_condition(mixture, states, actions, utterances):
+        def one_run(reward, xs, as_, gs):
+            truth = make_truth(task, reward, mixture, table, known_counts=vocabulary.known_counts, tie_tol=tie_tol)
+            steps = jax.vmap(lambda x, a, g: heard_increment(truth, vocabulary.unknown_indices, x, a, g))(xs, as_, gs)
+            counts = jnp.concatenate([jnp.zeros((1, table.shape[0]), jnp.int32), jnp.cumsum(steps, 0)])
+            return counts >= HEARD_TIMES, truth.distinguishable
+        return jax.lax.map(lambda args: one_run(*args), (rewards, states, actions, utterances))
+
+    heard, distinguishable = [], []
+    for c, condition in enumerate(conditions):
+        h, d = one_condition(pure_mixture(condition["profile"]), *(jnp.asarray(diagnostics[name][c])
+                                        for name in ("log_states", "log_actions", "log_utterances")))
+        heard.append(np.asarray(h))
+        distinguishable.append(np.asarray(d))
+    return {"heard": np.stack(heard), "distinguishable": np.stack(distinguishable),
+            "final_table": np.asarray(diagnostics["info_final_table"])}

@@ -265,7 +265,8 @@ def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
         key = jax.random.wrap_key_data(key_data)
         _, init_key, steps_key = jax.random.split(key, 3)
         hypothesis = true_hypothesis(task, key)
-        truth = make_truth(task, task.reward(hypothesis), mixture, true_table, tie_tol=tie_tol)
+        truth = make_truth(task, task.reward(hypothesis), mixture, true_table, known_counts=vocabulary.known_counts,
+                           tie_tol=tie_tol)
         teacher = Teacher(truth.optimal_mask, truth.mixture, true_meanings, jnp.float32(config.teacher_epsilon))
         context = RunContext(truth, teacher, steps_key)
         profiles = mixture > 0 if "profile" in config.known else None

@@ -100,6 +100,11 @@ class Vocabulary:
     def num_unknown(self) -> int:
         return len(self.unknown_indices)
 
+    @property
+    def known_counts(self) -> tuple[int, ...]:
+        """Per meaning, how many known utterances have it (at least one each)."""
+        return tuple(self.known_meanings.count(f) for f in range(self.num_meanings))
+
     def index(self, utterance: str) -> int:
         try:
             return self.utterances.index(utterance)

@@ -13,7 +13,14 @@
 - ``heard_symbols``: unknown words heard at least ``HEARD_TIMES`` (3) times with
   their true meaning so far; ``heard_symbols_correct``: of those, the words whose
   most probable meaning is the true one (the fairest of the three counts: a word
-  never heard cannot be learned).
+  never heard cannot be learned);
+- ``heard_distinguishable_symbols`` and ``heard_distinguishable_symbols_correct``:
+  the same two counts over the words whose true meaning is distinguishable
+  under the truth (``distinguishable_meanings``). Where two meanings are
+  interchangeable (in a task with nothing to collect, every move, stay and
+  release is optimal in every state), swapping them in the table leaves the
+  likelihood of every log unchanged, so no learner can tell which word is which;
+  a hearing of such a word is evidence of nothing.
 
 "Heard with its true meaning" is decided from what a log shows, the step
 ``(x, a, g)`` and the truth: ``g`` is unknown word w and w's true meaning is one
@@ -39,8 +46,8 @@ from birl_jax.mdp import (
     value_iteration,
 )
 
-__all__ = ["HEARD_TIMES", "METRIC_NAMES", "MetricValues", "Truth", "expressible_meanings", "heard_increment",
-           "initial_metric_values", "make_truth", "run_metrics", "teacher_meanings", "warm_run_metrics"]
+__all__ = ["HEARD_TIMES", "METRIC_NAMES", "MetricValues", "Truth", "distinguishable_meanings", "expressible_meanings",
+           "heard_increment", "initial_metric_values", "make_truth", "run_metrics", "teacher_meanings", "warm_run_metrics"]
 
 METRIC_NAMES = (
     "policy_loss",
@@ -51,6 +58,8 @@ METRIC_NAMES = (
     "identifiable_symbols_correct",
     "heard_symbols",
     "heard_symbols_correct",
+    "heard_distinguishable_symbols",
+    "heard_distinguishable_symbols_correct",
 )
 HEARD_TIMES = 3
 
@@ -63,7 +72,8 @@ class Truth(NamedTuple):
     optimal_values: jax.Array  # [S] float32
     mixture: jax.Array  # [8] float32
     table: jax.Array  # [n_unknown] int32, true meanings of the unknown words
-    identifiable: jax.Array  # [n_unknown] bool
+    identifiable: jax.Array  # [n_unknown] bool, true meaning expressible by the mixture
+    distinguishable: jax.Array  # [n_unknown] bool, true meaning distinguishable under the truth
 
 
 def expressible_meanings(mixture: jax.Array, num_actions: int) -> jax.Array:
@@ -75,16 +85,56 @@ def expressible_meanings(mixture: jax.Array, num_actions: int) -> jax.Array:
     return jnp.concatenate([actions, used[jnp.asarray([SAY_CORRECT, SAY_WRONG, SAY_NONE])]])
 
 
-def make_truth(task, reward, mixture, table, *, solve_iters: int = 400, eval_iters: int = 1000,
+def distinguishable_meanings(optimal_mask: jax.Array, mixture: jax.Array, query_states: jax.Array,
+                             table: jax.Array, known_counts=None) -> jax.Array:
+    """``[F]`` bool: the meanings no other meaning can stand in for under the truth.
+
+    Meanings f and f' are interchangeable when every profile of the mixture's
+    support means them with the same probability after every action in every
+    query state (Table I: ``p_k(f | x, a, R_true)``, "A" spread over the
+    optimal set), and either they have as many known words and as many unknown
+    words (in ``table``), or neither is ever meant (their words are heard only
+    as noise, whatever their counts). Then swapping f and f' among the unknown
+    words leaves ``p(g | x, a)`` of every utterance unchanged: the true table
+    and the swapped one have the same posterior after any session. f is
+    distinguishable when it has no such partner.
+
+    Args:
+      optimal_mask: ``[S, A]`` bool, ``A*(s, R_true)``.
+      mixture: ``[8]`` the true mixture.
+      query_states: ``[Q]`` the states a query can place the learner in.
+      table: ``[n_unknown]`` int, the unknown words' true meanings.
+      known_counts: ``[F]`` known words per meaning (default: one each).
+    """
+    mask = optimal_mask[query_states]  # [Q, A]
+    num_actions = mask.shape[1]
+    num_f = num_actions + 3
+    responses = jnp.asarray(PROFILE_TABLE)[:, jnp.where(mask, 0, 1)]  # [8, Q, A] response after each action
+    responses = jnp.where((jnp.asarray(mixture) > 0)[:, None, None], responses, -1)  # off the support: nothing
+    share = mask / jnp.sum(mask, axis=-1, keepdims=True)  # [Q, B] each optimal name's share of "A"
+    names = jnp.where((responses == NAME_ACTION)[..., None], share[None, :, None, :], 0.0)  # [8, Q, A, B]
+    others = jnp.stack([responses == SAY_CORRECT, responses == SAY_WRONG, responses == SAY_NONE], -1)
+    rows = jnp.concatenate([names, others.astype(names.dtype)], -1).reshape(-1, num_f).T  # [F, 8 * Q * A]
+    known = jnp.ones(num_f, jnp.int32) if known_counts is None else jnp.asarray(known_counts, jnp.int32)
+    unknown = jnp.zeros(num_f, jnp.int32).at[jnp.asarray(table, jnp.int32)].add(1)
+    never = ~jnp.any(rows > 0, axis=-1)  # [F]
+    counts_agree = (known[:, None] == known[None, :]) & (unknown[:, None] == unknown[None, :])
+    same = jnp.all(rows[:, None, :] == rows[None, :, :], axis=-1) & (counts_agree | never[:, None])
+    return ~jnp.any(same & ~jnp.eye(num_f, dtype=bool), axis=-1)
+
+
+def make_truth(task, reward, mixture, table, *, known_counts=None, solve_iters: int = 400, eval_iters: int = 1000,
                tie_tol: float = DEFAULT_TIE_TOL) -> Truth:
-    """The truth of one run: solves the true task (jittable)."""
+    """The truth of one run: solves the true task (jittable). ``known_counts``: ``[F]`` known words per
+    meaning, for ``distinguishable_meanings`` (default: one each)."""
     q, _ = value_iteration(task.mdp, reward, max_iters=solve_iters)
     mask = optimal_action_mask(q, tie_tol)
     values = policy_evaluation(task.mdp, reward, greedy_policy(q, tie_tol), max_iters=eval_iters)
     mixture = jnp.asarray(mixture, jnp.float32)
     table = jnp.asarray(table, jnp.int32)
     identifiable = expressible_meanings(mixture, task.num_actions)[table]
-    return Truth(reward, mask, values, mixture, table, identifiable)
+    distinguishable = distinguishable_meanings(mask, mixture, task.query_states, table, known_counts)[table]
+    return Truth(reward, mask, values, mixture, table, identifiable, distinguishable)
 
 
 def teacher_meanings(truth: Truth, state, action) -> jax.Array:
@@ -127,6 +177,9 @@ def _scores(truth: Truth, policy, values, mixture_mean, meaning_marginals, heard
         "identifiable_symbols_correct": jnp.sum(correct_symbols & truth.identifiable).astype(jnp.float32),
         "heard_symbols": jnp.sum(heard).astype(jnp.float32),
         "heard_symbols_correct": jnp.sum(correct_symbols & heard).astype(jnp.float32),
+        "heard_distinguishable_symbols": jnp.sum(heard & truth.distinguishable).astype(jnp.float32),
+        "heard_distinguishable_symbols_correct": jnp.sum(correct_symbols & heard & truth.distinguishable
+                                                         ).astype(jnp.float32),
     }
 
 

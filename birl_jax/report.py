@@ -11,7 +11,8 @@ __all__ = ["SUMMARY_METRICS", "compare_strategies", "comparison_table", "markdow
            "summarize"]
 
 SUMMARY_METRICS = ("policy_loss", "true_profile_weight", "symbols_correct", "identifiable_symbols_correct",
-                   "heard_symbols", "heard_symbols_correct")
+                   "heard_symbols", "heard_symbols_correct", "heard_distinguishable_symbols",
+                   "heard_distinguishable_symbols_correct")
 
 
 def steps_to_solve(policy_loss: np.ndarray, solved_below: float = 0.01) -> np.ndarray:

@@ -25,7 +25,9 @@ state (a normalised log prior where a constant 1/8 was), so the
 fixtures were recorded again. Issue 11 made the collapsed scoring of the reward
 slots the default (the unknown words summed out of each slot's likelihood), which
 changes the numbers of ``object4_pairs``; all six were recorded again then, on
-the machine of that session (the other five paths are unchanged).
+the machine of that session (the other five paths are unchanged). The
+``heard_distinguishable_*`` metrics were added to the six fixtures later, after
+every array already in them had come back bit-identical.
 
 Bit identity holds for one platform: XLA compiles for the host CPU and JAX's
 version fixes its random streams and lowering. The fixture stores both; on

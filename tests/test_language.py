@@ -70,3 +70,12 @@ def test_vocabulary_lookup_errors():
         vocab.index("hello")
     with pytest.raises(ValueError, match="n_unknown"):
         default_vocabulary(ACTIONS, -1)
+
+
+def test_known_counts():
+    """Known utterances per meaning: one each by default; a second known "yes" makes CORRECT's two."""
+    vocabulary, _ = default_vocabulary(("left", "right", "stay"), 2)
+    assert vocabulary.known_counts == (1,) * 6
+    pairs = [("left", "left"), ("right", "right"), ("stay", "stay"), ("ok", "CORRECT"), ("yes", "CORRECT"),
+             ("error", "WRONG"), ("", "NONE"), ("ba", None)]
+    assert Vocabulary.from_pairs(pairs, ("left", "right", "stay")).known_counts == (1, 1, 1, 2, 1, 1)
