@@ -7,7 +7,10 @@ Wilson interval; the mean true-profile weight on all tasks and on the tasks with
 something to collect (an empty task makes every action optimal, so profiles
 that differ only after a wrong action cannot be told apart and the action names
 carry no information); ``heard_symbols_correct / heard_symbols`` (the ratio of
-the sums over runs) on all tasks and on the tasks with something to collect.
+the sums over runs) on all tasks and on the tasks with something to collect,
+and, where the sweep has them, ``heard_distinguishable_symbols_correct /
+heard_distinguishable_symbols`` on all tasks; then the same ratios per profile,
+pooled over the strategies.
 Runs that have a chunk file in every condition are used (``runs_used``), so a
 partial sweep reads as a smaller one.
 """
@@ -27,6 +30,7 @@ from birl_jax.stats import wilson_interval
 from birl_jax.tasks import make_task
 
 NAMES = ("policy_loss", "true_profile_weight", "heard_symbols", "heard_symbols_correct", "symbols_correct")
+DISTINGUISHABLE = ("heard_distinguishable_symbols", "heard_distinguishable_symbols_correct")  # where present
 
 
 def read_partial(folder: str) -> tuple[dict, list[dict], dict, np.ndarray]:
@@ -38,17 +42,20 @@ def read_partial(folder: str) -> tuple[dict, list[dict], dict, np.ndarray]:
     assembled = os.path.join(folder, "metrics.npz")
     if os.path.exists(assembled):
         with np.load(assembled) as data:
-            metrics = {name: data[name] for name in NAMES}
+            metrics = {name: data[name] for name in (*NAMES, *DISTINGUISHABLE) if name in data.files}
         return metrics, conditions, config, np.arange(config["first_run"], config["first_run"] + config["runs"])
     by_condition: list[dict[int, dict]] = [{} for _ in conditions]
     for path in sorted(glob.glob(os.path.join(folder, "chunks", "c*_r*.npz"))):
         with np.load(path) as chunk:
             c = int(chunk["condition"])
+            names = [name for name in (*NAMES, *DISTINGUISHABLE) if name in chunk.files]
             for i, run in enumerate(chunk["run_indices"]):
-                by_condition[c][int(run)] = {name: chunk[name][i] for name in NAMES}
+                by_condition[c][int(run)] = {name: chunk[name][i] for name in names}
     runs = sorted(set.intersection(*(set(d) for d in by_condition))) if by_condition else []
+    present = [name for name in (*NAMES, *DISTINGUISHABLE)
+               if not runs or all(name in d[r] for d in by_condition for r in runs)]
     metrics = {name: np.stack([np.stack([d[r][name] for r in runs]) for d in by_condition]) if runs else
-               np.zeros((len(conditions), 0, config["steps"] + 1)) for name in NAMES}
+               np.zeros((len(conditions), 0, config["steps"] + 1)) for name in present}
     return metrics, conditions, config, np.asarray(runs, np.int64)
 
 
@@ -58,6 +65,17 @@ def nonempty_tasks(config: dict, runs: np.ndarray) -> np.ndarray:
     if config["task"]["name"] != "object_collecting":
         return np.ones(runs.size, bool)
     return np.asarray([bool(np.any(true_hypothesis(task, run_key(config["seed"], int(r))).collect)) for r in runs])
+
+
+def _ratios(metrics: dict, chosen: list[int], nonempty: np.ndarray) -> dict:
+    """The heard ratios (sums over the runs of the conditions ``chosen``) at the last step."""
+    heard, correct = (metrics[name][chosen, :, -1] for name in ("heard_symbols", "heard_symbols_correct"))
+    out = {"heard_ratio": float(correct.sum() / max(heard.sum(), 1)),
+           "heard_ratio_nonempty": float(correct[:, nonempty].sum() / max(heard[:, nonempty].sum(), 1))}
+    if all(name in metrics for name in DISTINGUISHABLE):
+        distinct, distinct_correct = (metrics[name][chosen, :, -1] for name in DISTINGUISHABLE)
+        out["distinguishable_ratio"] = float(distinct_correct.sum() / max(distinct.sum(), 1))
+    return out
 
 
 def checks(folder: str) -> dict:
@@ -72,12 +90,14 @@ def checks(folder: str) -> dict:
         rows.append({**condition, "runs": int(runs.size), "solved": float(solved.mean()) if runs.size else None,
                      "solved_interval": list(wilson_interval(int(solved.sum()), runs.size)) if runs.size else None,
                      "profile_weight": float(weight.mean()), "profile_weight_nonempty": float(weight[nonempty].mean()),
-                     "heard_ratio": float(correct.sum() / max(heard.sum(), 1)),
-                     "heard_ratio_nonempty": float(correct[nonempty].sum() / max(heard[nonempty].sum(), 1)),
+                     **_ratios(metrics, [c], nonempty),
                      "heard": float(heard.mean()), "heard_correct": float(correct.mean())})
+    profiles = [{"profile": p, **_ratios(metrics, [c for c, d in enumerate(conditions) if d["profile"] == p],
+                                         nonempty)} for p in config["profiles"]]
     solved_all = metrics["policy_loss"][:, :, last] < 0.01
     weights = metrics["true_profile_weight"][:, :, last]
     return {"folder": folder, "runs_used": int(runs.size), "nonempty_runs": int(nonempty.sum()), "conditions": rows,
+            "profiles": profiles,
             "solved": float(solved_all.mean()), "solved_interval": list(wilson_interval(int(solved_all.sum()),
                                                                                         solved_all.size)),
             "profile_weight_nonempty": float(weights[:, nonempty].mean()),
@@ -100,11 +120,21 @@ def markdown(result: dict) -> str:
              f"{result['solved_interval'][1]:.4f}]; mean true-profile weight on the tasks with something to collect "
              f"{result['profile_weight_nonempty']:.4f}; {result['seconds'] / 3600:.2f} h of chunk time", "",
              "| profile | strategy | solved [95 %] | profile weight (all / with something to collect) | "
-             "heard correct / heard (all / with something to collect) |", "|---|---|---|---|---|"]
+             "heard correct / heard (all / with something to collect) | distinguishable: correct / heard |",
+             "|---|---|---|---|---|---|"]
+
+    def distinguishable(r):
+        return f"{r['distinguishable_ratio']:.3f}" if "distinguishable_ratio" in r else "-"
+
     for r in result["conditions"]:
         lines.append(f"| {r['profile']} | {r['strategy']} | {r['solved']:.3f} [{r['solved_interval'][0]:.3f}, "
                      f"{r['solved_interval'][1]:.3f}] | {r['profile_weight']:.3f} / {r['profile_weight_nonempty']:.3f} | "
-                     f"{r['heard_ratio']:.3f} / {r['heard_ratio_nonempty']:.3f} |")
+                     f"{r['heard_ratio']:.3f} / {r['heard_ratio_nonempty']:.3f} | {distinguishable(r)} |")
+    lines += ["", "| profile (both strategies) | heard correct / heard (all / with something to collect) | "
+              "distinguishable: correct / heard |", "|---|---|---|"]
+    for r in result["profiles"]:
+        lines.append(f"| {r['profile']} | {r['heard_ratio']:.3f} / {r['heard_ratio_nonempty']:.3f} | "
+                     f"{distinguishable(r)} |")
     return "\n".join(lines)
 
 

@@ -899,8 +899,9 @@ def _add_plot_command(sub) -> None:
                       help="the spread over runs: clip (mean ± std clipped to the metric's range, the default), "
                            "std (unclipped), sem (± the standard error of the mean) or iqr (median and quartiles)")
     plot.add_argument("--symbols", default="all",
-                      help="the symbols panel: all (correctly assigned symbols, the paper's) or heard "
-                           "(heard_symbols_correct against heard_symbols)")
+                      help="the symbols panel: all (correctly assigned symbols, the paper's), heard "
+                           "(heard_symbols_correct against heard_symbols) or distinguishable (the same over "
+                           "the words whose meaning the true task lets a learner tell apart)")
     plot.set_defaults(handler=_cmd_plot)
 
 

@@ -15,11 +15,15 @@ PANELS = (
     ("true_profile_weight", "weight of the true profile"),
     ("symbols_correct", "correctly assigned symbols"),
 )
-# What the symbols panel shows: every word (the paper's count), or the heard words and how many of them are right.
+# What the symbols panel shows: every word (the paper's count), the heard words and how many of them are right,
+# or the same over the heard words whose meaning the truth lets a learner tell apart (metrics.distinguishable_meanings).
 SYMBOL_PANELS = {
     "all": (("symbols_correct", "correctly assigned symbols"),),
     "heard": (("heard_symbols_correct", "heard symbols: correct (solid), heard (dashed)"),
               ("heard_symbols", None)),
+    "distinguishable": (("heard_distinguishable_symbols_correct",
+                         "heard distinguishable symbols: correct (solid), heard (dashed)"),
+                        ("heard_distinguishable_symbols", None)),
 }
 # How the spread over runs is drawn: mean +/- one std clipped to the metric's range (the default), the same
 # unclipped, mean +/- the standard error of the mean, or the median with its interquartile range.
@@ -92,7 +96,8 @@ def figure_series(metrics: dict[str, np.ndarray], conditions: list[dict], *, fig
     strategy of ``profile`` on the same axes. Steps where no run has a value
     (``metric_every > 1``) are left out. ``band_kind`` is one of ``BANDS``;
     ``symbols`` picks the third panel (``SYMBOL_PANELS``: under ``"heard"``,
-    ``heard_symbols_correct`` with its band and ``heard_symbols`` as a line);
+    ``heard_symbols_correct`` with its band and ``heard_symbols`` as a line;
+    under ``"distinguishable"`` the same two over the distinguishable words);
     ``n_unknown`` bounds the symbol counts' clipped bands from above.
     """
     if figure not in (2, 3):
@@ -102,7 +107,8 @@ def figure_series(metrics: dict[str, np.ndarray], conditions: list[dict], *, fig
     panels = _panels(symbols)
     missing = [name for panel in panels for name, _ in panel if name not in metrics]
     if missing:
-        raise ValueError(f"the sweep has no {', '.join(missing)} (it predates them); use symbols='all'")
+        hint = " or add them with benchmarks/heard_distinguishable.py" if symbols == "distinguishable" else ""
+        raise ValueError(f"the sweep has no {', '.join(missing)} (it predates them); use symbols='all'{hint}")
     chosen = [i for i, c in enumerate(conditions)
               if c["profile"] == profile and (figure == 3 or strategy is None or c["strategy"] == strategy)]
     if not chosen:
@@ -141,7 +147,8 @@ def plot_figure(series, path: str, *, title: str = "", symbols: str | None = Non
 
     if symbols is None:
         first = next(iter(series.values()), {})
-        symbols = "heard" if "heard_symbols_correct" in first and "symbols_correct" not in first else "all"
+        symbols = next((kind for kind, panel in SYMBOL_PANELS.items() if all(name in first for name, _ in panel)),
+                       "all")
     panels = _panels(symbols)
     fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 7.5), sharex=True)
     for (label, lines), colour in zip(series.items(), ("tab:blue", "tab:orange", "tab:green", "tab:red")):

@@ -116,3 +116,23 @@ def test_heard_symbols_panel(tmp_path, capsys):
     old = {name: value for name, value in metrics.items() if not name.startswith("heard")}
     with pytest.raises(ValueError, match="has no heard_symbols_correct, heard_symbols"):
         figure_series(old, conditions, figure=3, profile=3, symbols="heard")
+
+
+def test_distinguishable_symbols_panel(tmp_path):
+    """--symbols distinguishable draws heard_distinguishable_symbols_correct with its band and
+    heard_distinguishable_symbols as a dashed line; a sweep without them is refused, naming them."""
+    metrics, conditions = _fake_sweep(tmp_path)
+    series = figure_series(metrics, conditions, figure=2, profile=5, strategy="random", symbols="distinguishable",
+                           band_kind="std")
+    lines = series["random"]
+    assert "heard_symbols" not in lines and lines["heard_distinguishable_symbols"].low is None
+    values = metrics["heard_distinguishable_symbols_correct"][3].astype(np.float64)
+    np.testing.assert_allclose(lines["heard_distinguishable_symbols_correct"].centre, values.mean(0), rtol=1e-6)
+    np.testing.assert_allclose(lines["heard_distinguishable_symbols_correct"].high, values.mean(0) + values.std(0),
+                               rtol=1e-6)
+    out = tmp_path / "distinguishable.png"
+    assert main(["plot", str(tmp_path), "--out", str(out), "--symbols", "distinguishable"]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    old = {name: value for name, value in metrics.items() if "distinguishable" not in name}
+    with pytest.raises(ValueError, match="has no heard_distinguishable_symbols_correct, heard_distinguishable_symbols"):
+        figure_series(old, conditions, figure=3, profile=3, symbols="distinguishable")
