@@ -20,7 +20,7 @@ to the words whose true meaning is distinguishable under the run's truth
    most probable meaning is its true one.
 
 ``metrics.npz`` is then rewritten (atomically) with the two new arrays added,
-everything else unchanged. Prints what it checked and how long it took.
+every other array unchanged; ``conditions.json`` and ``config.json`` are not touched. Prints what it checked and how long it took.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import numpy as np
 from birl_jax.diagnose import heard_from_logs
 from birl_jax.experiment import RunConfig, make_runner, run_batch
 from birl_jax.learner.config import LearnerConfig
-from birl_jax.sweep import _write_sweep, read_sweep
+from birl_jax.sweep import read_sweep, write_metrics
 from birl_jax.tasks import make_task
 from birl_jax.teacher import pure_mixture
 
@@ -102,7 +102,7 @@ def main(argv=None) -> int:
                     new[name][c, rows] = rerun[name]
                 print(f"condition {c} (profile {condition['profile']}, {strategy}): {rows.size} runs rerun in "
                       f"{time.perf_counter() - tic:.0f} s, every stored metric bit-identical")
-    _write_sweep(args.folder, {**metrics, **new}, conditions, config)
+    write_metrics(args.folder, {**metrics, **new})
     print(f"wrote {os.path.join(args.folder, 'metrics.npz')} with {', '.join(NEW)} "
           f"({time.perf_counter() - start:.0f} s)")
     return 0

@@ -44,7 +44,7 @@ from birl_jax.metrics import METRIC_NAMES
 from birl_jax.teacher import pure_mixture
 
 __all__ = ["LOG_NAMES", "SweepError", "differing_fields", "merge_sweeps", "read_chunks", "read_diagnostics",
-           "read_sweep", "run_sweep", "sweep_identity"]
+           "read_sweep", "run_sweep", "sweep_identity", "write_metrics"]
 
 LOG_NAMES = ("log_states", "log_actions", "log_utterances")
 
@@ -267,10 +267,15 @@ def _write_chunks(out: str, condition: int, lo: int, rows: np.ndarray, per_run: 
                       binary=True)
 
 
-def _write_sweep(out: str, metrics: dict[str, np.ndarray], conditions: list[dict], config: dict) -> None:
-    """A finished sweep's three files, each written atomically."""
+def write_metrics(out: str, metrics: dict[str, np.ndarray]) -> None:
+    """A sweep's ``metrics.npz``, written atomically."""
     # Compressed: the full experiment's metrics are 15 MB raw, about 1.5 MB deflated, and are committed with the docs.
     _atomic_write(os.path.join(out, "metrics.npz"), lambda f: np.savez_compressed(f, **metrics), binary=True)
+
+
+def _write_sweep(out: str, metrics: dict[str, np.ndarray], conditions: list[dict], config: dict) -> None:
+    """A finished sweep's three files, each written atomically."""
+    write_metrics(out, metrics)
     _atomic_write(os.path.join(out, "conditions.json"), lambda f: json.dump(conditions, f, indent=1, allow_nan=False))
     _atomic_write(os.path.join(out, "config.json"), lambda f: json.dump(config, f, indent=1, allow_nan=False))
 

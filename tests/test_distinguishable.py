@@ -193,6 +193,7 @@ def test_an_older_sweep_gets_the_new_metrics_exactly(tmp_path):
                  "--reward-moves", "4", "--n-tables", "16", "--batch-runs", "2", "--out", out]) == 0
     with np.load(os.path.join(out, "metrics.npz")) as data:
         computed = dict(data)
+    documents = {name: pathlib.Path(out, name).read_bytes() for name in ("config.json", "conditions.json")}
     new = ("heard_distinguishable_symbols", "heard_distinguishable_symbols_correct")
     np.savez(os.path.join(out, "metrics.npz"), **{k: v for k, v in computed.items() if k not in new})
     script = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "heard_distinguishable.py"
@@ -200,6 +201,7 @@ def test_an_older_sweep_gets_the_new_metrics_exactly(tmp_path):
     assert "equal at all" in result.stdout
     assert "rerun in" in result.stdout and "bit-identical" in result.stdout  # some run heard an alike word
     assert np.any(computed["heard_distinguishable_symbols"] < computed["heard_symbols"])
+    assert {name: pathlib.Path(out, name).read_bytes() for name in documents} == documents  # untouched
     with np.load(os.path.join(out, "metrics.npz")) as data:
         assert sorted(data.files) == sorted(computed)
         for name in computed:
