@@ -22,7 +22,7 @@ SYMBOL_PANELS = {
     "heard": (("heard_symbols_correct", "heard symbols: correct (solid), heard (dashed)"),
               ("heard_symbols", None)),
     "distinguishable": (("heard_distinguishable_symbols_correct",
-                         "heard distinguishable symbols: correct (solid), heard (dashed)"),
+                         "distinguishable symbols:\ncorrect (solid), heard (dashed)"),
                         ("heard_distinguishable_symbols", None)),
 }
 # How the spread over runs is drawn: mean +/- one std clipped to the metric's range (the default), the same
