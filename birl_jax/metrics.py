@@ -97,7 +97,10 @@ def distinguishable_meanings(optimal_mask: jax.Array, mixture: jax.Array, query_
     as noise, whatever their counts). Then swapping f and f' among the unknown
     words leaves ``p(g | x, a)`` of every utterance unchanged: the true table
     and the swapped one have the same posterior after any session. f is
-    distinguishable when it has no such partner.
+    distinguishable when it has no such partner. (For a mixed teacher the
+    likelihood sees only the mixture's average, so profile by profile is the
+    stricter test for a partner: it may call a meaning distinguishable that
+    the average would not; for a pure teacher the two agree.)
 
     Args:
       optimal_mask: ``[S, A]`` bool, ``A*(s, R_true)``.
