@@ -34,25 +34,12 @@ import time
 import numpy as np
 
 from birl_jax.diagnose import heard_from_logs
-from birl_jax.experiment import RunConfig, make_runner, run_batch
-from birl_jax.learner.config import LearnerConfig
+from birl_jax.experiment import config_from_description, make_runner, run_batch
 from birl_jax.sweep import read_sweep, write_metrics
 from birl_jax.tasks import make_task
 from birl_jax.teacher import pure_mixture
 
 NEW = ("heard_distinguishable_symbols", "heard_distinguishable_symbols_correct")
-
-
-def run_config(stored: dict) -> RunConfig:
-    """The ``RunConfig`` that ``config.json``'s ``run_config`` describes (default vocabulary)."""
-    learner = dict(stored["learner"])
-    if learner["vocabulary"] is not None:
-        raise SystemExit("a sweep with its own vocabulary is not handled here")
-    if learner["known_table"] is not None:
-        learner["known_table"] = tuple(learner["known_table"])
-    fields = {k: v for k, v in stored.items() if k != "learner"}
-    fields["known"] = tuple(fields["known"])
-    return RunConfig(learner=LearnerConfig(**learner), **fields)
 
 
 def main(argv=None) -> int:
@@ -84,7 +71,7 @@ def main(argv=None) -> int:
 
     if not known_words and indistinct.any():
         task = make_task(config["task"])
-        base = run_config(config["run_config"])
+        base = config_from_description(task, config["run_config"])
         first = config["first_run"]
         for strategy in sorted({conditions[c]["strategy"] for c in range(len(conditions))}):
             runner = make_runner(task, dataclasses.replace(base, strategy=strategy))

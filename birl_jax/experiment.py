@@ -39,6 +39,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from birl_jax.acquisition import ACTION_CHOICES, CRITERIA, STRATEGIES, choose_action, choose_query
 from birl_jax.feedback import NUM_PROFILES
+from birl_jax.language import Vocabulary
 from birl_jax.learner import Learner, LearnerConfig, LearnerState, make_learner
 from birl_jax.learner.config import option
 from birl_jax.metrics import (
@@ -53,7 +54,8 @@ from birl_jax.metrics import (
 from birl_jax.teacher import Teacher
 from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
 
-__all__ = ["KNOWN", "RunCarry", "RunConfig", "RunContext", "RunSteps", "Runner", "default_batch_runs", "describe",
+__all__ = ["KNOWN", "RunCarry", "RunConfig", "RunContext", "RunSteps", "Runner", "config_from_description",
+           "default_batch_runs", "describe",
            "final_belief", "make_run", "make_run_steps", "make_runner", "program_inputs", "resolve_run_config", "run_batch", "run_key",
            "run_local", "run_state_bytes", "true_hypothesis", "true_meaning_table"]
 
@@ -389,6 +391,18 @@ def describe(config: RunConfig) -> dict[str, Any]:
     vocabulary = config.learner.vocabulary
     out["learner"]["vocabulary"] = None if vocabulary is None else [list(p) for p in vocabulary.pairs()]
     return json.loads(json.dumps(out))
+
+
+def config_from_description(task, description: dict[str, Any]) -> RunConfig:
+    """The ``RunConfig`` that ``describe`` wrote (a sweep's ``config.json`` ``run_config``): its inverse."""
+    learner = dict(description["learner"])
+    if learner["vocabulary"] is not None:
+        learner["vocabulary"] = Vocabulary.from_pairs([tuple(p) for p in learner["vocabulary"]], task.action_names)
+    if learner["known_table"] is not None:
+        learner["known_table"] = tuple(learner["known_table"])
+    fields = {k: v for k, v in description.items() if k != "learner"}
+    fields["known"] = tuple(fields["known"])
+    return RunConfig(learner=LearnerConfig(**learner), **fields)
 
 
 def _global_array(runner: Runner, host: np.ndarray) -> jax.Array:

@@ -282,3 +282,44 @@ def test_default_batch_runs_fits_the_cache(task, n_reward):
     assert width in (1, 2, 4, 8, 16, 32, 64)
     assert width == 1 or width * run_state_bytes(task, config) <= cache
     assert width == 64 or 2 * width * run_state_bytes(task, config) > cache
+
+
+def test_a_stored_run_config_reads_back():
+    """``config_from_description`` inverts ``describe``, through JSON as config.json stores it: with a vocabulary
+    of its own, a known table and ``known``, and with the defaults."""
+    from birl_jax.experiment import config_from_description, describe
+    from birl_jax.language import Vocabulary
+
+    task = chain(5)
+    vocabulary = Vocabulary.from_pairs([("left", "left"), ("right", "right"), ("stay", "stay"), ("ok", "CORRECT"),
+                                        ("error", "WRONG"), ("", "NONE"), ("ba", None)], task.action_names)
+    custom = RunConfig(learner=LearnerConfig(n_reward=30, vocabulary=vocabulary, known_table=(3,)), steps=12,
+                       strategy="random", known=("words",), batch_runs=2)
+    for config in (custom, RunConfig()):
+        stored = json.loads(json.dumps(describe(config)))
+        assert config_from_description(task, stored) == config
+        assert describe(config_from_description(task, stored)) == stored
+
+
+def test_rerun_runs_reproduces_then_varies_a_sweep(reference, capsys):
+    """benchmarks/rerun_runs.py: chosen runs rerun as they were come back bit-identical (exit 0); with a learner
+    field changed they run under it; a field that is not one is refused, naming the allowed ones."""
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "rerun_runs.py"
+    spec = importlib.util.spec_from_file_location("rerun_runs", path)
+    rerun = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(rerun)
+    assert rerun.main([reference, "--runs", "1:1,3", "0:2"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("bit-identical to the sweep") == 2 and "learner changes: none" in out
+    assert rerun.main([reference, "--runs", "1:1,3", "--set", "prior_proposals=0.5", "--json"]) == 0
+    records = json.loads(capsys.readouterr().out)
+    assert records["set"] == {"prior_proposals": 0.5} and [r["run"] for r in records["records"]] == [1, 3]
+    with pytest.raises(SystemExit):
+        rerun.main([reference, "--runs", "1:1", "--set", "n_particles=3"])
+    assert "n_particles not a learner field; allowed:" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        rerun.main([reference, "--runs", "1:9"])
+    assert "runs [9] are not in 0..3" in capsys.readouterr().err
