@@ -128,8 +128,7 @@ def heard_from_logs(folder: str) -> dict[str, np.ndarray]:
 
     Returns:
       ``heard`` ``[conditions, runs, steps + 1, n_unknown]`` bool, each word heard at least ``HEARD_TIMES``
-      times by that step; ``distinguishable`` ``[conditions, runs, n_unknown]`` bool; ``final_table``
-      ``[conditions, runs, n_unknown]``, the learner's heaviest table particle at the end.
+      times by that step; ``distinguishable`` ``[conditions, runs, n_unknown]`` bool.
 
     Raises:
       SweepError: not a finished sweep with its chunk files.
@@ -163,5 +162,4 @@ def heard_from_logs(folder: str) -> dict[str, np.ndarray]:
                                         for name in ("log_states", "log_actions", "log_utterances")))
         heard.append(np.asarray(h))
         distinguishable.append(np.asarray(d))
-    return {"heard": np.stack(heard), "distinguishable": np.stack(distinguishable),
-            "final_table": np.asarray(diagnostics["info_final_table"])}
+    return {"heard": np.stack(heard), "distinguishable": np.stack(distinguishable)}
