@@ -1,9 +1,10 @@
 """Rerun chosen runs of a finished sweep, as they were or with learner options changed, and compare.
 
     python benchmarks/rerun_runs.py results/full --runs 2:18,35 3:0,43,80,81 --set prior_proposals=0.3
+    python benchmarks/rerun_runs.py results/full --runs 2:0-99 3:0-99 --set prior_proposals=0.3 --json
 
 ``--runs C:R,R,...`` names condition C (the order of conditions.json) and its
-run indices; give several. Each run is rerun alone, with the sweep's own keys
+run indices (``A-B`` for a range, both ends included); give several. Each run is rerun alone, with the sweep's own keys
 and configuration, its learner changed by ``--set field=value`` (a
 ``LearnerConfig`` field; the value read as JSON, else as a string). Without
 ``--set`` the rerun must reproduce the stored metrics bit for bit, and says
@@ -32,9 +33,13 @@ from birl_jax.teacher import pure_mixture
 def _picked(text: str) -> tuple[int, list[int]]:
     condition, _, runs = text.partition(":")
     try:
-        return int(condition), [int(r) for r in runs.split(",")]
+        picked = []
+        for part in runs.split(","):
+            lo, dash, hi = part.partition("-")
+            picked += list(range(int(lo), int(hi) + 1)) if dash else [int(part)]
+        return int(condition), picked
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--runs: {text!r} is not C:R,R,... (integers)") from None
+        raise argparse.ArgumentTypeError(f"--runs: {text!r} is not C:R,R,... (integers, or ranges A-B)") from None
 
 
 def _setting(text: str) -> tuple[str, object]:

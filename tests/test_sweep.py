@@ -314,9 +314,9 @@ def test_rerun_runs_reproduces_then_varies_a_sweep(reference, capsys):
     assert rerun.main([reference, "--runs", "1:1,3", "0:2"]) == 0
     out = capsys.readouterr().out
     assert out.count("bit-identical to the sweep") == 2 and "learner changes: none" in out
-    assert rerun.main([reference, "--runs", "1:1,3", "--set", "prior_proposals=0.5", "--json"]) == 0
+    assert rerun.main([reference, "--runs", "1:1-3", "--set", "prior_proposals=0.5", "--json"]) == 0
     records = json.loads(capsys.readouterr().out)
-    assert records["set"] == {"prior_proposals": 0.5} and [r["run"] for r in records["records"]] == [1, 3]
+    assert records["set"] == {"prior_proposals": 0.5} and [r["run"] for r in records["records"]] == [1, 2, 3]
     with pytest.raises(SystemExit):
         rerun.main([reference, "--runs", "1:1", "--set", "n_particles=3"])
     assert "n_particles not a learner field; allowed:" in capsys.readouterr().err
