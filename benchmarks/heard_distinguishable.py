@@ -73,7 +73,7 @@ def main(argv=None) -> int:
         task = make_task(config["task"])
         base = config_from_description(task, config["run_config"])
         first = config["first_run"]
-        for strategy in sorted({conditions[c]["strategy"] for c in range(len(conditions))}):
+        for strategy in sorted({conditions[c]["strategy"] for c in np.nonzero(indistinct.any(1))[0]}):
             runner = make_runner(task, dataclasses.replace(base, strategy=strategy))
             for c, condition in enumerate(conditions):
                 rows = np.nonzero(indistinct[c])[0]
