@@ -4,9 +4,9 @@
 
 Prints, per condition and overall, at the last step: the fraction solved with its
 Wilson interval; the mean true-profile weight on all tasks and on the tasks with
-something to collect (an empty task makes every action optimal, so profiles
-that differ only after a wrong action cannot be told apart and the action names
-carry no information); ``heard_symbols_correct / heard_symbols`` (the ratio of
+something to collect (on an empty task every action but collecting is optimal
+everywhere, so profiles that differ only after a wrong action are rarely told
+apart and the six always-optimal action names cannot be); ``heard_symbols_correct / heard_symbols`` (the ratio of
 the sums over runs) on all tasks and on the tasks with something to collect,
 and, where the sweep has them, ``heard_distinguishable_symbols_correct /
 heard_distinguishable_symbols`` on all tasks; then the same ratios per profile,
@@ -52,10 +52,11 @@ def read_partial(folder: str) -> tuple[dict, list[dict], dict, np.ndarray]:
             for i, run in enumerate(chunk["run_indices"]):
                 by_condition[c][int(run)] = {name: chunk[name][i] for name in names}
     runs = sorted(set.intersection(*(set(d) for d in by_condition))) if by_condition else []
-    present = [name for name in (*NAMES, *DISTINGUISHABLE)
-               if not runs or all(name in d[r] for d in by_condition for r in runs)]
-    metrics = {name: np.stack([np.stack([d[r][name] for r in runs]) for d in by_condition]) if runs else
-               np.zeros((len(conditions), 0, config["steps"] + 1)) for name in present}
+    if not runs:
+        return ({name: np.zeros((len(conditions), 0, config["steps"] + 1)) for name in NAMES}, conditions, config,
+                np.zeros(0, np.int64))
+    present = set.intersection(*(set(d[r]) for d in by_condition for r in runs))  # an older chunk lacks some
+    metrics = {name: np.stack([np.stack([d[r][name] for r in runs]) for d in by_condition]) for name in present}
     return metrics, conditions, config, np.asarray(runs, np.int64)
 
 
@@ -64,7 +65,8 @@ def nonempty_tasks(config: dict, runs: np.ndarray) -> np.ndarray:
     task = make_task(config["task"])
     if config["task"]["name"] != "object_collecting":
         return np.ones(runs.size, bool)
-    return np.asarray([bool(np.any(true_hypothesis(task, run_key(config["seed"], int(r))).collect)) for r in runs])
+    return np.asarray([bool(np.any(true_hypothesis(task, run_key(config["seed"], int(r))).collect)) for r in runs],
+                      bool)
 
 
 def _ratios(metrics: dict, chosen: list[int], nonempty: np.ndarray) -> dict:
@@ -80,6 +82,8 @@ def _ratios(metrics: dict, chosen: list[int], nonempty: np.ndarray) -> dict:
 
 def checks(folder: str) -> dict:
     metrics, conditions, config, runs = read_partial(folder)
+    if runs.size == 0:
+        raise SystemExit(f"{folder}: no run has a chunk file in every condition yet")
     nonempty = nonempty_tasks(config, runs)
     last = -1
     rows = []

@@ -66,7 +66,10 @@ def main(argv=None) -> int:
     unknown = [name for name, _ in args.set if name not in fields]
     if unknown:
         parser.error(f"--set: {', '.join(unknown)} not a learner field; allowed: {', '.join(sorted(fields))}")
-    learner = dataclasses.replace(base.learner, **dict(args.set))  # validated by LearnerConfig
+    try:
+        learner = dataclasses.replace(base.learner, **dict(args.set))  # validated by LearnerConfig
+    except ValueError as err:
+        parser.error(f"--set: {err}")
     first = config["first_run"]
     for c, runs in args.runs:
         if not 0 <= c < len(conditions):

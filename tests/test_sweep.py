@@ -321,5 +321,8 @@ def test_rerun_runs_reproduces_then_varies_a_sweep(reference, capsys):
         rerun.main([reference, "--runs", "1:1", "--set", "n_particles=3"])
     assert "n_particles not a learner field; allowed:" in capsys.readouterr().err
     with pytest.raises(SystemExit):
+        rerun.main([reference, "--runs", "1:1", "--set", "prior_proposals=2"])
+    assert "--set: LearnerConfig.prior_proposals must be in [0, 1], got 2" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
         rerun.main([reference, "--runs", "1:9"])
     assert "runs [9] are not in 0..3" in capsys.readouterr().err
