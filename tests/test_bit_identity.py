@@ -1,53 +1,50 @@
-"""Sweeps give the same bits as the recorded fixtures: refactors must not move a number.
+"""Sweeps give the same bits as a pinned reference commit: refactors must not move a number.
 
-Each case is a ``birl-jax sweep`` command line covering one path of the learner
-(scheme, coupling, mixture prior). Its ``metrics.npz`` is recorded by running
-this file::
+What is compared: each case below is a ``birl-jax sweep`` command line covering
+one path of the learner (scheme, coupling, mixture prior, scoring); every array
+of its ``metrics.npz`` must equal, bit for bit, the one the code of
+``REFERENCE_COMMIT`` wrote for the same command line on a machine with the same
+fingerprint (JAX's version and the CPU XLA compiles for: bits differ between
+them, never within one).
+
+Where the fixtures live: ``tests/data/bit_identity/<fingerprint id>/``, one
+folder per machine fingerprint, each with its ``platform.json`` (the
+fingerprint and the commit that wrote it) and one ``NAME.npz`` per case.
+
+On a machine with no fixture of its own (or one written by another commit),
+the test records one first, from ``REFERENCE_COMMIT``'s code checked out in a
+temporary git worktree, then compares; where git or that commit is not at
+hand (a shallow clone, an archive) it fails with the command that records it.
+It never skips. To record by hand (the same thing)::
 
     python tests/test_bit_identity.py record
 
-History of the fixtures: first recorded with commit 23dee14 (the one-closure
-learner); the learner package reproduced them bit for bit. The performance
-work then changed the arithmetic on purpose, not the model or the sampler
-(the mixture summed into the emissions before the per-slot products, the
-metrics warm-started and solved to tolerances, the object task's mean reward
-from its marginals, sums over the action axis unrolled), so the fixtures were
-re-recorded after it; see benchmarks/README.md. They were re-recorded once more
-when the features became time-major and the tables were scored from
-per-utterance sums (sums taken in another order), and rejected proposals began
-to be kept in free slots for reuse (which free slot a move writes changed).
-The inference work (issue 10) changed the model's defaults on purpose and so
-the numbers: reward slots scored by their likelihood marginalised over the
-pure profiles, a tenth of the reward proposals drawn from the prior, each
-profile's table plug-in computed in log space, 8 Metropolis-Hastings sweeps
-over the tables per step instead of 2, and the profile prior carried in the
-state (a normalised log prior where a constant 1/8 was), so the
-fixtures were recorded again. Issue 11 made the collapsed scoring of the reward
-slots the default (the unknown words summed out of each slot's likelihood), which
-changes the numbers of ``object4_pairs``; all six were recorded again then, on
-the machine of that session (the other five paths are unchanged). The
-``heard_distinguishable_*`` metrics were added to the six fixtures later, after
-every array already in them had come back bit-identical.
-
-Bit identity holds for one platform: XLA compiles for the host CPU and JAX's
-version fixes its random streams and lowering. The fixture stores both; on
-another platform the comparison is skipped with the command to re-record.
+When a change moves the numbers on purpose (other arithmetic, not another
+model), commit it, set ``REFERENCE_COMMIT`` to that commit, delete the
+fingerprint folders and record again; say why in the commit message (the
+fixtures' history is git's).
 """
 
+import fcntl
 import hashlib
 import json
 import os
 import platform
+import shutil
+import subprocess
 import sys
+import tempfile
 
 import numpy as np
 import pytest
 
-HERE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "bit_identity")
+REFERENCE_COMMIT = "64835b71850bfb6a8599eacfc649a47d9ad5488a"
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DATA = os.path.join(ROOT, "tests", "data", "bit_identity")
 COMMON = ["--seed", "0", "--batch-runs", "2", "--chunk-runs", "4"]
 CASES = {
-    # The issue's case: the 4 x 4 object task, 2 profiles x 2 strategies x 4 runs x 60 steps (pure prior,
-    # history scheme, profile-table pairs).
+    # The 4 x 4 object task, 2 profiles x 2 strategies x 4 runs x 60 steps (pure prior, history scheme,
+    # profile-table pairs, collapsed scoring: the default learner).
     "object4_pairs": ["--task", "object_collecting", "--size", "4", "--profiles", "3,5", "--strategies",
                       "active,random", "--runs", "4", "--steps", "60", "--n-reward", "50"],
     # The joint coupling on a chain task (tables enumerated).
@@ -90,6 +87,11 @@ def platform_fingerprint() -> dict:
             "simd": hashlib.sha256(" ".join(simd).encode()).hexdigest()[:16]}
 
 
+def fingerprint_id(fingerprint: dict) -> str:
+    """The fixture folder's name: a short hash of the fingerprint."""
+    return hashlib.sha256(json.dumps(fingerprint, sort_keys=True).encode()).hexdigest()[:12]
+
+
 def _sweep(name: str, out: str) -> dict[str, np.ndarray]:
     from birl_jax.cli import main
 
@@ -98,37 +100,112 @@ def _sweep(name: str, out: str) -> dict[str, np.ndarray]:
         return dict(data)
 
 
+def _fixture_is_current(folder: str, fingerprint: dict) -> bool:
+    try:
+        with open(os.path.join(folder, "platform.json")) as f:
+            recorded = json.load(f)
+    except (OSError, ValueError):
+        return False
+    return (recorded.get("fingerprint") == fingerprint and recorded.get("commit") == REFERENCE_COMMIT
+            and all(os.path.exists(os.path.join(folder, f"{name}.npz")) for name in CASES))
+
+
+class RecordError(RuntimeError):
+    """The reference commit's fixture could not be recorded here (the message says how to)."""
+
+
+def _record_from_reference(folder: str) -> None:
+    """Check out ``REFERENCE_COMMIT`` in a temporary worktree and run this file's recorder on its code."""
+    git = shutil.which("git")
+    if git is None or subprocess.run([git, "-C", ROOT, "cat-file", "-e", f"{REFERENCE_COMMIT}^{{commit}}"],
+                                     capture_output=True).returncode != 0:
+        raise RecordError(f"no bit-identity fixture for this machine ({folder}) and the reference commit "
+                    f"{REFERENCE_COMMIT[:10]} is not in this clone's history: fetch it (git fetch --unshallow) and "
+                    f"rerun, or record by hand from that commit: python tests/test_bit_identity.py record")
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = os.path.join(tmp, "reference")
+        subprocess.run([git, "-C", ROOT, "worktree", "add", "--detach", tree, REFERENCE_COMMIT], check=True,
+                       capture_output=True)
+        try:
+            env = {**os.environ, "PYTHONPATH": tree, "JAX_NUM_CPU_DEVICES": "1"}
+            done = subprocess.run([sys.executable, os.path.abspath(__file__), "record", "--here", "--out", folder,
+                                   "--commit", REFERENCE_COMMIT], cwd=tree, env=env, capture_output=True, text=True)
+        finally:
+            subprocess.run([git, "-C", ROOT, "worktree", "remove", "--force", tree], capture_output=True)
+        if done.returncode != 0:
+            raise RecordError(f"recording the bit-identity fixture from {REFERENCE_COMMIT[:10]} failed:\n{done.stderr[-3000:]}")
+        if f"({tree}" not in done.stdout:  # the recorder imported another birl_jax than the reference's
+            raise RecordError(f"the recorder did not run the reference commit's code:\n{done.stdout[-3000:]}")
+
+
+@pytest.fixture(scope="module")
+def fixture_folder() -> str:
+    """This machine's fixture folder, recorded from the reference commit first if it has none."""
+    fingerprint = platform_fingerprint()
+    folder = os.path.join(DATA, fingerprint_id(fingerprint))
+    os.makedirs(DATA, exist_ok=True)
+    with open(os.path.join(DATA, ".lock"), "w") as lock:  # one xdist worker records, the others wait
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not _fixture_is_current(folder, fingerprint):
+            try:
+                _record_from_reference(folder)
+            except RecordError as err:
+                pytest.fail(str(err))
+    return folder
+
+
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_sweep_is_bit_identical_to_the_recorded_fixture(name, tmp_path):
-    """Each case also checks, on any platform, that its scheme runs with every metric finite at every step
-    (the object task under the history scheme with pure and Dirichlet priors and under table2)."""
+def test_sweep_is_bit_identical_to_the_reference_commit(name, tmp_path, fixture_folder, record_property):
+    """Every metric array equals the reference commit's, and every one is finite at every step."""
     got = _sweep(name, str(tmp_path / name))
     for metric, values in got.items():
         assert np.all(np.isfinite(values)), f"{name}: {metric}"
-    with open(os.path.join(HERE, "platform.json")) as f:
-        recorded = json.load(f)
-    here = platform_fingerprint()
-    if recorded != here:
-        pytest.skip(f"the fixture was recorded on {recorded}, this is {here}: bits differ between platforms; "
-                    "re-record with the commit named in this file's docstring: python tests/test_bit_identity.py record")
-    with np.load(os.path.join(HERE, f"{name}.npz")) as expected:
+    with np.load(os.path.join(fixture_folder, f"{name}.npz")) as expected:
         assert sorted(expected.files) == sorted(got)
         for metric in expected.files:
             np.testing.assert_array_equal(got[metric], expected[metric], err_msg=f"{name}: {metric}")
+        record_property("bit_identity_arrays", len(expected.files))
 
 
-if __name__ == "__main__":  # python tests/test_bit_identity.py record [NAME ...]
-    import tempfile
+def _record(argv: list[str]) -> None:
+    """``record [--here] [--out FOLDER] [--commit SHA] [NAME ...]``: write this machine's fixture folder."""
+    here = "--here" in argv
+    argv = [a for a in argv if a != "--here"]
+    options = {}
+    for flag in ("--out", "--commit"):
+        if flag in argv:
+            i = argv.index(flag)
+            options[flag] = argv[i + 1]
+            del argv[i:i + 2]
+    if not here:  # the reference commit's code, in a worktree, through the test's own recorder
+        fingerprint = platform_fingerprint()
+        folder = options.get("--out") or os.path.join(DATA, fingerprint_id(fingerprint))
+        if os.path.exists(folder):
+            shutil.rmtree(folder)
+        try:
+            _record_from_reference(folder)
+        except RecordError as err:
+            sys.exit(str(err))
+        print(f"recorded {folder} from {REFERENCE_COMMIT[:10]}")
+        return
+    fingerprint = platform_fingerprint()
+    folder = options.get("--out") or os.path.join(DATA, fingerprint_id(fingerprint))
+    os.makedirs(folder, exist_ok=True)
+    import birl_jax
 
-    os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")  # as in the tests (tests/conftest.py)
-
-    if sys.argv[1:2] != ["record"]:
-        sys.exit("usage: python tests/test_bit_identity.py record [NAME ...]")
-    os.makedirs(HERE, exist_ok=True)
-    with open(os.path.join(HERE, "platform.json"), "w") as f:
-        json.dump(platform_fingerprint(), f, indent=1)
-    for name in sys.argv[2:] or sorted(CASES):
+    for name in argv or sorted(CASES):
         with tempfile.TemporaryDirectory() as tmp:
             metrics = _sweep(name, os.path.join(tmp, name))
-        np.savez_compressed(os.path.join(HERE, f"{name}.npz"), **metrics)
-        print(f"recorded {name}: {', '.join(f'{k}{list(v.shape)}' for k, v in metrics.items())}")
+        np.savez_compressed(os.path.join(folder, f"{name}.npz"), **metrics)
+        print(f"recorded {name} ({birl_jax.__file__}): {', '.join(f'{k}{list(v.shape)}' for k, v in metrics.items())}")
+    commit = options.get("--commit") or "working tree"
+    with open(os.path.join(folder, "platform.json"), "w") as f:
+        json.dump({"fingerprint": fingerprint, "commit": commit}, f, indent=1)
+
+
+if __name__ == "__main__":  # python tests/test_bit_identity.py record [--here] [NAME ...]
+    os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")  # as in the tests (tests/conftest.py)
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    if sys.argv[1:2] != ["record"]:
+        sys.exit("usage: python tests/test_bit_identity.py record [--here] [--out FOLDER] [--commit SHA] [NAME ...]")
+    _record(sys.argv[2:])
