@@ -41,7 +41,6 @@ from birl_jax.acquisition import ACTION_CHOICES, CRITERIA, STRATEGIES, choose_ac
 from birl_jax.feedback import NUM_PROFILES
 from birl_jax.language import Vocabulary
 from birl_jax.learner import Learner, LearnerConfig, LearnerState, make_learner
-from birl_jax.learner.config import option
 from birl_jax.metrics import (
     METRIC_NAMES,
     MetricValues,
@@ -51,6 +50,7 @@ from birl_jax.metrics import (
     make_truth,
     warm_run_metrics,
 )
+from birl_jax.options import DEFAULT_EPSILON, option
 from birl_jax.teacher import Teacher
 from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
 
@@ -104,10 +104,12 @@ class RunConfig:
     action_choice: str = option("boltzmann", "boltzmann, greedy or epsilon_greedy", str)
     action_temperature: float = option(10.0, "Boltzmann temperature of the robot's actions", float)
     action_epsilon: float = 0.1
-    teacher_epsilon: float = 0.1
+    teacher_epsilon: float = DEFAULT_EPSILON
     metric_every: int = option(1, "compute the metrics every n steps", int)
-    batch_runs: int | None = option(None, "runs vectorised together per device (default: fit the cache)", int)
-    known: tuple[str, ...] = option((), "what the learner is told: profile, words or profile,words", str)
+    batch_runs: int | None = option(None, "runs vectorised together per device", int,
+                                    shown="as many as fit a core's cache")
+    known: tuple[str, ...] = option((), "what the learner is told: profile, words or profile,words", str,
+                                     shown="nothing: the paper's learner")
 
     def __post_init__(self):
         known = self.known

@@ -41,12 +41,16 @@ from birl_jax.feedback import NUM_PROFILES, action_model, profile_meaning_probs
 from birl_jax.language import Vocabulary, all_meaning_tables
 from birl_jax.likelihood import observation_log_likelihood
 from birl_jax.mdp import DEFAULT_TIE_TOL
+from birl_jax.options import option
+from birl_jax.validation import require_choice, require_integer, require_positive
 
-__all__ = ["FIT_METHODS", "FIT_PARAMS", "FitReport", "ParticleFit", "constrain", "exact_log_evidence", "fit",
+__all__ = ["FIT_METHODS", "FIT_PARAMS", "FitConfig", "FitReport", "ParticleFit", "constrain", "exact_log_evidence", "fit",
            "fit_session", "particle_fit", "particle_log_evidence", "unconstrain"]
 
 FIT_PARAMS = ("epsilon", "eta")
 FIT_METHODS = ("exact", "particles")
+STDERR_SPACE = ("the parameter's own: the delta method from the curvature in the unconstrained space "
+                "(logit epsilon, log eta), where the interval is taken and mapped back")
 _Z95 = 1.959963984540054  # the two-sided 95 % standard-normal quantile
 
 
@@ -359,6 +363,7 @@ class FitReport(NamedTuple):
     iterations: int
     losses: np.ndarray
     method: str
+    converged: bool = False  # stopped by its tolerance before the step limit (FitConfig.steps)
 
     def as_dict(self) -> dict:
         def finite(x):
@@ -369,7 +374,8 @@ class FitReport(NamedTuple):
                 "stderr": {k: finite(v) for k, v in self.stderr.items()},
                 "interval": {k: None if v is None or not all(map(math.isfinite, v)) else [float(x) for x in v]
                              for k, v in self.interval.items()},
-                "iterations": self.iterations, "params": list(self.params), "method": self.method}
+                "iterations": self.iterations, "params": list(self.params), "method": self.method,
+                "converged": self.converged, "stderr_space": STDERR_SPACE}
 
 
 def _intervals(raw: dict[str, jax.Array], hessian: np.ndarray):
@@ -411,75 +417,125 @@ def _finite_difference_hessian(function: Callable[[dict], float], raw: dict[str,
     return hessian
 
 
-def fit_session(session, *, params: Sequence[str] = ("epsilon",), method: str = "exact", steps: int = 200,
-                lr: float = 0.05, tol: float | None = None, init_eta: float = 1.0, config=None, refresh: int = 20,
-                samples: int = 512, seed: int = 0, fd_step: float = 0.3,
-                tie_tol: float = DEFAULT_TIE_TOL) -> FitReport:
-    """Fit ``params`` (of ``FIT_PARAMS``) of a logged session by maximising its log evidence.
+@dataclasses.dataclass(frozen=True)
+class FitConfig:
+    """How a session's fit runs: the optimiser and, for the particle method, its reruns; validated when made.
 
-    ``method``: ``"exact"`` (``exact_log_evidence``, the Hessian by ``jax.hessian``)
-    or ``"particles"`` (``particle_fit`` with the learner ``config``; the Hessian
-    by central differences of step ``fd_step`` in the unconstrained space, the
-    learner rerun with the same seed at each point). The header's epsilon
-    (clipped into [0.001, 0.999]) starts the fit; eta starts at the header's,
-    else ``init_eta``. A parameter not fitted stays at the header's value (eta
-    None: the hard model). ``tol``: the gradient tolerance (exact, default
-    1e-4) or the per-rerun move (particles, default 1e-3). Every argument is
-    checked before any work.
+    Attributes:
+      steps: optimiser steps at most (Adam's, not interaction steps).
+      lr: Adam's learning rate, decayed along a cosine.
+      tol: the stopping tolerance in the unconstrained space: the gradient's max-norm (exact, default 1e-4)
+        or the move per learner rerun (particles, default 1e-3); None for the method's default.
+      init_eta: where eta starts when the log's header has none.
+      refresh: particles: optimiser steps between reruns of the learner.
+      samples: particles: posterior draws per rerun for Fisher's identity.
+      fd_step: particles: the central finite difference's step for the curvature (unconstrained space).
     """
-    params = tuple(params)
+
+    steps: int = option(200, "optimiser steps at most (Adam's, not interaction steps)", int)
+    lr: float = option(0.05, "Adam's learning rate, decayed along a cosine", float)
+    tol: float | None = option(None, "stop below this gradient max-norm (exact, default 1e-4) or move per learner "
+                                     "rerun (particles, default 1e-3), in the unconstrained space", float,
+                                shown="the method's")
+    init_eta: float = option(1.0, "where eta starts when the log's header has none", float)
+    refresh: int = option(20, "particles: optimiser steps between reruns of the learner", int)
+    samples: int = option(512, "particles: posterior draws per rerun for Fisher's identity", int)
+    fd_step: float = 0.3
+
+    def __post_init__(self):
+        name = "FitConfig.{}".format
+        for field in ("steps", "refresh", "samples"):
+            require_integer(name(field), getattr(self, field), low=1)
+        for field in ("lr", "init_eta", "fd_step") + (("tol",) if self.tol is not None else ()):
+            require_positive(name(field), _number(name(field), getattr(self, field)))
+
+    def tolerance(self, method: str) -> float:
+        """``tol``, or the method's default."""
+        return self.tol if self.tol is not None else (1e-4 if method == "exact" else 1e-3)
+
+
+def _number(label: str, value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{label} must be a number, got {value!r}")
+    return value
+
+
+def _check_fit_request(params: tuple, method: str) -> None:
     bad = [p for p in params if p not in FIT_PARAMS]
     if bad or not params or len(set(params)) != len(params):
         raise ValueError(f"--params: a comma-separated subset of {', '.join(FIT_PARAMS)}, each at most once; "
                          f"got {','.join(params) or '(none)'}")
-    if method not in FIT_METHODS:
-        raise ValueError(f"--method: {method!r} is not allowed; allowed: {', '.join(FIT_METHODS)}")
-    for name, value in (("steps", steps), ("refresh", refresh), ("samples", samples)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"--{name}: must be an integer >= 1, got {value!r}")
-    for name, value in (("lr", lr), ("init_eta", init_eta), ("fd_step", fd_step)) + ((("tol", tol),) if tol is not
-                                                                                      None else ()):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-            raise ValueError(f"--{name.replace('_', '-')}: must be a number > 0, got {value!r}")
+    require_choice("--method", method, FIT_METHODS)
+
+
+def _exact_fit(session, init: dict, fixed: dict, settings: FitConfig, tie_tol: float):
+    """``(fitted, losses, start, end, raw, hessian)`` of the exact evidence."""
+    evidence = exact_log_evidence(session.task, session.vocabulary, session.states, session.actions,
+                                  session.utterances, tie_tol=tie_tol)
+
+    def log_evidence(p):
+        merged = {**fixed, **p}
+        return evidence(merged["epsilon"], merged["eta"])
+
+    start_value = float(log_evidence(init))
+    fitted, losses = fit(log_evidence, init, steps=settings.steps, lr=settings.lr, tol=settings.tolerance("exact"))
+    raw = unconstrain(fitted)
+    names = sorted(raw)
+    hessian = jax.jit(jax.hessian(lambda v: -log_evidence(constrain(dict(zip(names, v))))))(
+        jnp.stack([raw[n] for n in names]))
+    return fitted, losses, start_value, float(log_evidence(fitted)), raw, hessian
+
+
+def _particles_fit(session, init: dict, fixed: dict, settings: FitConfig, config, seed: int):
+    """``(fitted, losses, start, end, raw, hessian)`` of the particle estimate."""
+    config = _learner_config(session, config)
+    if "eta" in init and config.eta is None:
+        config = dataclasses.replace(config, eta=float(init["eta"]))
+    result = particle_fit(session, init, fixed={k: v for k, v in fixed.items() if k not in init}, config=config,
+                          steps=settings.steps, lr=settings.lr, refresh=settings.refresh, samples=settings.samples,
+                          tol=settings.tolerance("particles"), seed=seed)
+    raw = {k: float(v) for k, v in unconstrain(result.params).items()}
+
+    def negative(r):
+        theta = {**{k: v for k, v in fixed.items() if v is not None}, **{k: float(v) for k, v in
+                                                                         constrain(r).items()}}
+        return -float(_run_filter(session, config, theta, seed)[-1])
+
+    end_value = -negative(raw)
+    hessian = _finite_difference_hessian(negative, raw, settings.fd_step)
+    return result.params, result.losses, float(result.log_evidences[0]), end_value, raw, hessian
+
+
+def fit_session(session, *, params: Sequence[str] = ("epsilon",), method: str = "exact",
+                settings: FitConfig | None = None, config=None, seed: int = 0, tie_tol: float = DEFAULT_TIE_TOL,
+                **fields) -> FitReport:
+    """Fit ``params`` (of ``FIT_PARAMS``) of a logged session by maximising its log evidence.
+
+    ``method``: ``"exact"`` (``exact_log_evidence``, the Hessian by ``jax.hessian``)
+    or ``"particles"`` (``particle_fit`` with the learner ``config``; the Hessian
+    by central differences of step ``settings.fd_step`` in the unconstrained space, the
+    learner rerun with the same seed at each point). ``settings``: a ``FitConfig``
+    (``fields`` override its fields: ``fit_session(s, steps=50)``). The header's epsilon
+    (clipped into [0.001, 0.999]) starts the fit; eta starts at the header's,
+    else ``settings.init_eta``. A parameter not fitted stays at the header's value (eta
+    None: the hard model). Every argument is checked before any work.
+    """
+    params = tuple(params)
+    _check_fit_request(params, method)
+    settings = dataclasses.replace(settings or FitConfig(), **fields)
     fixed = {"epsilon": float(session.epsilon), "eta": session.eta}
     start = {"epsilon": min(max(float(session.epsilon), 1e-3), 1 - 1e-3),
-             "eta": float(session.eta) if session.eta is not None else float(init_eta)}
+             "eta": float(session.eta) if session.eta is not None else float(settings.init_eta)}
     init = {name: start[name] for name in params}
     if method == "exact":
-        evidence = exact_log_evidence(session.task, session.vocabulary, session.states, session.actions,
-                                      session.utterances, tie_tol=tie_tol)
-
-        def log_evidence(p):
-            merged = {**fixed, **p}
-            return evidence(merged["epsilon"], merged["eta"])
-
-        start_value = float(log_evidence(init))
-        fitted, losses = fit(log_evidence, init, steps=steps, lr=lr, tol=1e-4 if tol is None else tol)
-        raw = unconstrain(fitted)
-        names = sorted(raw)
-        hessian = jax.jit(jax.hessian(lambda v: -log_evidence(constrain(dict(zip(names, v))))))(
-            jnp.stack([raw[n] for n in names]))
-        end_value = float(log_evidence(fitted))
+        fitted, losses, start_value, end_value, raw, hessian = _exact_fit(session, init, fixed, settings, tie_tol)
     else:
-        config = _learner_config(session, config)
-        if "eta" in params and config.eta is None:
-            config = dataclasses.replace(config, eta=float(init["eta"]))
-        result = particle_fit(session, init, fixed={k: v for k, v in fixed.items() if k not in params}, config=config,
-                              steps=steps, lr=lr, refresh=refresh, samples=samples,
-                              tol=1e-3 if tol is None else tol, seed=seed)
-        fitted, losses, start_value = result.params, result.losses, float(result.log_evidences[0])
-        raw = {k: float(v) for k, v in unconstrain(fitted).items()}
-
-        def negative(r):
-            theta = {**{k: v for k, v in fixed.items() if v is not None}, **{k: float(v) for k, v in
-                                                                             constrain(r).items()}}
-            return -float(_run_filter(session, config, theta, seed)[-1])
-
-        end_value = -negative(raw)
-        hessian = _finite_difference_hessian(negative, raw, fd_step)
+        fitted, losses, start_value, end_value, raw, hessian = _particles_fit(session, init, fixed, settings,
+                                                                              config, seed)
     stderr, interval = _intervals(raw, np.asarray(hessian))
     merged = {**fixed, **fitted}
     return FitReport(params=fitted, epsilon=float(merged["epsilon"]),
                      eta=None if merged["eta"] is None else float(merged["eta"]),
                      log_evidence_start=start_value, log_evidence=end_value, stderr=stderr, interval=interval,
-                     iterations=int(losses.size), losses=losses, method=method)
+                     iterations=int(losses.size), losses=losses, method=method,
+                     converged=bool(losses.size < settings.steps))

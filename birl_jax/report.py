@@ -7,7 +7,8 @@ import numpy as np
 
 from birl_jax.stats import paired_comparison, wilson_interval
 
-__all__ = ["SUMMARY_METRICS", "compare_strategies", "comparison_table", "markdown_table", "steps_to_solve",
+__all__ = ["DEFAULT_SUMMARY_STEPS", "SUMMARY_METRICS", "compare_strategies", "comparison_table", "default_summary_steps",
+           "markdown_table", "steps_to_solve",
            "summarize"]
 
 SUMMARY_METRICS = ("policy_loss", "true_profile_weight", "symbols_correct", "identifiable_symbols_correct",
@@ -27,6 +28,15 @@ def steps_to_solve(policy_loss: np.ndarray, solved_below: float = 0.01) -> np.nd
             unsolved = np.nonzero(~solved)[0]
             out[r] = steps[unsolved[-1] + 1] if unsolved.size else steps[0]
     return out
+
+
+DEFAULT_SUMMARY_STEPS = (50, 100, 200)
+
+
+def default_summary_steps(last: int) -> list[int]:
+    """The steps a summary shows by default: those of ``DEFAULT_SUMMARY_STEPS`` within a sweep of ``last``
+    steps, and its last step."""
+    return sorted({t for t in DEFAULT_SUMMARY_STEPS if t <= last} | {last})
 
 
 def summarize(metrics: dict[str, np.ndarray], conditions: list[dict], steps, names=SUMMARY_METRICS,

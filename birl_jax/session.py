@@ -23,6 +23,7 @@ import numpy as np
 
 from birl_jax.feedback import NUM_PROFILES
 from birl_jax.language import Vocabulary
+from birl_jax.options import DEFAULT_EPSILON
 from birl_jax.tasks import Task, make_task
 from birl_jax.validation import is_integer
 
@@ -257,7 +258,7 @@ def read_session(path) -> Session:
 
 def simulate_session(
     task: Task, vocabulary: Vocabulary, true_table, mixture, *, steps: int, rng_key,
-    epsilon: float = 0.1, eta: float | None = None, hypothesis=None, teacher_eta: float | None = None,
+    epsilon: float = DEFAULT_EPSILON, eta: float | None = None, hypothesis=None, teacher_eta: float | None = None,
 ) -> Session:
     """A session with a simulated teacher: random query states, random robot actions.
 

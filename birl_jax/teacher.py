@@ -13,6 +13,7 @@ and the action named is drawn from ``softmax(eta Q(x, :))``.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -22,9 +23,30 @@ import numpy as np
 from birl_jax.feedback import NAME_ACTION, NUM_PROFILES, PROFILE_TABLE, SAY_CORRECT, SAY_WRONG
 from birl_jax.language import Vocabulary
 from birl_jax.mdp import DEFAULT_TIE_TOL, optimal_action_mask, value_iteration
-from birl_jax.validation import require_integer
+from birl_jax.options import DEFAULT_EPSILON, option
+from birl_jax.validation import require_integer, require_interval
 
-__all__ = ["Teacher", "make_teacher", "pure_mixture"]
+__all__ = ["Teacher", "TeacherConfig", "make_teacher", "pure_mixture"]
+
+
+@dataclasses.dataclass(frozen=True)
+class TeacherConfig:
+    """The simulated teacher's parameters (validated when made).
+
+    Attributes:
+      epsilon: perceptual noise: the probability that the learner hears a uniformly random utterance.
+      eta: None for the hard teacher, else the Boltzmann rationality of a soft one (MODEL.md section 5).
+    """
+
+    epsilon: float = option(DEFAULT_EPSILON, "the teacher's perceptual noise, in [0, 1]", float)
+    eta: float | None = option(None, "a soft teacher: it judges and names actions with the Boltzmann model of "
+                                     "this rationality (none: the hard teacher)", float, flag="--teacher-eta")
+
+    def __post_init__(self):
+        require_interval("TeacherConfig.epsilon", self.epsilon, 0.0, 1.0)
+        if self.eta is not None and (isinstance(self.eta, bool) or not isinstance(self.eta, (int, float))
+                                     or not self.eta > 0):
+            raise ValueError(f"TeacherConfig.eta must be None (the hard teacher) or a number > 0, got {self.eta!r}")
 
 
 def pure_mixture(profile: int) -> np.ndarray:
@@ -70,7 +92,7 @@ class Teacher(NamedTuple):
 
 
 def make_teacher(
-    task, hypothesis, mixture, vocabulary: Vocabulary, true_table, epsilon: float = 0.1,
+    task, hypothesis, mixture, vocabulary: Vocabulary, true_table, epsilon: float = DEFAULT_EPSILON,
     *, eta: float | None = None, max_iters: int = 5000, tol: float = 1e-5, tie_tol: float = DEFAULT_TIE_TOL,
 ) -> Teacher:
     """A teacher for one true hypothesis (solves its task once).
@@ -84,10 +106,7 @@ def make_teacher(
     mixture = np.asarray(mixture, np.float32)
     if mixture.shape != (NUM_PROFILES,) or np.any(mixture < 0) or abs(mixture.sum() - 1) > 1e-5:
         raise ValueError(f"teacher: mixture must be 8 non-negative weights summing to 1, got {mixture}")
-    if not 0.0 <= float(epsilon) <= 1.0:
-        raise ValueError(f"teacher: epsilon must be in [0, 1], got {epsilon!r}")
-    if eta is not None and not (isinstance(eta, (int, float)) and eta > 0):
-        raise ValueError(f"teacher: eta must be None (hard) or a number > 0, got {eta!r}")
+    TeacherConfig(float(epsilon), eta)  # the checks
     Q, _ = value_iteration(task.mdp, task.reward(hypothesis), max_iters=max_iters, tol=tol)
     return Teacher(
         optimal_mask=optimal_action_mask(Q, tie_tol),

@@ -71,9 +71,12 @@ def test_replay_particles_json(tmp_path, capsys):
     assert main(["replay", str(log), "--method", "particles", "--n-reward", "50", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert set(result) == {"task", "profiles", "meanings", "log_evidence"}
-    assert set(result["task"]) == {"0", "1", "2", "3", "4"}
+    assert set(result["task"]) <= {"0", "1", "2", "3", "4"} and all(p > 0 for p in result["task"].values())
     np.testing.assert_allclose(sum(result["task"].values()), 1.0, rtol=1e-5)
     np.testing.assert_allclose(sum(result["profiles"]), 1.0, rtol=1e-5)
+    assert main(["replay", str(log), "--method", "particles", "--n-reward", "50", "--json", "--all-tasks"]) == 0
+    every = json.loads(capsys.readouterr().out)["task"]  # the tasks without weight too, at 0
+    assert set(every) == {"0", "1", "2", "3", "4"} and {k: p for k, p in every.items() if p > 0} == result["task"]
     assert main(["replay", str(log), "--method", "particles", "--n-reward", "20", "--mixture-prior", "dirichlet",
                  "--n-mixture", "16", "--json"]) == 0
     assert len(json.loads(capsys.readouterr().out)["profiles"]) == 8

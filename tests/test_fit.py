@@ -175,9 +175,9 @@ def test_fit_and_replay_commands(tmp_path, capsys):
     (["--params", "epsilon,noise"], "--params: a comma-separated subset of epsilon, eta"),
     (["--params", "epsilon,epsilon"], "each at most once"),
     (["--method", "sampling"], "--method: 'sampling' is not allowed; allowed: exact, particles"),
-    (["--lr", "-1"], "--lr: must be a number > 0"),
-    (["--tol", "0"], "--tol: must be a number > 0"),
-    (["--init-eta", "0"], "--init-eta: must be a number > 0"),
+    (["--lr", "-1"], "--lr must be > 0, got -1.0"),
+    (["--tol", "0"], "--tol must be > 0, got 0.0"),
+    (["--init-eta", "0"], "--init-eta must be > 0, got 0.0"),
 ])
 def test_bad_fit_flags_are_named(tmp_path, capsys, argv, message):
     log = tmp_path / "log.jsonl"

@@ -371,7 +371,7 @@ def test_the_page_in_headless_chromium(tmp_path, mask):
 
 
 def test_default_log_names_never_collide(tmp_path, monkeypatch):
-    from birl_jax.cli import _new_log_name
+    from birl_jax.cli.teach import new_log_name as _new_log_name
 
     monkeypatch.chdir(tmp_path)
     assert _new_log_name("session-x") == "session-x.jsonl"

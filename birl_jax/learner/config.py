@@ -2,8 +2,9 @@
 
 ``LearnerConfig`` is validated when it is made (``__post_init__``), so an
 invalid config cannot exist. Fields shown on the command line carry their
-help text in ``metadata["help"]`` (and their parser in ``metadata["type"]``):
-``birl_jax.cli`` builds its flags from them, so a new option is one field here.
+help text in ``metadata["help"]`` (and their parser in ``metadata["type"]``;
+``birl_jax.options.option``): ``birl_jax.cli`` builds its flags from them, so a
+new option is one field here.
 
 ``resolve(task, config) -> LearnerSpec`` fixes everything else that is static:
 the vocabulary, the coupling ``"auto"`` stands for, and the sizes of the
@@ -21,6 +22,7 @@ import jax.numpy as jnp
 from birl_jax.feedback import NUM_PROFILES
 from birl_jax.language import Vocabulary, all_meaning_tables, default_vocabulary
 from birl_jax.mdp import DEFAULT_TIE_TOL
+from birl_jax.options import DEFAULT_EPSILON, option
 from birl_jax.particles import RESAMPLING_SCHEMES
 from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
 
@@ -30,11 +32,6 @@ SCHEMES = ("history", "table2")
 COUPLINGS = ("auto", "map", "mean", "joint")
 MIXTURE_PRIORS = ("dirichlet", "pure")
 REWARD_SCORINGS = ("auto", "marginal", "collapsed", "plugin")
-
-
-def option(default, help: str, type: Any = None) -> Any:
-    """A config field shown on the command line (``--name-with-dashes``) with this help text."""
-    return dataclasses.field(default=default, metadata={"help": help, "type": type})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,14 +84,14 @@ class LearnerConfig:
     n_mixture: int = option(256, "mixture particles (Dirichlet prior)", int)
     n_tables: int = option(256, "meaning-table particles", int)
     max_steps: int = 200
-    scheme: str = option("history", "history (default) or table2 (the paper's Table II)", str)
+    scheme: str = option("history", "history or table2 (the paper's Table II)", str)
     coupling: str = option("auto", "auto, map, mean or joint", str)
-    mixture_prior: str = option("pure", "pure (default) or dirichlet", str)
+    mixture_prior: str = option("pure", "pure (the 8 profiles) or dirichlet (mixtures)", str)
     reward_scoring: str = option("auto", "auto, collapsed (over profiles and words), marginal (over profiles) or plugin", str)
     vocabulary: Vocabulary | None = None
     n_unknown: int = option(10, "unknown words in the default vocabulary", int)
     known_table: tuple[int, ...] | None = None
-    reward_moves: int | None = option(None, "reward particles moved per step", int)
+    reward_moves: int | None = option(None, "reward particles moved per step", int, shown="n_reward // 10, at least 1")
     prior_proposals: float = option(0.1, "fraction of reward proposals drawn from the prior (0: local only)",
                                     float)
     mixture_moves: int = option(2, "MH sweeps over the mixtures per step", int)
@@ -103,7 +100,8 @@ class LearnerConfig:
     warm_start: bool = False
     ess_threshold: float = option(0.5, "resample when ESS < threshold * particles", float)
     resampling: str = option("systematic", "multinomial, systematic, stratified or residual", str)
-    epsilon: float = option(0.1, "perceptual noise (teacher and learner)", float)
+    epsilon: float = option(DEFAULT_EPSILON, "perceptual noise (the learner's model, and a simulated teacher's)",
+                            float)
     eta: float | None = None
     tie_tol: float = DEFAULT_TIE_TOL
     mixture_concentration: float = 50.0

@@ -1,0 +1,245 @@
+"""``run``, ``sweep`` and ``bench``: the learner on simulated teachers, one run, many, or timed."""
+
+from __future__ import annotations
+
+import json
+
+from birl_jax.cli.options import (
+    Command,
+    UsageError,
+    add_task_options,
+    config_from,
+    integer,
+    non_negative_int,
+    parse_list,
+    positive_int,
+    resolve,
+    task_from,
+)
+from birl_jax.cli.runtime import start_distributed, use_cpu_devices
+from birl_jax.feedback import NUM_PROFILES
+
+__all__ = ["add_learning_options", "register", "run_config"]
+
+# The learner's epsilon is also the simulated teacher's (RunConfig.teacher_epsilon): one flag, --epsilon.
+_TEACHER_FOLLOWS = {"teacher_epsilon": "epsilon"}
+
+
+def add_learning_options(command: Command) -> None:
+    """A flag per option field of ``LearnerConfig`` and ``RunConfig``, ``--cpu-devices`` and ``--config``."""
+    from birl_jax.experiment import RunConfig
+    from birl_jax.learner import LearnerConfig
+
+    command.add_fields(LearnerConfig)
+    command.add_fields(RunConfig, skip=("steps", "strategy"))
+    command.add("--cpu-devices", type=positive_int, in_file=False, default_text="one per core available",
+                help="on CPU, split the cores into this many JAX devices, so that runs go in parallel")
+    command.parser.add_argument("--config", default=None,
+                                help="a TOML file of this command's options, by field name (flags override "
+                                     "it) (default: none)")
+
+
+def run_config(options: dict, steps: int, **run_fields):
+    """The ``RunConfig`` of the resolved options, ``steps`` interaction steps (usage errors name the flags)."""
+    from birl_jax.experiment import RunConfig
+    from birl_jax.learner import LearnerConfig
+
+    learner = config_from(LearnerConfig, options)
+    follows = {field: getattr(learner, source) for field, source in _TEACHER_FOLLOWS.items()}
+    return config_from(RunConfig, options, learner=learner, steps=steps, **follows, **run_fields)
+
+
+_COLUMNS = (  # (metric, heading, format): what run prints, one column each
+    ("policy_loss", "policy loss", "11.4f"),
+    ("true_profile_weight", "true profile weight", "19.3f"),
+    ("symbols_correct", "words right", "11.0f"),
+    ("identifiable_symbols_correct", "expressible right", "17.0f"),
+)
+
+
+def _print_run(metrics: dict, steps: int, every: int) -> None:
+    """The run's metrics every ``every`` steps, with a legend of what each column counts."""
+    print("columns: the policy loss of the learner's mean reward; the posterior weight of the teacher's profile; "
+          "unknown words whose most probable meaning is their true one (at step 0 a word counts if its "
+          "prior's tie breaks its way); the same over the words whose true meaning the teacher's profile can "
+          "express; heard words whose most probable meaning is true / unknown words heard so far")
+    head = "  ".join(f"{heading:>{len(format(0.0, fmt))}s}" for _, heading, fmt in _COLUMNS)
+    print(f"{'step':>5s}  {head}  {'heard: right/heard':>18s}")
+    for t in sorted(set(range(0, steps + 1, every)) | {steps}):
+        row = "  ".join(format(float(metrics[name][0, t]), fmt) for name, _, fmt in _COLUMNS)
+        heard = f"{float(metrics['heard_symbols_correct'][0, t]):.0f}/{float(metrics['heard_symbols'][0, t]):.0f}"
+        print(f"{t:5d}  {row}  {heard:>18s}")
+
+
+def _cmd_run(args) -> int:
+    import time
+
+    from birl_jax.acquisition import STRATEGIES
+    from birl_jax.experiment import make_runner, run_batch
+    from birl_jax.teacher import pure_mixture
+
+    options = resolve(args)
+    use_cpu_devices(args.cpu_devices)  # before anything starts JAX (the task's arrays do)
+    task = task_from(options)
+    if options["profile"] not in range(1, NUM_PROFILES + 1):
+        raise UsageError(f"--profile: must be in 1..8, got {options['profile']!r}")
+    if options["strategy"] not in STRATEGIES:
+        raise UsageError(f"--strategy: {options['strategy']!r} is not allowed; allowed: {', '.join(STRATEGIES)}")
+    steps, every = integer(options, "steps"), integer(options, "print_every")
+    config = run_config(options, steps, strategy=options["strategy"])
+    start = time.perf_counter()
+    metrics = run_batch(make_runner(task, config), options["seed"], [0], pure_mixture(options["profile"]))
+    print(f"birl-jax run: {task!r}, profile {options['profile']}, {options['strategy']} queries, "
+          f"{steps} steps, seed {options['seed']} ({time.perf_counter() - start:.1f} s with compilation)")
+    _print_run(metrics, steps, every)
+    if args.plot:
+        from birl_jax.plotting import plot_run
+
+        plot_run({name: value[0] for name, value in metrics.items()}, args.plot,
+                 title=f"{task.name}, profile {options['profile']}, {options['strategy']}")
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def _sweep_lists(options: dict) -> tuple[list[int], list[str]]:
+    from birl_jax.acquisition import STRATEGIES
+
+    profiles = parse_list(options["profiles"], "profiles", int, range(1, NUM_PROFILES + 1))
+    strategies = parse_list(options["strategies"], "strategies", str, STRATEGIES)
+    for field, values in (("profiles", profiles), ("strategies", strategies)):
+        if len(set(values)) != len(values):
+            raise UsageError(f"--{field}: each value at most once, got {options[field]!r}")
+    return profiles, strategies
+
+
+def _cmd_sweep(args) -> int:
+    options = resolve(args)
+    if options.get("out") is None:
+        raise UsageError("--out: the output folder is required")
+    profiles, strategies = _sweep_lists(options)
+    runs, steps = integer(options, "runs"), integer(options, "steps")
+    chunk = None if options.get("chunk_runs") is None else integer(options, "chunk_runs")
+    for field in ("seed", "first_run"):
+        integer(options, field, low=0)
+    config = run_config(options, steps)
+    use_cpu_devices(args.cpu_devices)
+    start_distributed(args)
+    task = task_from(options)
+
+    import jax
+
+    from birl_jax.progress import Progress
+    from birl_jax.sweep import SweepError, run_sweep
+
+    try:
+        metrics, _ = run_sweep(task, config, profiles, strategies, runs=runs, seed=options["seed"],
+                               out=options["out"], first_run=options["first_run"], chunk_runs=chunk,
+                               resume=args.resume, progress=Progress(config.steps))
+    except SweepError as err:
+        raise UsageError(str(err)) from None
+    if jax.process_index() == 0:
+        shape = next(iter(metrics.values())).shape
+        print(f"wrote {options['out']}/metrics.npz ({shape[0]} conditions x {shape[1]} runs x {shape[2]} steps)")
+    return 0
+
+
+def _bench_result(task, config, runs: int, repeats: int) -> dict:
+    import platform
+
+    import jax
+
+    from birl_jax.bench import profile_step, read_bandwidth, roof_fraction, value_iteration_rate, whole_runs
+
+    compile_s, rate = whole_runs(task, config, runs)
+    backups = value_iteration_rate(task, config.learner.n_reward, repeats=repeats)
+    roof = roof_fraction(task, backups, read_bandwidth(repeats))
+    filled = sorted({10, config.steps // 2, config.steps})
+    profile = profile_step(task, config, filled=filled, repeats=repeats)
+    return {"seed_steps_per_s": rate, "compile_s": compile_s, "vi_backups_per_s": backups, "roof_fraction": roof,
+            "pieces": profile[config.steps], "pieces_by_history": {str(c): profile[c] for c in filled},
+            "profile": profile, "device": str(jax.devices()[0]), "devices": jax.device_count(),
+            "jax": jax.__version__, "machine": platform.machine()}
+
+
+def _cmd_bench(args) -> int:
+    options = resolve(args)
+    steps, runs, repeats = (integer(options, field) for field in ("steps", "runs", "repeats"))
+    if steps < 10:
+        raise UsageError(f"--steps: must be an integer >= 10 (the profile is taken at 10 filled), got {steps}")
+    config = run_config(options, steps)
+    use_cpu_devices(args.cpu_devices)
+    task = task_from(options)
+
+    import jax
+
+    from birl_jax.bench import summary_rows
+
+    result = _bench_result(task, config, runs, repeats)
+    profile = result.pop("profile")
+    if args.json:
+        print(json.dumps(result, allow_nan=False))
+        return 0
+    print(f"birl-jax bench: {task!r}, {config.learner.n_reward} reward particles, {runs} runs x {steps} steps, "
+          f"on {jax.device_count()} x {jax.devices()[0]} (jax {jax.__version__})")
+    print(f"whole runs: compile {result['compile_s']:.1f} s, steady state {result['seed_steps_per_s']:.2f} "
+          "seed-steps/s")
+    print(f"value iteration: {result['vi_backups_per_s'] / 1e9:.2f} G backups/s, "
+          f"{100 * result['roof_fraction']:.0f} % of the memory roof")
+    print("the step piece by piece (one run; ms per step; pieces overlap, see birl_jax.bench):")
+    print("\n".join(summary_rows(profile)))
+    return 0
+
+
+def _register_run(sub) -> None:
+    run = Command(sub, "run", "one learning run; prints its metrics every --print-every steps", _cmd_run)
+    add_task_options(run)
+    run.add("--profile", type=int, default=3, help="the teacher's Table I profile, 1..8")
+    run.add("--strategy", default="active", help="query states: active or random")
+    run.add("--steps", type=int, default=200, help="interaction steps")
+    run.add("--seed", type=int, default=0, help="the run's seed (run 0 of a sweep with this seed)")
+    run.add("--print-every", type=int, default=20, help="print the metrics every this many steps")
+    run.add("--plot", in_file=False, default_text="no plot", help="write the three panels to this PNG")
+    add_learning_options(run)
+
+
+def _register_sweep(sub) -> None:
+    sweep = Command(sub, "sweep", "runs x conditions, written chunk by chunk to --out (metrics.npz at the end)",
+                    _cmd_sweep)
+    add_task_options(sweep)
+    sweep.add("--profiles", default="1,2,3,4,5,6,7,8", help="comma-separated Table I profiles 1..8")
+    sweep.add("--strategies", default="active,random", help="comma-separated query strategies: active, random")
+    sweep.add("--runs", type=int, default=16, help="runs per condition")
+    sweep.add("--steps", type=int, default=200, help="interaction steps per run")
+    sweep.add("--seed", type=int, default=0, help="the sweep's seed: run r's key is fold_in(key(seed), r)")
+    sweep.add("--first-run", type=int, default=0,
+              help="index of the first run: runs first-run .. first-run + runs - 1")
+    sweep.add("--chunk-runs", type=int, default_text=">= 16, a multiple of batch-runs x devices",
+              help="runs per program and per chunk file")
+    sweep.add("--out", in_file=False, default_text="none: required", help="the sweep's output folder")
+    sweep.flag("--resume", help="continue the sweep in --out, redoing only missing chunks")
+    sweep.flag("--distributed",
+               help="one program over several hosts: jax.distributed.initialize() from the cluster's environment")
+    sweep.add("--coordinator", in_file=False, default_text="none: one host",
+              help="HOST:PORT of process 0 (multi-host, with the two below)")
+    sweep.add("--num-processes", type=positive_int, in_file=False, default_text="none: one host",
+              help="the number of processes (multi-host)")
+    sweep.add("--process-id", type=non_negative_int, in_file=False, default_text="none: one host",
+              help="this process's index, 0 .. num-processes - 1 (multi-host)")
+    add_learning_options(sweep)
+
+
+def _register_bench(sub) -> None:
+    bench = Command(sub, "bench", "the engine's jit micro-benchmarks: whole runs, value iteration, the step",
+                    _cmd_bench)
+    add_task_options(bench)
+    bench.add("--runs", type=int, default=2, help="runs of the whole-run timing")
+    bench.add("--steps", type=int, default=300, help="steps per run (at least 10)")
+    bench.add("--repeats", type=int, default=3, help="timed calls per measurement")
+    bench.flag("--json", help="print one JSON object")
+    add_learning_options(bench)
+
+
+def register(sub) -> None:
+    _register_run(sub)
+    _register_sweep(sub)
+    _register_bench(sub)

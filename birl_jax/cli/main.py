@@ -1,0 +1,35 @@
+"""The parser of every command, and ``main``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from birl_jax.cli import learning, results, sessions, teach
+from birl_jax.cli.options import UsageError
+
+__all__ = ["build_parser", "main"]
+
+DESCRIPTION = """\
+Learn a task from a teacher whose feedback protocol and words are unknown (Lopes,
+Cederborg, Oudeyer 2011), batched in JAX. birl-jax COMMAND --help shows a command's
+options, each with its default."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="birl-jax", description=DESCRIPTION,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for family in (sessions, learning, results, teach):
+        family.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.handler(args)
+    except UsageError as err:
+        print(f"birl-jax {args.command}: error: {err}", file=sys.stderr)
+        return 2

@@ -1,0 +1,197 @@
+"""Flags from config fields, one default per option, TOML layering, and the usage errors they raise.
+
+Every command declares its flags through a ``Command``: a config field
+(``birl_jax.options.option``) becomes a flag with the field's help and
+default, a command's own option is declared once with ``Command.add``; the
+parser's defaults are None so that an option's value is resolved in layers
+(``resolve``): its one default, then the ``--config`` TOML file, then the
+flags given. The help shows each default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from typing import Any
+
+from birl_jax.options import flag_of, flags_in, option_fields
+from birl_jax.validation import require_integer
+
+__all__ = ["Command", "UsageError", "add_task_options", "config_from", "dest_of", "integer", "non_negative_int",
+           "parse_list", "positive_int", "replace_config", "resolve", "task_from", "usage_error"]
+
+_BOOKKEEPING = ("handler", "command", "defaults", "config", "config_keys", "fields")
+
+
+class UsageError(ValueError):
+    """A bad command-line value; printed without a traceback, exit status 2."""
+
+
+def usage_error(err: Exception, classes=()) -> UsageError:
+    """A library error as a usage error, its ``Class.field`` names written as flags."""
+    return UsageError(flags_in(str(err), classes))
+
+
+def dest_of(field: dataclasses.Field) -> str:
+    """The parsed option's name of a config field (its flag's, with underscores)."""
+    return flag_of(field)[2:].replace("-", "_")
+
+
+def _shown(value) -> str:
+    if isinstance(value, (list, tuple)):
+        return ",".join(map(str, value)) or "none"
+    return "none" if value is None else str(value)
+
+
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text}")
+    return value
+
+
+class Command:
+    """One subcommand's parser, with each option's default recorded once (``defaults``) and shown in its help."""
+
+    def __init__(self, sub, name: str, help: str, handler):
+        self.parser = sub.add_parser(name, help=help, description=help)
+        self.defaults: dict[str, Any] = {}
+        self.config_keys: set[str] = set()  # the options a --config file may set
+        self.fields: dict[str, dataclasses.Field] = {}  # the options that are config fields, by dest
+        self.parser.set_defaults(handler=handler, defaults=self.defaults, config_keys=self.config_keys,
+                                 fields=self.fields)
+
+    def add(self, *flags: str, default=None, help: str, type=str, dest: str | None = None, in_file: bool = True,
+            default_text: str | None = None, **kwargs) -> None:
+        """A command option: argparse sees default None; ``default`` is its one default (``resolve``)."""
+        dest = dest or flags[0].lstrip("-").replace("-", "_")
+        self.defaults[dest] = default
+        if in_file:
+            self.config_keys.add(dest)
+        shown = default_text if default_text is not None else _shown(default)
+        suffix = "(required)" if kwargs.get("required") else f"(default: {shown})"
+        self.parser.add_argument(*flags, dest=dest, type=type, default=None, help=f"{help} {suffix}", **kwargs)
+
+    def add_fields(self, cls, *, skip=(), defaults: dict | None = None) -> None:
+        """A flag per option field of the config dataclass ``cls`` (``defaults``: this command's own)."""
+        for field in option_fields(cls):
+            if field.name in skip:
+                continue
+            default = (defaults or {}).get(field.name, field.default)
+            self.fields[dest_of(field)] = field
+            self.add(flag_of(field), default=default, help=field.metadata["help"], type=field.metadata["type"],
+                     dest=dest_of(field), default_text=field.metadata.get("shown"))
+
+    def flag(self, *flags: str, help: str) -> None:
+        """A switch (off by default)."""
+        self.parser.add_argument(*flags, action="store_true", help=help)
+
+
+def _file_options(path, allowed: set[str]) -> dict:
+    import tomllib
+
+    if path is None:
+        return {}
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except OSError as err:
+        raise UsageError(f"--config: cannot read {path}: {err.strerror}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise UsageError(f"--config: {path} is not valid TOML: {err}") from None
+    options = {key.replace("-", "_"): value for key, value in raw.items()}
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        raise UsageError(f"--config: unknown option(s) {', '.join(unknown)} in {path}; "
+                         f"allowed: {', '.join(sorted(allowed))}")
+    return options
+
+
+def resolve(args, defaults: dict | None = None) -> dict:
+    """An option's value in layers: its default (or ``defaults``: a taught log's), the TOML file, the flags."""
+    resolved = {**args.defaults, **(defaults or {})}
+    resolved.update(_file_options(getattr(args, "config", None), args.config_keys))
+    for key, value in vars(args).items():
+        if value is not None and key not in _BOOKKEEPING:
+            resolved[key] = value
+    return resolved
+
+
+def config_from(cls, options: dict, **fields):
+    """``cls`` from the resolved options that are its option fields (plus ``fields``); usage errors by flag."""
+    from birl_jax.validation import is_integer
+
+    values = dict(fields)
+    for field in option_fields(cls):
+        if dest_of(field) in options and field.name not in fields:
+            value = options[dest_of(field)]
+            values[field.name] = float(value) if field.metadata["type"] is float and is_integer(value) else value
+    try:
+        return cls(**values)
+    except (ValueError, TypeError) as err:
+        raise usage_error(err, (cls,)) from None
+
+
+def replace_config(config, **fields):
+    """``dataclasses.replace`` with usage errors by flag."""
+    try:
+        return dataclasses.replace(config, **fields)
+    except (ValueError, TypeError) as err:
+        raise usage_error(err, (type(config),)) from None
+
+
+def parse_list(text, field: str, kind, allowed=None) -> list:
+    """A comma-separated list (or a TOML list) of ``kind``, each in ``allowed``."""
+    items = text if isinstance(text, list) else str(text).split(",")
+    try:
+        values = [kind(str(item).strip()) for item in items if str(item).strip()]
+    except ValueError:
+        raise UsageError(f"{flag_of(field)}: expected a comma-separated list, got {text!r}") from None
+    if not values:
+        raise UsageError(f"{flag_of(field)}: expected at least one value")
+    if allowed is not None:
+        bad = [v for v in values if v not in allowed]
+        if bad:
+            raise UsageError(f"{flag_of(field)}: {bad[0]!r} is not allowed; allowed: {', '.join(map(str, allowed))}")
+    return values
+
+
+def integer(options: dict, field: str, low: int = 1) -> int:
+    """The resolved option ``field`` as an integer ``>= low``."""
+    return require_integer(f"{flag_of(field)}:", options.get(field), low=low, error=UsageError)
+
+
+def add_task_options(command: Command, default: str | None = "object_collecting", sizes: bool = True) -> None:
+    """``--task`` and its size flags."""
+    from birl_jax.tasks import TASK_NAMES
+
+    command.add("--task", default=default, help=f"the task: {', '.join(TASK_NAMES)}")
+    if sizes:
+        command.add("--size", type=positive_int, help="grid side (grid, object task)", default_text="the task's")
+        command.add("--n", type=positive_int, help="chain length (chain)", default_text="the task's")
+        command.add("--n-classes", type=positive_int, help="object classes (object task)",
+                    default_text="the task's")
+
+
+def task_from(options: dict):
+    """The task the resolved options name."""
+    from birl_jax.tasks import TASK_NAMES, make_task
+
+    name = options.get("task")
+    if name not in TASK_NAMES:
+        raise UsageError(f"--task: unknown task {name!r}; allowed: {', '.join(TASK_NAMES)}")
+    spec = {"name": name}
+    for field in ("size", "n", "n_classes"):
+        if options.get(field) is not None:
+            spec[field] = options[field]
+    try:
+        return make_task(spec)
+    except ValueError as err:
+        raise UsageError(str(err)) from None

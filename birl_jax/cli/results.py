@@ -1,0 +1,209 @@
+"""``summary``, ``plot``, ``diagnose`` and ``merge``: what a finished sweep's folder shows."""
+
+from __future__ import annotations
+
+import json
+import math
+
+from birl_jax.cli.options import UsageError, non_negative_int, parse_list
+
+__all__ = ["register"]
+
+
+def _read(folder: str):
+    from birl_jax.sweep import SweepError, read_sweep
+
+    try:
+        metrics, conditions, _ = read_sweep(folder, with_config=False)
+    except SweepError as err:
+        raise UsageError(f"DIR: {err}") from None
+    return metrics, conditions
+
+
+def _finite(value):
+    """``value`` with NaN and infinite floats as None, dict keys as strings (for ``json.dumps(allow_nan=False)``)."""
+    if isinstance(value, dict):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _summary_rows(args, metrics, conditions):
+    """``(rows, comparison or None, strategies)`` of ``summary``'s flags."""
+    from birl_jax.report import compare_strategies, default_summary_steps, summarize
+
+    last = next(iter(metrics.values())).shape[2] - 1
+    steps = default_summary_steps(last) if args.steps is None else parse_list(args.steps, "steps", int)
+    strategies = None if args.compare is None else tuple(parse_list(args.compare, "compare", str))
+    try:
+        rows = summarize(metrics, conditions, steps)
+    except ValueError as err:
+        raise UsageError(f"--steps: {err}") from None
+    try:
+        comparison = None if strategies is None else compare_strategies(metrics, conditions, strategies)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    return rows, comparison, strategies
+
+
+def _cmd_summary(args) -> int:
+    from birl_jax.report import SUMMARY_METRICS, comparison_table, markdown_table
+
+    if args.compare is not None and len(parse_list(args.compare, "compare", str)) != 2:
+        raise UsageError(f"--compare: two comma-separated strategies (e.g. active,random), got {args.compare!r}")
+    metrics, conditions = _read(args.dir)
+    rows, comparison, strategies = _summary_rows(args, metrics, conditions)
+    if args.json:
+        document = {"conditions": [{**row, "steps_to_solve": list(row["steps_to_solve"])} for row in rows]}
+        if comparison is not None:
+            document["comparison"] = {"strategies": list(strategies), "rows": comparison}
+        print(json.dumps(_finite(document), allow_nan=False))
+        return 0
+    titles = {"solved": "solved (policy loss < 0.01), fraction of runs [95 % Wilson interval]",
+              "steps_to_solve": "steps to solve (the loss stays < 0.01 from then on)"}
+    for metric in ("solved", "steps_to_solve", *[name for name in SUMMARY_METRICS if name in metrics]):
+        title = titles.get(metric, f"{metric}, mean ± std")
+        print(f"{title}\n\n{markdown_table(rows, metric)}\n")
+    if comparison is not None:
+        print(f"paired comparison of the steps to solve, {strategies[0]} - {strategies[1]} (run r of each condition "
+              f"has the same true task; a run never solved counts as {metrics['policy_loss'].shape[2]}): median "
+              f"difference with a 95 % percentile-bootstrap interval (10,000 resamples), Wilcoxon signed-rank "
+              f"p-value\n\n{comparison_table(comparison, strategies)}\n")
+    return 0
+
+
+def _print_diagnosis(records: list, counts: dict, picked: bool) -> None:
+    print(f"{len(records)} {'picked' if picked else 'unsolved'} run(s): {counts['inference failure']} inference "
+          f"failure(s) (the truth scores higher), {counts['ambiguous']} ambiguous (the belief scores at least as high)")
+    if records:
+        print("\n| condition | profile | strategy | run | loss | truth (task, profile) | log-lik | "
+              "belief (task, profile) | log-lik | verdict |\n|---|---|---|---|---|---|---|---|---|---|")
+    for r in records:
+        truth, belief = r["truth"], r["belief"]
+        print(f"| {r['condition']} | {r['profile']} | {r['strategy']} | {r['run']} | {r['policy_loss']:.3f} | "
+              f"{truth['task']}, {truth['profile']} | {truth['log_lik']:.1f} | {belief['task']}, {belief['profile']} | "
+              f"{belief['log_lik']:.1f} | {r['verdict']} |")
+
+
+def _cmd_diagnose(args) -> int:
+    from birl_jax.diagnose import diagnose_sweep
+    from birl_jax.sweep import SweepError
+
+    try:
+        records = diagnose_sweep(args.dir, run=args.run, condition=args.condition)
+    except SweepError as err:
+        raise UsageError(f"DIR: {err}") from None
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    counts = {verdict: sum(r["verdict"] == verdict for r in records) for verdict in ("inference failure", "ambiguous")}
+    if args.json:
+        print(json.dumps({"runs": records, "counts": counts}, allow_nan=False))
+        return 0
+    _print_diagnosis(records, counts, args.run is not None or args.condition is not None)
+    return 0
+
+
+def _cmd_merge(args) -> int:
+    from birl_jax.sweep import SweepError, merge_sweeps
+
+    try:
+        metrics, conditions, config = merge_sweeps(args.dirs, args.out)
+    except SweepError as err:
+        raise UsageError(str(err)) from None
+    shape = next(iter(metrics.values())).shape
+    print(f"wrote {args.out}/metrics.npz ({shape[0]} conditions x {shape[1]} runs "
+          f"{config.get('first_run', 0)}..{config.get('first_run', 0) + shape[1] - 1} x {shape[2]} steps)")
+    return 0
+
+
+_SPREADS = {"clip": "mean ± std, clipped to the metric's range", "std": "mean ± std", "sem": "mean ± s.e.m.",
+            "iqr": "median and interquartile range"}
+
+
+def _n_unknown(folder: str):
+    """The symbol counts' upper bound, where the sweep recorded it."""
+    try:
+        with open(f"{folder}/config.json") as f:
+            return json.load(f)["run_config"]["learner"]["n_unknown"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _cmd_plot(args) -> int:
+    from birl_jax.plotting import BANDS, SYMBOL_PANELS, figure_series, plot_figure
+
+    for flag, value, allowed in (("--band", args.band, BANDS), ("--symbols", args.symbols, tuple(SYMBOL_PANELS))):
+        if value not in allowed:
+            raise UsageError(f"{flag}: {value!r} is not allowed; allowed: {', '.join(allowed)}")
+    metrics, conditions = _read(args.dir)
+    profile = conditions[0]["profile"] if args.profile is None else args.profile
+    try:
+        series = figure_series(metrics, conditions, figure=args.figure, profile=profile, strategy=args.strategy,
+                               band_kind=args.band, symbols=args.symbols, n_unknown=_n_unknown(args.dir))
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    runs = next(iter(metrics.values())).shape[1]
+    shown = ", ".join(series) if args.figure == 3 else next(iter(series))
+    plot_figure(series, args.out, symbols=args.symbols,
+                title=f"Figure {args.figure}: profile {profile}, {shown}, {runs} runs ({_SPREADS[args.band]})")
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _register_plot(sub) -> None:
+    plot = sub.add_parser("plot", help="the paper's Figure 2 (one condition) or 3 (active vs random) of a sweep")
+    plot.add_argument("dir", help="a sweep's output folder")
+    plot.add_argument("--out", required=True, help="the PNG to write (required)")
+    plot.add_argument("--figure", type=int, choices=(2, 3), default=3,
+                      help="2: one condition's three panels; 3: active against random (default: 3)")
+    plot.add_argument("--profile", type=int, default=None, help="the profile shown (default: the sweep's first)")
+    plot.add_argument("--strategy", default=None, help="Figure 2's strategy (default: the sweep's first)")
+    plot.add_argument("--band", default="clip",
+                      help="the spread over runs: clip (mean ± std clipped to the metric's range), std (unclipped), "
+                           "sem (± the standard error of the mean) or iqr (median and quartiles) (default: clip)")
+    plot.add_argument("--symbols", default="all",
+                      help="the symbols panel: all (correctly assigned symbols, the paper's), heard "
+                           "(heard_symbols_correct against heard_symbols) or distinguishable (the same over "
+                           "the words whose meaning the true task lets a learner tell apart) (default: all)")
+    plot.set_defaults(handler=_cmd_plot)
+
+
+def _register_summary(sub) -> None:
+    summary = sub.add_parser("summary", help="Markdown tables of a sweep's metrics (mean ± std) at chosen steps")
+    summary.add_argument("dir", help="a sweep's output folder")
+    summary.add_argument("--steps", default=None,
+                         help="comma-separated steps (default: 50, 100 and 200 where the sweep has them, and its "
+                              "last step)")
+    summary.add_argument("--compare", default=None,
+                         help="two strategies, e.g. active,random: paired comparison of their steps to solve "
+                              "(median difference, 95 %% bootstrap interval, Wilcoxon p), per profile and pooled "
+                              "(default: none)")
+    summary.add_argument("--json", action="store_true",
+                         help="print one JSON object: conditions (and comparison with --compare)")
+    summary.set_defaults(handler=_cmd_summary)
+
+
+def _register_diagnose(sub) -> None:
+    diagnose = sub.add_parser("diagnose", help="unsolved runs of a sweep: lock-in (the truth scores higher than the "
+                                               "learner's final belief) or genuinely ambiguous")
+    diagnose.add_argument("dir", help="a finished sweep's folder")
+    diagnose.add_argument("--run", type=non_negative_int, default=None,
+                          help="only this run, solved or not (default: every unsolved run)")
+    diagnose.add_argument("--condition", type=non_negative_int, default=None,
+                          help="only this condition: its index in conditions.json, from 0, solved or not "
+                               "(default: every condition)")
+    diagnose.add_argument("--json", action="store_true", help="print one JSON object: runs and counts")
+    diagnose.set_defaults(handler=_cmd_diagnose)
+
+
+def register(sub) -> None:
+    _register_summary(sub)
+    _register_plot(sub)
+    _register_diagnose(sub)
+    merge = sub.add_parser("merge", help="combine sweeps over disjoint run ranges (their configs must agree)")
+    merge.add_argument("dirs", nargs="+", help="finished sweep folders")
+    merge.add_argument("--out", required=True, help="the merged sweep's folder (required)")
+    merge.set_defaults(handler=_cmd_merge)

@@ -1,0 +1,103 @@
+"""One home per option: each flag's default is its config field's, shown in its help; layers resolve in order."""
+
+import argparse
+
+import pytest
+
+from birl_jax.cli import build_parser, main
+from birl_jax.cli.learning import run_config
+from birl_jax.cli.options import dest_of, resolve
+from birl_jax.experiment import RunConfig
+from birl_jax.fit import FitConfig
+from birl_jax.learner import LearnerConfig
+from birl_jax.options import flag_of, flags_in
+from birl_jax.teacher import TeacherConfig
+
+CONFIGS = (LearnerConfig, RunConfig, TeacherConfig, FitConfig)
+POSITIONALS = {"replay": ["log"], "fit": ["log"], "summary": ["d"], "plot": ["d", "--out", "x"],
+               "diagnose": ["d"], "merge": ["a", "b", "--out", "x"], "simulate": ["--out", "x"]}
+
+
+def _commands() -> dict[str, argparse.ArgumentParser]:
+    parser = build_parser()
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return dict(action.choices)
+
+
+@pytest.mark.parametrize("command", sorted(_commands()))
+def test_every_flag_has_help_with_its_default_and_config_flags_default_to_their_field(command):
+    parser = _commands()[command]
+    args = parser.parse_args(POSITIONALS.get(command, []))
+    defaults = getattr(args, "defaults", {})
+    for action in parser._actions:
+        if isinstance(action, argparse._HelpAction) or not action.option_strings:
+            continue
+        assert action.help, f"{command} {action.option_strings[0]} has no help"
+        if isinstance(action, argparse._StoreTrueAction):
+            continue
+        shown = "(required)" if action.required else "(default: "
+        assert shown in action.help, f"{command} {action.option_strings[0]}: no default shown"
+        flag, field = action.option_strings[0], getattr(args, "fields", {}).get(action.dest)
+        if field is not None:
+            assert flag == flag_of(field) and action.dest == dest_of(field)
+            assert defaults[action.dest] == field.default, f"{command} {flag}"
+            if field.metadata.get("shown") is None:
+                value = field.default
+                text = "none" if value is None else (",".join(map(str, value)) or "none") \
+                    if isinstance(value, tuple) else str(value)
+                assert f"(default: {text})" in action.help, f"{command} {flag}: {action.help}"
+
+
+def test_the_top_level_help_has_no_markup(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    out = capsys.readouterr().out
+    assert "``" not in out and "birl-jax COMMAND --help" in out
+
+
+@pytest.mark.parametrize("command", ["run", "sweep", "bench", "replay", "fit"])
+def test_the_cli_config_without_flags_is_the_library_default(command):
+    """No option's default is written twice: the config the CLI builds from no flags is the dataclasses'."""
+    args = _commands()[command].parse_args(POSITIONALS.get(command, []))
+    config = run_config(resolve(args), 7)
+    assert config == RunConfig(steps=7)
+
+
+def test_layers_resolve_default_then_file_then_flag(tmp_path):
+    file = tmp_path / "c.toml"
+    file.write_text("n_reward = 30\nprior_proposals = 0.2\n")
+    parser = _commands()["run"]
+    options = resolve(parser.parse_args(["--config", str(file), "--n-reward", "40"]))
+    config = run_config(options, 5)
+    assert (config.learner.n_reward, config.learner.prior_proposals, config.learner.table_moves) == (40, 0.2, 8)
+
+
+def test_field_names_in_library_errors_become_flags():
+    assert flags_in("LearnerConfig.n_reward must be an integer >= 1, got 0") == \
+        "--n-reward must be an integer >= 1, got 0"
+    assert flags_in("TeacherConfig.eta must be None", (TeacherConfig,)) == "--teacher-eta must be None"
+    assert flags_in("FitConfig.init_eta must be > 0", (FitConfig,)) == "--init-eta must be > 0"
+
+
+@pytest.mark.parametrize("cls, fields, message", [
+    (TeacherConfig, {"epsilon": 1.5}, "TeacherConfig.epsilon must be in [0, 1], got 1.5"),
+    (TeacherConfig, {"eta": 0.0}, "TeacherConfig.eta must be None (the hard teacher) or a number > 0, got 0.0"),
+    (FitConfig, {"steps": 0}, "FitConfig.steps must be an integer >= 1, got 0"),
+    (FitConfig, {"lr": "fast"}, "FitConfig.lr must be a number, got 'fast'"),
+    (FitConfig, {"tol": -1.0}, "FitConfig.tol must be > 0, got -1.0"),
+])
+def test_configs_refuse_bad_values_naming_the_field(cls, fields, message):
+    with pytest.raises(ValueError) as info:
+        cls(**fields)
+    assert str(info.value) == message
+
+
+def test_one_default_epsilon():
+    from birl_jax.options import DEFAULT_EPSILON
+
+    assert LearnerConfig().epsilon == TeacherConfig().epsilon == RunConfig().teacher_epsilon == DEFAULT_EPSILON
+
+
+def test_simulate_names_the_teacher_flags(tmp_path, capsys):
+    assert main(["simulate", "--teacher-eta", "-1", "--out", str(tmp_path / "s.jsonl")]) == 2
+    assert "--teacher-eta must be None (the hard teacher) or a number > 0, got -1.0" in capsys.readouterr().err
