@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from birl_jax.acquisition import choose_action, choose_query
-from birl_jax.experiment import RunConfig, make_run_steps, make_runner, program_inputs, run_key
+from birl_jax.experiment import RunConfig, make_run_steps, run_key
 from birl_jax.learner import make_learner
 from birl_jax.learner.config import resolve
 from birl_jax.learner.coupling import ProtocolKeys, make_coupling
@@ -36,6 +36,7 @@ from birl_jax.learner.history import reweight_rewards
 from birl_jax.learner.moves import move_rewards, propose_rewards, record_features, solve_or_reuse
 from birl_jax.learner.scoring import filled_history_features
 from birl_jax.mdp import value_iteration
+from birl_jax.runner import make_runner, program_inputs
 from birl_jax.teacher import pure_mixture
 
 __all__ = ["PIECES", "median_seconds", "profile_step", "read_bandwidth", "roof_fraction", "summary_rows",

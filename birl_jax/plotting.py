@@ -107,7 +107,8 @@ def figure_series(metrics: dict[str, np.ndarray], conditions: list[dict], *, fig
     panels = _panels(symbols)
     missing = [name for panel in panels for name, _ in panel if name not in metrics]
     if missing:
-        hint = " or add them with benchmarks/heard_distinguishable.py" if symbols == "distinguishable" else ""
+        hint = (" or add them with benchmarks/heard_distinguishable.py of commit 64835b7"
+                if symbols == "distinguishable" else "")
         raise ValueError(f"the sweep has no {', '.join(missing)} (it predates them); use symbols='all'{hint}")
     chosen = [i for i, c in enumerate(conditions)
               if c["profile"] == profile and (figure == 3 or strategy is None or c["strategy"] == strategy)]

@@ -37,10 +37,10 @@ from typing import Any
 import jax
 import numpy as np
 
-from birl_jax.experiment import RunConfig, describe, make_runner, run_local
-from birl_jax.learner import LearnerConfig, StepInfo
-from birl_jax.learner.config import resolve
+from birl_jax.experiment import RunConfig, describe
+from birl_jax.learner import Learner, StepInfo
 from birl_jax.metrics import METRIC_NAMES
+from birl_jax.runner import Runner, make_runner, run_local
 from birl_jax.teacher import pure_mixture
 
 __all__ = ["LOG_NAMES", "SweepError", "differing_fields", "merge_sweeps", "read_chunks", "read_diagnostics",
@@ -145,11 +145,19 @@ def _machine() -> dict[str, Any]:
     }
 
 
-def resolved_learner(task, learner: LearnerConfig) -> dict[str, str]:
-    """What the learner's ``auto`` settings resolve to (part of a sweep's identity: a version that resolves
+def resolved_learner(learner: Learner) -> dict[str, str]:
+    """What the learner's ``auto`` settings resolved to (part of a sweep's identity: a version that resolves
     them otherwise computes other numbers, and its chunks must not be mixed with these on ``--resume``)."""
-    spec = resolve(task, learner)
-    return {"coupling": spec.coupling, "reward_scoring": spec.reward_scoring}
+    return {"coupling": learner.spec.coupling, "reward_scoring": learner.spec.reward_scoring}
+
+
+def strategy_runners(task, config: RunConfig, strategies: Sequence[str]) -> dict[str, Runner]:
+    """One runner per query strategy, sharing one learner (resolved and built once)."""
+    runners: dict[str, Runner] = {}
+    for strategy in strategies:
+        learner = next(iter(runners.values())).learner if runners else None
+        runners[strategy] = make_runner(task, dataclasses.replace(config, strategy=strategy), learner=learner)
+    return runners
 
 
 def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequence[str], *, runs: int,
@@ -172,13 +180,13 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
     """
     conditions = [{"profile": int(p), "strategy": s, "known": list(config.known)} for p in profiles
                   for s in strategies]
-    runners = {s: make_runner(task, dataclasses.replace(config, strategy=s)) for s in strategies}
-    config = dataclasses.replace(next(iter(runners.values())).config, strategy=config.strategy)
-    multiple = next(iter(runners.values())).multiple
+    runners = strategy_runners(task, config, strategies)
+    first = next(iter(runners.values()))
+    config, multiple = dataclasses.replace(first.config, strategy=config.strategy), first.multiple
     identity = {"task": task.spec, "profiles": [int(p) for p in profiles],
                 "strategies": list(strategies), "first_run": first_run, "runs": runs,
                 "steps": config.steps, "seed": seed, "run_config": describe(config),
-                "resolved": resolved_learner(task, config.learner)}
+                "resolved": resolved_learner(first.learner)}
     stored, chunk_runs = _check_folder(out, identity, resume, chunk_runs, multiple)
     document = {**identity, "chunk_runs": chunk_runs, **_machine()}
     start_time = time.perf_counter()

@@ -6,10 +6,6 @@ meanings in the table leaves every log's likelihood unchanged. The
 ``heard_distinguishable_*`` metrics leave those words out.
 """
 
-import os
-import pathlib
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -17,7 +13,6 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from birl_jax.cli import main
 from birl_jax.exact import exact_posterior
 from birl_jax.language import default_vocabulary
 from birl_jax.learner import LearnerConfig, make_learner
@@ -180,29 +175,3 @@ def test_run_metrics_count_the_distinguishable_hearings_by_hand():
         assert float(metrics["heard_symbols"]) == np.sum(heard), t
         heard_words |= set(np.nonzero(heard)[0])
     assert heard_words - {COLLECT}  # words that are heard but cannot be told apart came up
-
-
-
-def test_an_older_sweep_gets_the_new_metrics_exactly(tmp_path):
-    """``benchmarks/heard_distinguishable.py`` on a sweep whose metrics.npz lacks the two metrics (as one written
-    before them): the logs reproduce ``heard_symbols``, the runs that heard an indistinguishable word are rerun
-    bit-identically, and the arrays it adds equal those the sweep itself computed."""
-    out = str(tmp_path / "sweep")
-    assert main(["sweep", "--task", "object_collecting", "--size", "2", "--n-classes", "1", "--profiles", "1,5",
-                 "--strategies", "active", "--runs", "4", "--steps", "30", "--seed", "0", "--n-reward", "20",
-                 "--reward-moves", "4", "--n-tables", "16", "--batch-runs", "2", "--out", out]) == 0
-    with np.load(os.path.join(out, "metrics.npz")) as data:
-        computed = dict(data)
-    documents = {name: pathlib.Path(out, name).read_bytes() for name in ("config.json", "conditions.json")}
-    new = ("heard_distinguishable_symbols", "heard_distinguishable_symbols_correct")
-    np.savez(os.path.join(out, "metrics.npz"), **{k: v for k, v in computed.items() if k not in new})
-    script = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "heard_distinguishable.py"
-    result = subprocess.run([sys.executable, str(script), out], capture_output=True, text=True, check=True)
-    assert "equal at all" in result.stdout
-    assert "rerun in" in result.stdout and "bit-identical" in result.stdout  # some run heard an alike word
-    assert np.any(computed["heard_distinguishable_symbols"] < computed["heard_symbols"])
-    assert {name: pathlib.Path(out, name).read_bytes() for name in documents} == documents  # untouched
-    with np.load(os.path.join(out, "metrics.npz")) as data:
-        assert sorted(data.files) == sorted(computed)
-        for name in computed:
-            np.testing.assert_array_equal(data[name], computed[name], err_msg=name)

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from birl_jax.diagnose import diagnose_sweep, session_log_likelihood
 from birl_jax.exact import exact_posterior
-from birl_jax.experiment import RunConfig, make_runner, run_batch
+from birl_jax.experiment import RunConfig
 from birl_jax.language import default_vocabulary
 from birl_jax.learner import LearnerConfig, make_learner
 from birl_jax.learner.config import resolve
@@ -24,6 +24,7 @@ from birl_jax.learner.state import History
 from birl_jax.likelihood import observation_log_likelihood
 from birl_jax.mdp import value_iteration
 from birl_jax.replay import particle_posterior
+from birl_jax.runner import make_runner, run_batch
 from birl_jax.session import Session, simulate_session
 from birl_jax.tasks import chain
 from birl_jax.teacher import pure_mixture
@@ -207,7 +208,7 @@ def test_a_run_flags_impossible_steps_and_carries_no_nan():
     """A learner told epsilon = 0 taught by a noisy teacher: impossible steps are dropped and flagged."""
     config = RunConfig(learner=LearnerConfig(n_reward=16, reward_moves=4, n_tables=16, n_unknown=1, epsilon=0.0),
                        steps=15, teacher_epsilon=0.5)
-    metrics, info = run_batch(make_runner(chain(5), config), 0, [0, 1], pure_mixture(3), with_info=True)
+    metrics, _, info = run_batch(make_runner(chain(5), config), 0, [0, 1], pure_mixture(3))
     assert info["impossible"].any()
     for name, value in metrics.items():
         assert np.all(np.isfinite(value)), name

@@ -10,11 +10,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from birl_jax.exact import exact_posterior
-from birl_jax.experiment import RunConfig, make_runner, run_batch
+from birl_jax.experiment import RunConfig
 from birl_jax.language import default_vocabulary
 from birl_jax.learner import LearnerConfig, make_learner
 from birl_jax.particles import normalize
 from birl_jax.replay import particle_posterior
+from birl_jax.runner import make_runner, run_batch
 from birl_jax.session import simulate_session
 from birl_jax.tasks import chain, grid, object_collecting
 from birl_jax.teacher import pure_mixture
@@ -87,16 +88,16 @@ def test_a_run_in_a_batch_equals_the_run_alone():
     """
     task = object_collecting(size=3, n_classes=2)
     runner = make_runner(task, dataclasses.replace(SMALL, batch_runs=4))
-    batch, batch_log = run_batch(runner, 5, np.arange(4), pure_mixture(3), with_log=True)
-    alone, alone_log = run_batch(runner, 5, [3], pure_mixture(3), with_log=True)  # padded with copies of itself
-    shuffled = run_batch(runner, 5, [2, 3, 0], pure_mixture(3))
+    batch, batch_log, _ = run_batch(runner, 5, np.arange(4), pure_mixture(3))
+    alone, alone_log, _ = run_batch(runner, 5, [3], pure_mixture(3))  # padded with copies of itself
+    shuffled = run_batch(runner, 5, [2, 3, 0], pure_mixture(3)).metrics
     for name in batch:
         assert batch[name].shape == (4, SMALL.steps + 1)
         np.testing.assert_array_equal(batch[name][3], alone[name][0])
         np.testing.assert_array_equal(batch[name][[2, 3, 0]], shuffled[name])
     for b, a in zip(batch_log, alone_log):
         np.testing.assert_array_equal(b[3], a[0])
-    again = run_batch(runner, 5, np.arange(4), pure_mixture(3))
+    again = run_batch(runner, 5, np.arange(4), pure_mixture(3)).metrics
     for name in batch:
         np.testing.assert_array_equal(batch[name], again[name])
 
@@ -156,7 +157,7 @@ def test_config_validation_names_the_field():
 def test_learning_happens_on_the_object_task(profile):
     task = object_collecting(size=4)
     config = RunConfig(learner=LearnerConfig(n_reward=200, reward_moves=50), steps=100)
-    metrics = run_batch(make_runner(task, config), 0, np.arange(4), pure_mixture(profile))
+    metrics = run_batch(make_runner(task, config), 0, np.arange(4), pure_mixture(profile)).metrics
     loss = np.asarray(metrics["policy_loss"])
     weight = np.asarray(metrics["true_profile_weight"])
     symbols = np.asarray(metrics["identifiable_symbols_correct"])

@@ -15,10 +15,11 @@ import numpy as np
 import pytest
 
 from birl_jax.cli import main
-from birl_jax.experiment import RunConfig, _cache_bytes, default_batch_runs, run_state_bytes
+from birl_jax.experiment import RunConfig
 from birl_jax.learner import LearnerConfig, StepInfo, make_learner
 from birl_jax.metrics import METRIC_NAMES
 from birl_jax.progress import Progress, format_duration
+from birl_jax.runner import _cache_bytes, default_batch_runs, run_state_bytes
 from birl_jax.sweep import LOG_NAMES, differing_fields, read_diagnostics, sweep_identity
 from birl_jax.tasks import chain, object_collecting
 
@@ -87,10 +88,9 @@ def test_chunks_keep_the_logs_and_step_diagnostics(reference):
     # the same numbers as the runner gives directly
     config = RunConfig(learner=LearnerConfig(n_reward=20, reward_moves=4, n_tables=16, n_unknown=2), steps=40,
                        strategy="random", batch_runs=2)
-    from birl_jax.experiment import make_runner, run_batch
+    from birl_jax.runner import make_runner, run_batch
 
-    _, log, info = run_batch(make_runner(chain(5), config), 1, [2, 3], np.eye(8, dtype=np.float32)[2],
-                             with_log=True, with_info=True)
+    _, log, info = run_batch(make_runner(chain(5), config), 1, [2, 3], np.eye(8, dtype=np.float32)[2])
     np.testing.assert_array_equal(info["ess_reward"], diagnostics["info_ess_reward"][1, 2:4])
     np.testing.assert_array_equal(log[1], diagnostics["log_actions"][1, 2:4])
 
@@ -301,28 +301,21 @@ def test_a_stored_run_config_reads_back():
         assert describe(config_from_description(task, stored)) == stored
 
 
-def test_rerun_runs_reproduces_then_varies_a_sweep(reference, capsys):
-    """benchmarks/rerun_runs.py: chosen runs rerun as they were come back bit-identical (exit 0); with a learner
-    field changed they run under it; a field that is not one is refused, naming the allowed ones."""
-    import importlib.util
-    import pathlib
-
-    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "rerun_runs.py"
-    spec = importlib.util.spec_from_file_location("rerun_runs", path)
-    rerun = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(rerun)
-    assert rerun.main([reference, "--runs", "1:1,3", "0:2"]) == 0
+def test_rerun_reproduces_then_varies_a_sweep(reference, capsys):
+    """birl-jax rerun: chosen runs rerun as they were come back bit-identical (exit 0); with a learner field
+    changed they run under it; a field that is not one is refused, naming the allowed ones."""
+    assert main(["rerun", reference, "--runs", "1:1,3", "0:2"]) == 0
     out = capsys.readouterr().out
     assert out.count("bit-identical to the sweep") == 2 and "learner changes: none" in out
-    assert rerun.main([reference, "--runs", "1:1-3", "--set", "prior_proposals=0.5", "--json"]) == 0
+    assert main(["rerun", reference, "--runs", "1:1-3", "--set", "prior_proposals=0.5", "--json"]) == 0
     records = json.loads(capsys.readouterr().out)
     assert records["set"] == {"prior_proposals": 0.5} and [r["run"] for r in records["records"]] == [1, 2, 3]
-    with pytest.raises(SystemExit):
-        rerun.main([reference, "--runs", "1:1", "--set", "n_particles=3"])
+    assert main(["rerun", reference, "--runs", "1:1", "--set", "n_particles=3"]) == 2
     assert "n_particles not a learner field; allowed:" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        rerun.main([reference, "--runs", "1:1", "--set", "prior_proposals=2"])
+    assert main(["rerun", reference, "--runs", "1:1", "--set", "prior_proposals=2"]) == 2
     assert "--set: LearnerConfig.prior_proposals must be in [0, 1], got 2" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        rerun.main([reference, "--runs", "1:9"])
+    assert main(["rerun", reference, "--runs", "1:9"]) == 2
     assert "runs [9] are not in 0..3" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["rerun", reference, "--runs", "1:x"])
+    assert "is not C:R,R,..." in capsys.readouterr().err

@@ -75,7 +75,7 @@ def _cmd_run(args) -> int:
     import time
 
     from birl_jax.acquisition import STRATEGIES
-    from birl_jax.experiment import make_runner, run_batch
+    from birl_jax.runner import make_runner, run_batch
     from birl_jax.teacher import pure_mixture
 
     options = resolve(args)
@@ -88,7 +88,7 @@ def _cmd_run(args) -> int:
     steps, every = integer(options, "steps"), integer(options, "print_every")
     config = run_config(options, steps, strategy=options["strategy"])
     start = time.perf_counter()
-    metrics = run_batch(make_runner(task, config), options["seed"], [0], pure_mixture(options["profile"]))
+    metrics = run_batch(make_runner(task, config), options["seed"], [0], pure_mixture(options["profile"])).metrics
     print(f"birl-jax run: {task!r}, profile {options['profile']}, {options['strategy']} queries, "
           f"{steps} steps, seed {options['seed']} ({time.perf_counter() - start:.1f} s with compilation)")
     _print_run(metrics, steps, every)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 
@@ -199,10 +200,82 @@ def _register_diagnose(sub) -> None:
     diagnose.set_defaults(handler=_cmd_diagnose)
 
 
+def _picked(text: str) -> tuple[int, list[int]]:
+    condition, _, runs = text.partition(":")
+    try:
+        picked = []
+        for part in runs.split(","):
+            lo, dash, hi = part.partition("-")
+            picked += list(range(int(lo), int(hi) + 1)) if dash else [int(part)]
+        return int(condition), picked
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not C:R,R,... (integers, or ranges A-B)") from None
+
+
+def _setting(text: str) -> tuple[str, object]:
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"{text!r} is not field=value")
+    try:
+        return name, json.loads(value)
+    except ValueError:
+        return name, value
+
+
+def _print_reruns(records: list, settings: dict) -> None:
+    print(f"learner changes: {settings or 'none'}")
+    print("| condition | profile | strategy | run | loss: stored / rerun | steps to solve: stored / rerun | "
+          "profile weight: stored / rerun |\n|---|---|---|---|---|---|---|")
+    for r in records:
+        s, n = r["stored"], r["rerun"]
+        print(f"| {r['condition']} | {r['profile']} | {r['strategy']} | {r['run']} | {s['policy_loss']:.3f} / "
+              f"{n['policy_loss']:.3f} | {s['steps_to_solve']} / {n['steps_to_solve']} | "
+              f"{s['true_profile_weight']:.3f} / {n['true_profile_weight']:.3f} |")
+
+
+def _cmd_rerun(args) -> int:
+    from birl_jax.rerun import rerun_sweep_runs
+    from birl_jax.sweep import SweepError
+
+    settings, records, identical = dict(args.set), [], True
+    try:
+        for rerun in rerun_sweep_runs(args.dir, args.runs, settings):
+            records += rerun.records
+            identical &= rerun.identical
+            if not args.json:
+                first = rerun.records[0]
+                print(f"condition {rerun.condition} (profile {first['profile']}, {first['strategy']}): "
+                      f"{len(rerun.records)} runs in {rerun.seconds:.0f} s"
+                      + ("; bit-identical to the sweep" if rerun.identical else "")
+                      + ("" if rerun.identical or settings else "; DIFFERS from the sweep"))
+    except SweepError as err:
+        raise UsageError(str(err)) from None
+    if args.json:
+        print(json.dumps({"set": settings, "records": records, "identical": identical}, allow_nan=False))
+    else:
+        _print_reruns(records, settings)
+    return 1 if not settings and not identical else 0
+
+
+def _register_rerun(sub) -> None:
+    rerun = sub.add_parser("rerun", help="rerun chosen runs of a finished sweep, as they were (bit-identical, else "
+                                         "exit 1) or with learner fields changed, and compare")
+    rerun.add_argument("dir", help="a finished sweep's folder")
+    rerun.add_argument("--runs", type=_picked, nargs="+", required=True,
+                       help="C:R,R,... a condition (its index in conditions.json) and its runs, A-B a range with "
+                            "both ends; give several (required)")
+    rerun.add_argument("--set", type=_setting, nargs="*", default=[],
+                       help="field=value: a LearnerConfig field changed, the value read as JSON, else as a string "
+                            "(default: none, the sweep's own learner)")
+    rerun.add_argument("--json", action="store_true", help="print one JSON object: set, records, identical")
+    rerun.set_defaults(handler=_cmd_rerun)
+
+
 def register(sub) -> None:
     _register_summary(sub)
     _register_plot(sub)
     _register_diagnose(sub)
+    _register_rerun(sub)
     merge = sub.add_parser("merge", help="combine sweeps over disjoint run ranges (their configs must agree)")
     merge.add_argument("dirs", nargs="+", help="finished sweep folders")
     merge.add_argument("--out", required=True, help="the merged sweep's folder (required)")

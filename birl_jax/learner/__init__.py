@@ -98,6 +98,7 @@ class Learner(NamedTuple):
     vocabulary: Vocabulary
     coupling: str
     num_slots: int
+    spec: LearnerSpec | None = None  # everything static, resolved once (``config.resolve``)
 
     # Posterior summaries (pure functions of a state).
     def slot_weights(self, state: LearnerState) -> jax.Array:
@@ -135,4 +136,4 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
     step = _KERNELS[spec.config.scheme](spec, make_coupling(spec))
     return Learner(init=lambda rng_key, profiles=None: init_state(spec, rng_key, profiles), step=step,
                    config=spec.config,
-                   vocabulary=spec.vocabulary, coupling=spec.coupling, num_slots=spec.num_slots)
+                   vocabulary=spec.vocabulary, coupling=spec.coupling, num_slots=spec.num_slots, spec=spec)
