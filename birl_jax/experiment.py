@@ -44,7 +44,7 @@ from birl_jax.teacher import Teacher
 from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
 
 __all__ = ["KNOWN", "RunCarry", "RunConfig", "RunContext", "RunSteps", "config_from_description", "describe",
-           "final_belief", "make_run", "make_run_steps", "resolve_run_config", "run_key", "true_hypothesis",
+           "final_belief", "make_ask", "make_run", "upgrade_description", "make_run_steps", "resolve_run_config", "run_key", "true_hypothesis",
            "true_meaning_table"]
 
 _RUNNER_NAMES = ("Runner", "RunResult", "default_batch_runs", "make_runner", "program_inputs", "run_batch",
@@ -168,6 +168,24 @@ class RunSteps(NamedTuple):
     config: RunConfig
 
 
+def make_ask(task, learner: Learner, config: RunConfig) -> Callable:
+    """The robot's question, shared by ``run``, ``teach`` and ``bench``: ``ask(query_key, action_key, state) ->
+    (x, a)``, the query state by ``config.strategy`` (and ``criterion``) and the action there by
+    ``config.action_choice``, both from the learner's posterior over reward slots (int32 ``[]`` each)."""
+    tie_tol = learner.config.tie_tol
+
+    def ask(query_key, action_key, state):
+        weights = learner.slot_weights(state)
+        q_values = state.rewards.q_values
+        x = choose_query(query_key, config.strategy, task.query_states, q_values, weights,
+                         criterion=config.criterion, tie_tol=tie_tol, cache=state.rewards.queries)
+        a = choose_action(action_key, config.action_choice, q_values[:, x, :], weights,
+                          temperature=config.action_temperature, epsilon=config.action_epsilon)
+        return x, a
+
+    return ask
+
+
 def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
     """The pieces of one run: draw its truth, then per step query, act, hear the teacher, learn, measure.
 
@@ -178,6 +196,7 @@ def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
     true_table = jnp.asarray(true_meaning_table(vocabulary))
     true_meanings = vocabulary.full_meanings(true_table)
     tie_tol = learner.config.tie_tol
+    ask = make_ask(task, learner, config)
 
     def metrics_of(context, carry):
         state = carry.state
@@ -205,15 +224,9 @@ def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
 
     def step(context, carry, t):
         query_key, action_key, teacher_key, learner_key = jax.random.split(jax.random.fold_in(context.steps_key, t), 4)
-        state = carry.state
-        weights = learner.slot_weights(state)
-        q_values = state.rewards.q_values
-        x = choose_query(query_key, config.strategy, task.query_states, q_values, weights,
-                         criterion=config.criterion, tie_tol=tie_tol, cache=state.rewards.queries)
-        a = choose_action(action_key, config.action_choice, q_values[:, x, :], weights,
-                          temperature=config.action_temperature, epsilon=config.action_epsilon)
+        x, a = ask(query_key, action_key, carry.state)
         g = context.teacher.respond(teacher_key, x, a)
-        state, info = learner.step(learner_key, state, x, a, g)
+        state, info = learner.step(learner_key, carry.state, x, a, g)
         due = ((t + 1) % config.metric_every == 0) | (t + 1 == config.steps)
         heard = carry.heard_counts + heard_increment(context.truth, vocabulary.unknown_indices, x, a, g)
         carry = carry._replace(state=state, heard_counts=heard)
@@ -287,8 +300,18 @@ def describe(config: RunConfig) -> dict[str, Any]:
     return json.loads(json.dumps(out))
 
 
+def upgrade_description(description: dict[str, Any]) -> dict[str, Any]:
+    """A stored ``run_config`` in today's form: ``learner.warm_start`` (always false, a field since removed)
+    dropped. Sweeps compare and read stored configurations through it, so older sweeps still resume and merge."""
+    learner = dict(description["learner"])
+    if learner.pop("warm_start", False):
+        raise ValueError("run_config.learner.warm_start true: warm-started proposals are no longer supported")
+    return {**description, "learner": learner}
+
+
 def config_from_description(task, description: dict[str, Any]) -> RunConfig:
     """The ``RunConfig`` that ``describe`` wrote (a sweep's ``config.json`` ``run_config``): its inverse."""
+    description = upgrade_description(description)
     learner = dict(description["learner"])
     if learner["vocabulary"] is not None:
         learner["vocabulary"] = Vocabulary.from_pairs([tuple(p) for p in learner["vocabulary"]], task.action_names)

@@ -37,7 +37,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from birl_jax.experiment import RunConfig, describe
+from birl_jax.experiment import RunConfig, describe, upgrade_description
 from birl_jax.learner import Learner, StepInfo
 from birl_jax.metrics import METRIC_NAMES
 from birl_jax.runner import Runner, make_runner, run_local
@@ -60,8 +60,12 @@ class SweepError(ValueError):
 
 
 def sweep_identity(config: dict[str, Any]) -> dict[str, Any]:
-    """The fields of a sweep's ``config.json`` that determine its numbers."""
-    return {key: value for key, value in config.items() if key not in _NOT_IDENTITY}
+    """The fields of a sweep's ``config.json`` that determine its numbers (its ``run_config`` in today's form:
+    ``experiment.upgrade_description``)."""
+    identity = {key: value for key, value in config.items() if key not in _NOT_IDENTITY}
+    if "run_config" in identity:
+        identity["run_config"] = upgrade_description(identity["run_config"])
+    return identity
 
 
 def differing_fields(a: Any, b: Any, prefix: str = "") -> list[str]:

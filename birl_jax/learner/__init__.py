@@ -12,9 +12,16 @@ look:
 | ``scoring`` | every whole-history likelihood (the batched form of ``birl_jax.likelihood``) |
 | ``coupling`` | how a filter sees the other two (``map``, ``mean``, profile-table pairs, ``joint``) |
 | ``collapsed`` | the default reward scoring: profiles and words summed out, per-slot terms cached |
+| ``reward_scoring`` | the scoring chosen once (``RewardScoring``: the slots' cache, a step's scores, the proposals') |
 | ``moves`` | reward-slot moves, one Metropolis-Hastings sweep, the proposals |
 | ``prior`` | the initial state |
-| ``history``, ``table2`` | each scheme's ``build_kernel(spec, coupling) -> step`` |
+| ``history``, ``table2`` | each scheme's ``build_kernel(spec, coupling, scoring) -> step`` |
+
+The default learner is the ``history`` scheme, the ``mean`` coupling with
+profile-table pairs (``coupling.pairs_update``) and the ``collapsed`` scoring;
+``table2``, ``map``, ``plugin``, ``marginal`` and the ``dirichlet`` mixture prior
+are baselines kept for comparison (each labelled so where it is defined), and
+``joint`` the exact coupling of the small tasks.
 
 **Reward particles live in slots.** The cached Q-values of the reward
 particles are the learner's big array (``[N, S, A]``). Particles are an index
@@ -37,7 +44,7 @@ else ``mean`` (``map`` under ``table2``).
 Why the default: MODEL.md section 5 records two failures of the literal
 scheme (a self-supporting wrong pair of MAP plug-ins; reward particles
 collapsing on a wrong cell and never moving again). The value iteration of a
-proposal starts from zero (``warm_start=False``): measured on the object task,
+proposal starts from zero: measured on the object task,
 a cold start with 80 backups gives the converged optimal-action sets in all
 but 1e-4 of the states, whereas a start from the parent's values breaks
 genuine ties and needs about 200 backups for the same (``benchmarks/README.md``).
@@ -59,6 +66,7 @@ from birl_jax.learner import history, table2
 from birl_jax.learner.config import COUPLINGS, MIXTURE_PRIORS, SCHEMES, LearnerConfig, LearnerSpec, resolve
 from birl_jax.learner.coupling import make_coupling, mean_mixture
 from birl_jax.learner.prior import init_state
+from birl_jax.learner.reward_scoring import make_reward_scoring
 from birl_jax.learner.state import (
     Features,
     History,
@@ -133,7 +141,9 @@ def make_learner(task, config: LearnerConfig | None = None) -> Learner:
         state, info = learner.step(jax.random.key(1), state, 2, 1, 0)
     """
     spec = resolve(task, config or LearnerConfig())
-    step = _KERNELS[spec.config.scheme](spec, make_coupling(spec))
-    return Learner(init=lambda rng_key, profiles=None: init_state(spec, rng_key, profiles), step=step,
+    coupling = make_coupling(spec)
+    scoring = make_reward_scoring(spec, coupling)
+    step = _KERNELS[spec.config.scheme](spec, coupling, scoring)
+    return Learner(init=lambda rng_key, profiles=None: init_state(spec, rng_key, profiles, scoring), step=step,
                    config=spec.config,
                    vocabulary=spec.vocabulary, coupling=spec.coupling, num_slots=spec.num_slots, spec=spec)

@@ -67,7 +67,6 @@ class LearnerConfig:
         the tables: with 2, a word read wrongly can hold a wrong task in place, measured on the
         4 x 4 sweep; docs/results.md).
       vi_iters: backups of a proposal's value iteration.
-      warm_start: start a proposal's value iteration from its parent's values.
       ess_threshold: resample when ESS < threshold * particles.
       resampling: ``multinomial``, ``systematic``, ``stratified`` or ``residual``.
       epsilon: perceptual noise of the learner's model.
@@ -97,7 +96,6 @@ class LearnerConfig:
     mixture_moves: int = option(2, "MH sweeps over the mixtures per step", int)
     table_moves: int = option(8, "MH sweeps over the tables per step", int)
     vi_iters: int = option(80, "backups per proposal's value iteration", int)
-    warm_start: bool = False
     ess_threshold: float = option(0.5, "resample when ESS < threshold * particles", float)
     resampling: str = option("systematic", "multinomial, systematic, stratified or residual", str)
     epsilon: float = option(DEFAULT_EPSILON, "perceptual noise (the learner's model, and a simulated teacher's)",

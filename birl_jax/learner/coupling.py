@@ -90,7 +90,7 @@ class Coupling(NamedTuple):
 
 
 def map_reward_weights(spec: LearnerSpec, rewards: RewardFilter) -> jax.Array:
-    """``[N]`` one-hot at the MAP particle's slot."""
+    """Baseline, kept for comparison (not the default learner). ``[N]`` one-hot at the MAP particle's slot."""
     return jax.nn.one_hot(rewards.slot[jnp.argmax(rewards.log_weights)], spec.num_slots)
 
 
@@ -100,7 +100,7 @@ def mean_reward_weights(spec: LearnerSpec, rewards: RewardFilter) -> jax.Array:
 
 
 def map_mixture(mixtures: MixtureFilter) -> jax.Array:
-    """``[8]`` the MAP mixture particle."""
+    """Baseline, kept for comparison (not the default learner). ``[8]`` the MAP mixture particle."""
     return mixtures.mixtures[jnp.argmax(mixtures.log_weights)]
 
 
@@ -110,7 +110,7 @@ def mean_mixture(mixtures: MixtureFilter) -> jax.Array:
 
 
 def map_emission(spec: LearnerSpec, tables: TableFilter) -> jax.Array:
-    """``[F, U]`` the MAP table's ``p(g | f)``."""
+    """Baseline, kept for comparison (not the default learner). ``[F, U]`` the MAP table's ``p(g | f)``."""
     best = tables.tables[jnp.argmax(tables.log_weights)]
     return spec.vocabulary.emission_probs(best, spec.config.epsilon)
 
@@ -127,7 +127,7 @@ def mean_emission(spec: LearnerSpec, tables: TableFilter) -> jax.Array:
 
 def plugin_reward_scores(spec: LearnerSpec, features: Features, history: History, mixture, profile_emission,
                          profile_log_prior=None):
-    """``[N]``: ``log prod_t sum_k M_k sum_f p_k(f | x_t, a_t, R_s) E_k(f, g_t)`` under the plug-ins
+    """Baseline, kept for comparison (not the default learner). ``[N]``: ``log prod_t sum_k M_k sum_f p_k(f | x_t, a_t, R_s) E_k(f, g_t)`` under the plug-ins
     (the filled steps only, ``history_block`` at a time)."""
     del profile_log_prior  # in the mixture already
     emission = emission_at_steps(profile_emission, history)  # [8, T, F]
@@ -141,7 +141,7 @@ def plugin_reward_scores(spec: LearnerSpec, features: Features, history: History
 
 def marginal_reward_scores(spec: LearnerSpec, features: Features, history: History, mixture, profile_emission,
                            profile_log_prior=None):
-    """``[N]``: ``log sum_k pi_k prod_t sum_f p_k(f | x_t, a_t, R_s) E_k(f, g_t)``, each slot's likelihood
+    """Baseline, kept for comparison (not the default learner). ``[N]``: ``log sum_k pi_k prod_t sum_f p_k(f | x_t, a_t, R_s) E_k(f, g_t)``, each slot's likelihood
     marginalised over the 8 pure profiles (prior ``pi``, ``profile_log_prior[8]``, default uniform), profile k
     with its emission plug-in ``E_k``.
 
@@ -190,7 +190,7 @@ def joint_reward_scores(spec: LearnerSpec, features: Features, history: History,
 
 def plugin_log_predictive(weights, log_weights, newest: Features, increment, history: History, mixture,
                           profile_emission):
-    """``log p(g_t | past)`` under the factorised posterior: the reward plug-in ``weights[N]`` (before the step)
+    """Baseline, kept for comparison (not the default learner). ``log p(g_t | past)`` under the factorised posterior: the reward plug-in ``weights[N]`` (before the step)
     times the newest step's likelihood, from its action models ``newest: Features[1, ..., N]``."""
     del log_weights, increment
     now = History(*(b[None, history.count - 1] for b in history[:3]), jnp.int32(1))
@@ -273,7 +273,7 @@ def pairs_update(spec: LearnerSpec, keys: ProtocolKeys, features: Features, weig
 def separate_update(spec: LearnerSpec, plugins: Coupling, keys: ProtocolKeys, features: Features, weights,
                     history: History, mixtures: MixtureFilter, tables: TableFilter, profile_emission,
                     profile_log_prior=None) -> ProtocolUpdate:
-    """Separate filters, each under the plug-in (mean or MAP) of the others (``profile_log_prior``: the pure
+    """Baseline, kept for comparison (not the default learner). Separate filters, each under the plug-in (mean or MAP) of the others (``profile_log_prior``: the pure
     prior's weights, default uniform)."""
     config = spec.config
     pbar = filled_profile_meaning_average(features, weights, history, config.history_block)  # [T, 8, F]

@@ -12,15 +12,16 @@ even when their weights are equal (MODEL.md section 5, failure (b)).
 
 from __future__ import annotations
 
-import functools
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from birl_jax.learner import collapsed
 from birl_jax.learner.config import LearnerSpec
 from birl_jax.learner.coupling import Coupling, ProtocolKeys
 from birl_jax.learner.moves import move_rewards, record_features
+from birl_jax.learner.reward_scoring import RewardScoring
 from birl_jax.learner.state import (
     Features,
     History,
@@ -30,9 +31,9 @@ from birl_jax.learner.state import (
     drop_impossible_step,
     no_particle_left,
 )
-from birl_jax.particles import effective_sample_size, normalize, resample_if_needed
+from birl_jax.particles import effective_sample_size, resample_if_needed
 
-__all__ = ["build_kernel", "collapsed_scores", "reweight_rewards"]
+__all__ = ["Recorded", "Reweighted", "Stages", "build_kernel", "make_stages", "reweight_rewards"]
 
 
 def reweight_rewards(rng_key, spec: LearnerSpec, coupling: Coupling, rewards: RewardFilter, history: History,
@@ -58,60 +59,96 @@ def reweight_rewards(rng_key, spec: LearnerSpec, coupling: Coupling, rewards: Re
     return rewards, increment, ess, resampled
 
 
-def collapsed_scores(spec: LearnerSpec, rewards: RewardFilter, before: LearnerState, newest: Features,
-                     history: History) -> tuple[RewardFilter, jax.Array]:
-    """The collapsed scoring's step: every slot's cached terms with the newest step added, and its scores ``[N]``.
+class Recorded(NamedTuple):
+    """The step's observation recorded: the history with it, the mixture plug-in, the slots with its features."""
 
-    ``rewards`` already holds the newest step's features (``record_features``);
-    ``before`` is the state before the step, whose last feature row the append
-    overwrote if the history was full.
+    history: History
+    mixture: jax.Array  # [8]
+    rewards: RewardFilter
+    newest: Features  # the newest step's action models, [1, ..., N]
+
+
+class Reweighted(NamedTuple):
+    """The slots re-scored and the particles reweighted (and resampled on low ESS)."""
+
+    rewards: RewardFilter
+    increment: jax.Array  # [P] each particle's incremental log-weight
+    ess: jax.Array  # [] before resampling
+    resampled: jax.Array  # [] bool
+
+
+class Stages(NamedTuple):
+    """The history kernel's step as named stages, each a pure function of the state before the step and of
+    what the stages before it returned; ``build_kernel`` composes them, ``birl-jax bench`` times each.
+
+    ``record(state, x, a, g) -> Recorded``; ``reweight(key, state, recorded) -> Reweighted``;
+    ``predict(state, recorded, reweighted) -> (log_predictive[], impossible[])``;
+    ``move(key, state, recorded, rewards, allowed) -> (rewards, acceptance[], solved[])``;
+    ``protocol(keys, state, recorded, rewards) -> coupling.ProtocolUpdate``;
+    ``finish(state, recorded, reweighted, predictive, impossible, moved, protocol) -> (state, StepInfo)``.
     """
-    last = before.rewards.features
-    replaced = Features(last.named[-1:], last.p_correct[-1:])
-    terms = collapsed.add_step(spec.vocabulary, spec.config.epsilon, rewards.terms, newest, history,
-                               before.history, replaced)
-    return rewards._replace(terms=terms), collapsed.scores(terms, normalize(before.profile_log_prior))
+
+    record: Callable
+    reweight: Callable
+    predict: Callable
+    move: Callable
+    protocol: Callable
+    finish: Callable
 
 
-def build_kernel(spec: LearnerSpec, coupling: Coupling):
-    """``step(rng_key, state, x, a, g) -> (state, StepInfo)`` of the history scheme."""
+def make_stages(spec: LearnerSpec, coupling: Coupling, scoring: RewardScoring) -> Stages:
+    """The stages of the history scheme's step (see ``Stages``)."""
+
+    def record(state: LearnerState, x, a, g) -> Recorded:
+        history = state.history.append(x, a, g)
+        rewards, newest = record_features(spec, state.rewards, history)
+        return Recorded(history, coupling.mixture(state.mixtures), rewards, newest)
+
+    def reweight(rng_key, state: LearnerState, recorded: Recorded) -> Reweighted:
+        rewards, cached = scoring.step_scores(recorded.rewards, state, recorded.newest, recorded.history)
+        return Reweighted(*reweight_rewards(rng_key, spec, coupling, rewards, recorded.history, recorded.mixture,
+                                            state.profile_emission, state.profile_log_prior, cached))
+
+    def predict(state: LearnerState, recorded: Recorded, reweighted: Reweighted):
+        predictive = coupling.log_predictive(coupling.reward_weights(state.rewards), state.rewards.log_weights,
+                                             recorded.newest, reweighted.increment, recorded.history,
+                                             recorded.mixture, state.profile_emission)
+        return predictive, no_particle_left(state.rewards.log_weights + reweighted.increment)  # every likelihood 0
+
+    def move(rng_key, state: LearnerState, recorded: Recorded, rewards: RewardFilter, allowed):
+        terms, score = scoring.for_proposals(state, recorded.history, recorded.mixture)
+        return move_rewards(rng_key, spec, rewards, recorded.history, score, allowed=allowed, terms=terms)
+
+    def protocol(keys: ProtocolKeys, state: LearnerState, recorded: Recorded, rewards: RewardFilter):
+        return coupling.update_protocol(keys, rewards.features, coupling.reward_weights(rewards), recorded.history,
+                                        state.mixtures, state.tables, state.profile_emission, state.profile_log_prior)
+
+    def finish(state: LearnerState, recorded: Recorded, reweighted: Reweighted, predictive, impossible, moved,
+               protocol) -> tuple[LearnerState, StepInfo]:
+        rewards, accept_reward, solved = moved
+        impossible = impossible | no_particle_left(protocol.tables.log_weights) | no_particle_left(
+            protocol.mixtures.log_weights)
+        info = StepInfo(predictive, reweighted.ess, protocol.ess_mixture, protocol.ess_tables, reweighted.resampled,
+                        accept_reward, protocol.accept_mixture, protocol.accept_tables, solved, impossible)
+        new_state = LearnerState(rewards, protocol.mixtures, protocol.tables, recorded.history,
+                                 protocol.profile_emission, state.log_evidence + predictive, state.profile_log_prior)
+        return drop_impossible_step(impossible, state, new_state), info
+
+    return Stages(record, reweight, predict, move, protocol, finish)
+
+
+def build_kernel(spec: LearnerSpec, coupling: Coupling, scoring: RewardScoring):
+    """``step(rng_key, state, x, a, g) -> (state, StepInfo)`` of the history scheme: its ``Stages`` in turn."""
+    stages = make_stages(spec, coupling, scoring)
 
     def step(rng_key, state: LearnerState, x, a, g) -> tuple[LearnerState, StepInfo]:
         resample_key, move_key, mixture_resample_key, mixture_move_key, table_key = jax.random.split(rng_key, 5)
-        history = state.history.append(x, a, g)
-        mixture = coupling.mixture(state.mixtures)
-        rewards, newest = record_features(spec, state.rewards, history)
-        cached = None
-        if spec.reward_scoring == "collapsed":  # each slot's terms cached: add the newest step's, score from them
-            rewards, cached = collapsed_scores(spec, rewards, state, newest, history)
-        rewards, increment, ess_reward, resampled = reweight_rewards(
-            resample_key, spec, coupling, rewards, history, mixture, state.profile_emission,
-            state.profile_log_prior, cached)
-        predictive = coupling.log_predictive(coupling.reward_weights(state.rewards), state.rewards.log_weights,
-                                             newest, increment, history, mixture, state.profile_emission)
-        impossible = no_particle_left(state.rewards.log_weights + increment)  # every particle's likelihood is 0
-        if spec.reward_scoring == "collapsed":  # proposals: their terms on the whole history, scored from them
-            config = spec.config
-            terms = functools.partial(collapsed.history_terms, spec.vocabulary, config.epsilon, history=history,
-                                      block=config.history_block)
-            score = functools.partial(collapsed.scores, profile_log_prior=normalize(state.profile_log_prior))
-        else:
-            terms = None
-            score = functools.partial(coupling.score_rewards, history=history, mixture=mixture,
-                                      profile_emission=state.profile_emission,
-                                      profile_log_prior=state.profile_log_prior)
-        rewards, accept_reward, solved = move_rewards(move_key, spec, rewards, history, score,
-                                                      allowed=jnp.isfinite(predictive) & ~impossible, terms=terms)
-        protocol = coupling.update_protocol(
-            ProtocolKeys(mixture_resample_key, mixture_move_key, table_key), rewards.features,
-            coupling.reward_weights(rewards), history, state.mixtures, state.tables, state.profile_emission,
-            state.profile_log_prior)
-        impossible = impossible | no_particle_left(protocol.tables.log_weights) | no_particle_left(
-            protocol.mixtures.log_weights)
-        info = StepInfo(predictive, ess_reward, protocol.ess_mixture, protocol.ess_tables, resampled,
-                        accept_reward, protocol.accept_mixture, protocol.accept_tables, solved, impossible)
-        new_state = LearnerState(rewards, protocol.mixtures, protocol.tables, history, protocol.profile_emission,
-                                 state.log_evidence + predictive, state.profile_log_prior)
-        return drop_impossible_step(impossible, state, new_state), info
+        recorded = stages.record(state, x, a, g)
+        reweighted = stages.reweight(resample_key, state, recorded)
+        predictive, impossible = stages.predict(state, recorded, reweighted)
+        moved = stages.move(move_key, state, recorded, reweighted.rewards, jnp.isfinite(predictive) & ~impossible)
+        protocol = stages.protocol(ProtocolKeys(mixture_resample_key, mixture_move_key, table_key), state, recorded,
+                                   moved[0])
+        return stages.finish(state, recorded, reweighted, predictive, impossible, moved, protocol)
 
     return step

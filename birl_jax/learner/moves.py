@@ -69,8 +69,6 @@ def solve_or_reuse(spec: LearnerSpec, proposals, rewards: RewardFilter, chunks: 
     ``chunks`` chunks of ``ceil(M / chunks)`` columns, as many as they fill (a
     loop with a dynamic trip count): once the posterior concentrates, local
     proposals keep hitting the same neighbours and most of the solves go.
-
-    (With ``warm_start`` a solve depends on the parent, and ``move_rewards`` solves every proposal.)
     """
     num = jax.tree.leaves(proposals)[0].shape[0]
     in_slot = same_hypotheses(proposals, rewards.hypotheses)  # [M, N]
@@ -181,27 +179,35 @@ def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: His
     movers = jax.random.permutation(pick_key, config.n_reward)[:num_moves]
     parents = rewards.slot[movers]
     proposals = propose_rewards(mutate_key, spec, jax.tree.map(lambda x: x[parents], rewards.hypotheses))
-    if config.warm_start:  # the solve depends on the parent: nothing to reuse
-        everyone = jnp.arange(num_moves)
-        solutions = Solutions(solve(spec, proposals, rewards.q_values[parents].max(-1)),
-                              jnp.zeros(num_moves, bool), everyone, everyone, jnp.ones(num_moves, bool))
-    else:
-        solutions = solve_or_reuse(spec, proposals, rewards)
-    q_new = solutions.q_values
-    features_new = filled_history_features(q_new, history, config.eta, config.tie_tol, config.history_block)
+    solutions = solve_or_reuse(spec, proposals, rewards)
+    features_new = filled_history_features(solutions.q_values, history, config.eta, config.tie_tol,
+                                           config.history_block)
     terms_new = None if terms is None else terms(features_new)
     score_new = score(features_new if terms is None else terms_new)
-    # Where each proposal's hypothesis lives after the move: the slot that holds it, or (for the newly solved,
-    # rejected ones too, so they can be reused) a free slot, shared by repeated proposals. The slots held
-    # proposals may point to are kept out of the free ones.
-    reserved = jnp.zeros(spec.num_slots, bool).at[solutions.slot_of].max(solutions.held)
-    free = free_slots(rewards.slot, spec.num_slots, num_moves, offset=history.count * num_moves, reserved=reserved)
-    rank = jnp.cumsum(solutions.new) - 1
-    target = jnp.where(solutions.held, solutions.slot_of, free[rank[solutions.first]])
+    target = _move_targets(spec, rewards, solutions, offset=history.count * num_moves)
     accept = jnp.ones(num_moves, bool) if accept_all else metropolis_accept(
         accept_key, score_new, rewards.log_lik[parents])
     accept = accept & allowed
     written = jnp.where(solutions.new & allowed, target, spec.num_slots)  # none where moves are not allowed
+    moved = _write_slots(spec, rewards, written, proposals, solutions.q_values, features_new, terms_new, score_new)
+    moved = moved._replace(slot=rewards.slot.at[movers].set(jnp.where(accept, target, parents)))
+    return moved, jnp.mean(accept), jnp.sum(solutions.new)
+
+
+def _move_targets(spec: LearnerSpec, rewards: RewardFilter, solutions: Solutions, offset) -> jax.Array:
+    """``[M]`` where each proposal's hypothesis lives after the move: the slot that holds it, or (for the newly
+    solved, rejected ones too, so they can be reused) a free slot, shared by repeated proposals. The slots held
+    proposals may point to are kept out of the free ones."""
+    num_moves = solutions.new.shape[0]
+    reserved = jnp.zeros(spec.num_slots, bool).at[solutions.slot_of].max(solutions.held)
+    free = free_slots(rewards.slot, spec.num_slots, num_moves, offset=offset, reserved=reserved)
+    rank = jnp.cumsum(solutions.new) - 1
+    return jnp.where(solutions.held, solutions.slot_of, free[rank[solutions.first]])
+
+
+def _write_slots(spec: LearnerSpec, rewards: RewardFilter, written, proposals, q_new, features_new, terms_new,
+                 score_new) -> RewardFilter:
+    """The slot caches with the proposals written into the slots ``written`` (``[M]``; ``num_slots``: none)."""
 
     def write(all_, new):  # slots on the leading axis
         return all_.at[written].set(new, mode="drop")
@@ -209,17 +215,14 @@ def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: His
     def write_last(all_, new):  # slots on the last axis (the time-major features)
         return all_.at[..., written].set(new, mode="drop")
 
-    moved = RewardFilter(
+    return rewards._replace(
         hypotheses=jax.tree.map(write, rewards.hypotheses, proposals),
         q_values=write(rewards.q_values, q_new),
         features=jax.tree.map(write_last, rewards.features, features_new),
-        queries=jax.tree.map(write, rewards.queries, query_cache(q_new, spec.task.query_states, config.tie_tol)),
+        queries=jax.tree.map(write, rewards.queries, query_cache(q_new, spec.task.query_states, spec.config.tie_tol)),
         log_lik=write(rewards.log_lik, score_new),
-        slot=rewards.slot.at[movers].set(jnp.where(accept, target, parents)),
-        log_weights=rewards.log_weights,
-        terms=None if terms is None else jax.tree.map(write_last, rewards.terms, terms_new),
+        terms=None if terms_new is None else jax.tree.map(write_last, rewards.terms, terms_new),
     )
-    return moved, jnp.mean(accept), jnp.sum(solutions.new)
 
 
 def metropolis_sweeps(rng_key, values: jax.Array, log_lik: jax.Array, propose: Callable, score: Callable,

@@ -9,26 +9,29 @@ import jax.numpy as jnp
 
 from birl_jax.acquisition import query_cache
 from birl_jax.feedback import NUM_PROFILES
-from birl_jax.learner.collapsed import empty_terms
 from birl_jax.learner.config import LearnerSpec
+from birl_jax.learner.coupling import make_coupling
 from birl_jax.learner.moves import solve
+from birl_jax.learner.reward_scoring import RewardScoring, make_reward_scoring
 from birl_jax.learner.state import Features, History, LearnerState, MixtureFilter, RewardFilter, TableFilter
 
 __all__ = ["init_state"]
 
 
-def init_state(spec: LearnerSpec, rng_key, profiles=None) -> LearnerState:
+def init_state(spec: LearnerSpec, rng_key, profiles=None, scoring: RewardScoring | None = None) -> LearnerState:
     """Reward slots drawn from the task's prior (and solved), mixtures and tables from theirs.
 
     ``profiles``: ``[8]`` bool, the pure profiles the prior allows (the truth, for a learner told
     the protocol); None allows all 8 (uniform). Only under the pure prior. A known meaning table
-    (``config.known_table``) is the one table particle.
+    (``config.known_table``) is the one table particle. ``scoring``: the learner's
+    (``reward_scoring.make_reward_scoring``; built here if None), whose cache the slots start with.
 
     The pure prior's mixtures are the 8 one-hot profiles; the joint coupling's
     tables are every table. All weights are uniform, and every leaf has the
     dtype a step returns (no weak types), so a jitted step compiles once.
     """
     config, task, vocabulary = spec.config, spec.task, spec.vocabulary
+    scoring = make_reward_scoring(spec, make_coupling(spec)) if scoring is None else scoring
     reward_key, mixture_key, table_key = jax.random.split(rng_key, 3)
     hypotheses = task.sample_hypotheses(reward_key, spec.num_slots)
     q_values = solve(spec, hypotheses)
@@ -41,7 +44,7 @@ def init_state(spec: LearnerSpec, rng_key, profiles=None) -> LearnerState:
         log_lik=jnp.zeros(spec.num_slots),
         slot=jnp.arange(config.n_reward, dtype=jnp.int32),
         log_weights=jnp.full(config.n_reward, -math.log(config.n_reward), jnp.float32),
-        terms=empty_terms(vocabulary, spec.num_slots) if spec.reward_scoring == "collapsed" else None,
+        terms=scoring.empty_terms(),
     )
     if profiles is not None and config.mixture_prior != "pure":
         raise ValueError("a known profile (init's profiles) needs LearnerConfig.mixture_prior 'pure', "

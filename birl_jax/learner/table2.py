@@ -1,4 +1,4 @@
-"""The paper's Table II as written: current observation only, MAP plug-ins, jitter after resampling.
+"""Baseline, kept for comparison (not the default learner): the paper's Table II as written: current observation only, MAP plug-ins, jitter after resampling.
 
 Each step samples a meaning f_t from ``p(f | g_t)`` under the table plug-in
 (uniform prior over meanings), then updates each filter's weights with the
@@ -82,8 +82,10 @@ def update_tables(resample_key, jitter_key, spec: LearnerSpec, tables: TableFilt
     return tables._replace(tables=jnp.where(resampled, jitter, tables.tables[ancestors]), log_weights=log_w), ess
 
 
-def build_kernel(spec: LearnerSpec, coupling: Coupling):
-    """``step(rng_key, state, x, a, g) -> (state, StepInfo)`` of the Table II scheme."""
+def build_kernel(spec: LearnerSpec, coupling: Coupling, scoring=None):
+    """``step(rng_key, state, x, a, g) -> (state, StepInfo)`` of the Table II scheme (which scores the reward
+    particles on the newest step alone, so it takes no ``scoring``)."""
+    del scoring
 
     def step(rng_key, state: LearnerState, x, a, g) -> tuple[LearnerState, StepInfo]:
         (meaning_key, reward_resample_key, reward_jitter_key, mixture_resample_key, mixture_jitter_key,

@@ -29,7 +29,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from birl_jax.acquisition import STRATEGIES, choose_action, choose_query
+from birl_jax.acquisition import STRATEGIES
+from birl_jax.experiment import RunConfig, make_ask
 from birl_jax.feedback import PROFILE_TABLE, RESPONSES
 from birl_jax.language import Vocabulary, default_vocabulary
 from birl_jax.learner import LearnerConfig, make_learner
@@ -44,7 +45,6 @@ _SAYS = {"A": "names the action", "CORRECT": "'correct'", "WRONG": "'wrong'", "N
 PROFILE_NAMES = tuple(f"{k}: {_SAYS[RESPONSES[after_correct]]} / {_SAYS[RESPONSES[after_wrong]]}"
                       for k, (after_correct, after_wrong) in enumerate(PROFILE_TABLE, start=1))  # Table I
 TOP_TASKS = 5
-ACTION_TEMPERATURE = 10.0  # the robot's Boltzmann action choice, as in ``run`` (``RunConfig``)
 
 
 class AnswerError(ValueError):
@@ -184,16 +184,14 @@ class TeachSession:
         return cls(options, log_path, session)
 
     def _build_programs(self) -> None:
-        learner, task, strategy = self.learner, self.task, self.options.strategy
+        learner, task = self.learner, self.task
+        # run's question (RunConfig's criterion and Boltzmann actions), the session's strategy
+        ask = make_ask(task, learner, RunConfig(learner=self.config, steps=self.config.max_steps,
+                                                strategy=self.options.strategy))
 
         def propose(key, state):
             query_key, action_key = jax.random.split(key)
-            weights = learner.slot_weights(state)
-            q_values = state.rewards.q_values
-            x = choose_query(query_key, strategy, task.query_states, q_values, weights,
-                             tie_tol=learner.config.tie_tol, cache=state.rewards.queries)
-            a = choose_action(action_key, "boltzmann", q_values[:, x, :], weights, temperature=ACTION_TEMPERATURE)
-            return x, a
+            return ask(query_key, action_key, state)
 
         def beliefs(state):
             weights = learner.slot_weights(state)
