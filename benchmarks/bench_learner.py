@@ -24,9 +24,9 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from timing import median_time
 
 from birl_jax import __version__, object_collecting
+from birl_jax.bench import median_time
 from birl_jax.feedback import PROFILE_TABLE
 from birl_jax.learner import History, LearnerConfig, make_learner
 

@@ -22,9 +22,9 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from timing import median_time
 
 from birl_jax import __version__, object_collecting, value_iteration
+from birl_jax.bench import median_time
 
 
 def read_bandwidth(repeats: int) -> float:

@@ -19,7 +19,7 @@ from birl_jax.language import Vocabulary
 from birl_jax.likelihood import observation_log_likelihood
 from birl_jax.mdp import DEFAULT_TIE_TOL, value_iteration
 
-__all__ = ["diagnose_sweep", "heard_from_logs", "session_log_likelihood"]
+__all__ = ["diagnose_sweep", "session_log_likelihood"]
 
 
 def session_log_likelihood(task, vocabulary: Vocabulary, states, actions, utterances, hypothesis, mixture, table,
@@ -71,7 +71,7 @@ def diagnose_sweep(folder: str, run: int | None = None, condition: int | None = 
       SweepError: not a finished sweep, or one whose chunks lack the final beliefs (an older version).
       ValueError: ``run`` or ``condition`` out of range.
     """
-    from birl_jax.experiment import run_key, true_hypothesis, true_meaning_table
+    from birl_jax.experiment import run_key, true_hypothesis
     from birl_jax.sweep import SweepError, read_diagnostics, read_sweep
     from birl_jax.tasks import make_task
 
@@ -87,8 +87,7 @@ def diagnose_sweep(folder: str, run: int | None = None, condition: int | None = 
     if condition is not None and not 0 <= condition < len(conditions):
         raise ValueError(f"--condition must be in 0..{len(conditions) - 1} (the order of conditions.json), "
                          f"got {condition}")
-    true_table = true_meaning_table(vocabulary)
-    fields = [key[len("info_final_task_"):] for key in diagnostics if key.startswith("info_final_task_")]
+    model = (vocabulary, epsilon, eta, vi_iters, tie_tol)
     loss = metrics["policy_loss"][:, :, -1]
     picked = (run is not None) or (condition is not None)
     records = []
@@ -99,18 +98,8 @@ def diagnose_sweep(folder: str, run: int | None = None, condition: int | None = 
                 continue
             if not picked and loss[c, i] < solved_below:
                 continue
-            log = [diagnostics[name][c, i] for name in ("log_states", "log_actions", "log_utterances")]
-            truth_task = true_hypothesis(task, run_key(config["seed"], r))
-            belief_task = type(truth_task)(**{f: diagnostics[f"info_final_task_{f}"][c, i] for f in fields})
-            entries = {}
-            for name, hypothesis, profile, table in (
-                    ("truth", truth_task, cond["profile"], true_table),
-                    ("belief", belief_task, int(diagnostics["info_final_profile"][c, i]),
-                     diagnostics["info_final_table"][c, i])):
-                log_lik = session_log_likelihood(task, vocabulary, *log, hypothesis, np.eye(8)[profile - 1], table,
-                                                 epsilon, eta, vi_iters=vi_iters, tie_tol=tie_tol)
-                entries[name] = {"task": task.label(hypothesis), "profile": int(profile),
-                                 "table": [int(f) for f in np.asarray(table)], "log_lik": log_lik}
+            entries = _truth_and_belief(task, model, diagnostics, (c, i), cond["profile"],
+                                        true_hypothesis(task, run_key(config["seed"], r)))
             verdict = "ambiguous" if entries["belief"]["log_lik"] >= entries["truth"]["log_lik"] else \
                 "inference failure"
             records.append({"condition": c, "profile": cond["profile"], "strategy": cond["strategy"], "run": r,
@@ -118,48 +107,23 @@ def diagnose_sweep(folder: str, run: int | None = None, condition: int | None = 
     return records
 
 
-def heard_from_logs(folder: str) -> dict[str, np.ndarray]:
-    """The hearing counts of every run of a sweep, recomputed from its logged ``(x, a, g)`` and its truths.
+def _truth_and_belief(task, model: tuple, diagnostics: dict, index: tuple[int, int], true_profile: int,
+                      truth_task) -> dict[str, dict]:
+    """The whole-session log-likelihood of the truth and of the learner's final belief for one run
+    (``index``: its condition and row), each with its task label, profile and table."""
+    from birl_jax.experiment import true_meaning_table
 
-    For a sweep written before the ``heard_distinguishable_*`` metrics: which
-    words were heard with their true meaning (``metrics.heard_increment``, the
-    run's own rule), and which of them are distinguishable under the run's
-    truth (``metrics.distinguishable_meanings``).
-
-    Returns:
-      ``heard`` ``[conditions, runs, steps + 1, n_unknown]`` bool, each word heard at least ``HEARD_TIMES``
-      times by that step; ``distinguishable`` ``[conditions, runs, n_unknown]`` bool.
-
-    Raises:
-      SweepError: not a finished sweep with its chunk files.
-    """
-    from birl_jax.experiment import run_key, true_hypothesis, true_meaning_table
-    from birl_jax.metrics import HEARD_TIMES, heard_increment, make_truth
-    from birl_jax.sweep import read_diagnostics, read_sweep
-    from birl_jax.tasks import make_task
-    from birl_jax.teacher import pure_mixture
-
-    _, conditions, config = read_sweep(folder)
-    diagnostics = read_diagnostics(folder)
-    task = make_task(config["task"])
-    vocabulary, *_, tie_tol = _learner_model(config, task)
-    table = jnp.asarray(true_meaning_table(vocabulary))
-    runs = jnp.arange(config["first_run"], config["first_run"] + config["runs"])
-    rewards = jax.vmap(lambda r: task.reward(true_hypothesis(task, run_key(config["seed"], r))))(runs)
-
-    @jax.jit
-    def one_condition(mixture, states, actions, utterances):
-        def one_run(reward, xs, as_, gs):
-            truth = make_truth(task, reward, mixture, table, known_counts=vocabulary.known_counts, tie_tol=tie_tol)
-            steps = jax.vmap(lambda x, a, g: heard_increment(truth, vocabulary.unknown_indices, x, a, g))(xs, as_, gs)
-            counts = jnp.concatenate([jnp.zeros((1, table.shape[0]), jnp.int32), jnp.cumsum(steps, 0)])
-            return counts >= HEARD_TIMES, truth.distinguishable
-        return jax.lax.map(lambda args: one_run(*args), (rewards, states, actions, utterances))
-
-    heard, distinguishable = [], []
-    for c, condition in enumerate(conditions):
-        h, d = one_condition(pure_mixture(condition["profile"]), *(jnp.asarray(diagnostics[name][c])
-                                        for name in ("log_states", "log_actions", "log_utterances")))
-        heard.append(np.asarray(h))
-        distinguishable.append(np.asarray(d))
-    return {"heard": np.stack(heard), "distinguishable": np.stack(distinguishable)}
+    vocabulary, epsilon, eta, vi_iters, tie_tol = model
+    log = [diagnostics[name][index] for name in ("log_states", "log_actions", "log_utterances")]
+    fields = [key[len("info_final_task_"):] for key in diagnostics if key.startswith("info_final_task_")]
+    belief_task = type(truth_task)(**{f: diagnostics[f"info_final_task_{f}"][index] for f in fields})
+    entries = {}
+    for name, hypothesis, profile, table in (
+            ("truth", truth_task, true_profile, true_meaning_table(vocabulary)),
+            ("belief", belief_task, int(diagnostics["info_final_profile"][index]),
+             diagnostics["info_final_table"][index])):
+        log_lik = session_log_likelihood(task, vocabulary, *log, hypothesis, np.eye(8)[profile - 1], table,
+                                         epsilon, eta, vi_iters=vi_iters, tie_tol=tie_tol)
+        entries[name] = {"task": task.label(hypothesis), "profile": int(profile),
+                         "table": [int(f) for f in np.asarray(table)], "log_lik": log_lik}
+    return entries

@@ -120,6 +120,20 @@ def _emission_of(vocabulary: Vocabulary, tables: np.ndarray, epsilon: float) -> 
     return (1 - epsilon) * said / said.sum(axis=2, keepdims=True) + epsilon / num_u
 
 
+def _check_joint_size(task, vocabulary: Vocabulary, max_joint: int) -> int:
+    """The number of meaning tables, or ValueError where the joint would pass ``max_joint`` entries."""
+    num_f = vocabulary.num_meanings
+    num_tables = num_f ** vocabulary.num_unknown
+    size = task.num_hypotheses * NUM_PROFILES * num_tables
+    if size > max_joint:
+        raise ValueError(
+            f"exact posterior: the joint has {task.num_hypotheses} hypotheses x 8 profiles x "
+            f"{num_f}^{vocabulary.num_unknown} meaning tables = {size:,} entries, over the limit "
+            f"of {max_joint:,}; use fewer unknown words or a smaller task"
+        )
+    return num_tables
+
+
 def exact_posterior(
     task, vocabulary: Vocabulary, states, actions, utterances, epsilon: float, eta=None,
     *, tie_tol: float = DEFAULT_TIE_TOL, max_joint: int = DEFAULT_MAX_JOINT,
@@ -131,14 +145,7 @@ def exact_posterior(
         more than ``max_joint`` entries (checked before any heavy work).
     """
     num_f = vocabulary.num_meanings
-    num_tables = num_f ** vocabulary.num_unknown
-    size = task.num_hypotheses * NUM_PROFILES * num_tables
-    if size > max_joint:
-        raise ValueError(
-            f"exact posterior: the joint has {task.num_hypotheses} hypotheses x 8 profiles x "
-            f"{num_f}^{vocabulary.num_unknown} meaning tables = {size:,} entries, over the limit "
-            f"of {max_joint:,}; use fewer unknown words or a smaller task"
-        )
+    num_tables = _check_joint_size(task, vocabulary, max_joint)
     hypotheses = task.all_hypotheses()
     states, actions, utterances = (np.asarray(x, np.int64).reshape(-1) for x in (states, actions, utterances))
     if not len(states) == len(actions) == len(utterances):

@@ -196,7 +196,20 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
     start_time = time.perf_counter()
     _prepare_folder(out, document if stored is None else None)
     pending = _pending_chunks(out, len(conditions), first_run, runs, chunk_runs)
-    total, finished = runs * len(conditions), runs * len(conditions) - sum(hi - lo for _, lo, hi in pending)
+    _run_chunks(out, runners, conditions, pending, seed, runs * len(conditions), progress)
+
+    result = read_chunks(out, len(conditions), first_run, runs, config.steps)
+    if jax.process_index() == 0:
+        _write_sweep(out, result, conditions, {**document, "wall_time_s": round(time.perf_counter() - start_time, 1),
+                                               "resumed": stored is not None})
+    _sync("birl_jax.sweep.written")
+    return result, conditions
+
+
+def _run_chunks(out: str, runners: dict[str, Runner], conditions: list[dict], pending: list, seed: int, total: int,
+                progress: Callable[[int, int], None] | None) -> None:
+    """Compute and write the ``pending`` ``(condition, lo, hi)`` chunks, reporting ``progress`` on process 0."""
+    finished = total - sum(hi - lo for _, lo, hi in pending)
     if progress is not None and jax.process_index() == 0:
         progress(finished, total)
     for c, lo, hi in pending:
@@ -209,13 +222,6 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
         if progress is not None and jax.process_index() == 0:
             progress(finished, total)
     _sync("birl_jax.sweep.computed")
-
-    result = read_chunks(out, len(conditions), first_run, runs, config.steps)
-    if jax.process_index() == 0:
-        _write_sweep(out, result, conditions, {**document, "wall_time_s": round(time.perf_counter() - start_time, 1),
-                                               "resumed": stored is not None})
-    _sync("birl_jax.sweep.written")
-    return result, conditions
 
 
 def _check_folder(out: str, identity: dict, resume: bool, chunk_runs: int | None, multiple: int):

@@ -2,7 +2,7 @@
 
 import json
 
-from birl_jax.bench import PIECES
+from birl_jax.bench import PIECES, WHOLE
 from birl_jax.cli import main
 
 TINY = ["--task", "chain", "--n-reward", "16", "--reward-moves", "4", "--n-unknown", "2", "--steps", "12",
@@ -10,13 +10,16 @@ TINY = ["--task", "chain", "--n-reward", "16", "--reward-moves", "4", "--n-unkno
 
 
 def test_bench_json_has_the_contract_keys(capsys):
-    assert main(["bench", *TINY, "--json"]) == 0
+    """One bench on a tiny chain: the keys, every stage of the kernel timed, the stages' sum beside the step."""
+    assert main(["bench", *TINY, "--coupling", "mean", "--filled", "6", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     for key in ("seed_steps_per_s", "compile_s", "vi_backups_per_s", "roof_fraction"):
         assert isinstance(result[key], float) and result[key] > 0, key
-    assert sorted(result["pieces"]) == sorted(PIECES)
+    assert sorted(result["pieces"]) == sorted([*PIECES, "pieces_sum"])
     assert all(seconds > 0 for seconds in result["pieces"].values())
-    assert sorted(result["pieces_by_history"]) == ["10", "12", "6"]
+    assert sorted(result["pieces_by_history"]) == ["6"]
+    pieces = result["pieces"]
+    assert abs(pieces["pieces_sum"] - sum(v for k, v in pieces.items() if k not in ("pieces_sum", WHOLE))) < 1e-12
 
 
 def test_bench_refuses_bad_values(capsys):
@@ -24,6 +27,8 @@ def test_bench_refuses_bad_values(capsys):
     assert "--steps: must be an integer >= 10" in capsys.readouterr().err
     assert main(["bench", "--task", "chain", "--runs", "0"]) == 2
     assert "--runs: must be an integer >= 1" in capsys.readouterr().err
+    assert main(["bench", "--task", "chain", "--filled", "0,4"]) == 2
+    assert "--filled: each count must be an integer >= 1" in capsys.readouterr().err
 
 
 def test_cpu_devices_is_refused_once_jax_has_started_with_another_count(capsys, monkeypatch):

@@ -143,7 +143,7 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
-def _bench_result(task, config, runs: int, repeats: int) -> dict:
+def _bench_result(task, config, runs: int, repeats: int, filled: list[int]) -> dict:
     import platform
 
     import jax
@@ -153,10 +153,9 @@ def _bench_result(task, config, runs: int, repeats: int) -> dict:
     compile_s, rate = whole_runs(task, config, runs)
     backups = value_iteration_rate(task, config.learner.n_reward, repeats=repeats)
     roof = roof_fraction(task, backups, read_bandwidth(repeats))
-    filled = sorted({10, config.steps // 2, config.steps})
     profile = profile_step(task, config, filled=filled, repeats=repeats)
     return {"seed_steps_per_s": rate, "compile_s": compile_s, "vi_backups_per_s": backups, "roof_fraction": roof,
-            "pieces": profile[config.steps], "pieces_by_history": {str(c): profile[c] for c in filled},
+            "pieces": profile[filled[-1]], "pieces_by_history": {str(c): profile[c] for c in filled},
             "profile": profile, "device": str(jax.devices()[0]), "devices": jax.device_count(),
             "jax": jax.__version__, "machine": platform.machine()}
 
@@ -166,6 +165,10 @@ def _cmd_bench(args) -> int:
     steps, runs, repeats = (integer(options, field) for field in ("steps", "runs", "repeats"))
     if steps < 10:
         raise UsageError(f"--steps: must be an integer >= 10 (the profile is taken at 10 filled), got {steps}")
+    filled = sorted(set(parse_list(options["filled"], "filled", int))) if options["filled"] is not None \
+        else sorted({10, steps // 2, steps})
+    if filled[0] < 1:
+        raise UsageError(f"--filled: each count must be an integer >= 1, got {filled[0]}")
     config = run_config(options, steps)
     use_cpu_devices(args.cpu_devices)
     task = task_from(options)
@@ -174,7 +177,7 @@ def _cmd_bench(args) -> int:
 
     from birl_jax.bench import summary_rows
 
-    result = _bench_result(task, config, runs, repeats)
+    result = _bench_result(task, config, runs, repeats, filled)
     profile = result.pop("profile")
     if args.json:
         print(json.dumps(result, allow_nan=False))
@@ -185,7 +188,8 @@ def _cmd_bench(args) -> int:
           "seed-steps/s")
     print(f"value iteration: {result['vi_backups_per_s'] / 1e9:.2f} G backups/s, "
           f"{100 * result['roof_fraction']:.0f} % of the memory roof")
-    print("the step piece by piece (one run; ms per step; pieces overlap, see birl_jax.bench):")
+    print("the step stage by stage (one run; ms per step; each stage jitted alone on its real inputs, the whole "
+          "step inside the run's scan; see birl_jax.bench):")
     print("\n".join(summary_rows(profile)))
     return 0
 
@@ -235,6 +239,8 @@ def _register_bench(sub) -> None:
     bench.add("--runs", type=int, default=2, help="runs of the whole-run timing")
     bench.add("--steps", type=int, default=300, help="steps per run (at least 10)")
     bench.add("--repeats", type=int, default=3, help="timed calls per measurement")
+    bench.add("--filled", default_text="10, steps / 2 and steps",
+              help="comma-separated history lengths at which the step is profiled stage by stage")
     bench.flag("--json", help="print one JSON object")
     add_learning_options(bench)
 

@@ -30,40 +30,16 @@ def init_state(spec: LearnerSpec, rng_key, profiles=None, scoring: RewardScoring
     tables are every table. All weights are uniform, and every leaf has the
     dtype a step returns (no weak types), so a jitted step compiles once.
     """
-    config, task, vocabulary = spec.config, spec.task, spec.vocabulary
+    config, vocabulary = spec.config, spec.vocabulary
     scoring = make_reward_scoring(spec, make_coupling(spec)) if scoring is None else scoring
     reward_key, mixture_key, table_key = jax.random.split(rng_key, 3)
-    hypotheses = task.sample_hypotheses(reward_key, spec.num_slots)
-    q_values = solve(spec, hypotheses)
-    rewards = RewardFilter(
-        hypotheses=hypotheses,
-        q_values=q_values,
-        features=Features(jnp.zeros((config.max_steps, task.num_actions, spec.num_slots)),
-                          jnp.zeros((config.max_steps, spec.num_slots))),
-        queries=query_cache(q_values, task.query_states, config.tie_tol),
-        log_lik=jnp.zeros(spec.num_slots),
-        slot=jnp.arange(config.n_reward, dtype=jnp.int32),
-        log_weights=jnp.full(config.n_reward, -math.log(config.n_reward), jnp.float32),
-        terms=scoring.empty_terms(),
-    )
-    if profiles is not None and config.mixture_prior != "pure":
-        raise ValueError("a known profile (init's profiles) needs LearnerConfig.mixture_prior 'pure', "
-                         f"got {config.mixture_prior!r}")
-    if profiles is None:
-        profile_log_prior = jnp.full(NUM_PROFILES, -math.log(NUM_PROFILES), jnp.float32)
-    else:
-        allowed = jnp.asarray(profiles, bool).reshape(NUM_PROFILES)
-        profile_log_prior = jnp.where(allowed, 0.0, -jnp.inf) - jnp.log(jnp.sum(allowed).astype(jnp.float32))
+    rewards = _initial_rewards(spec, reward_key, scoring)
+    profile_log_prior = _profile_log_prior(config, profiles)
     if config.mixture_prior == "pure":
         mixtures = jnp.eye(NUM_PROFILES, dtype=jnp.float32)
     else:
         mixtures = jax.random.dirichlet(mixture_key, jnp.ones(NUM_PROFILES), (spec.num_mixtures,))
-    if spec.all_tables is not None:
-        tables = spec.all_tables
-    elif config.known_table is not None:
-        tables = jnp.asarray(config.known_table, jnp.int32).reshape(1, vocabulary.num_unknown)
-    else:
-        tables = jax.random.randint(table_key, (spec.num_tables, vocabulary.num_unknown), 0, spec.num_meanings)
+    tables = _initial_tables(spec, table_key)
     num_m, num_g = spec.num_mixtures, spec.num_tables
     return LearnerState(
         rewards=rewards,
@@ -76,3 +52,42 @@ def init_state(spec: LearnerSpec, rng_key, profiles=None, scoring: RewardScoring
         log_evidence=jnp.float32(0.0),
         profile_log_prior=profile_log_prior,
     )
+
+
+def _initial_rewards(spec: LearnerSpec, rng_key, scoring: RewardScoring) -> RewardFilter:
+    """``N`` slots drawn from the task's prior and solved; each particle in its own slot, uniformly weighted."""
+    config, task = spec.config, spec.task
+    hypotheses = task.sample_hypotheses(rng_key, spec.num_slots)
+    q_values = solve(spec, hypotheses)
+    return RewardFilter(
+        hypotheses=hypotheses,
+        q_values=q_values,
+        features=Features(jnp.zeros((config.max_steps, task.num_actions, spec.num_slots)),
+                          jnp.zeros((config.max_steps, spec.num_slots))),
+        queries=query_cache(q_values, task.query_states, config.tie_tol),
+        log_lik=jnp.zeros(spec.num_slots),
+        slot=jnp.arange(config.n_reward, dtype=jnp.int32),
+        log_weights=jnp.full(config.n_reward, -math.log(config.n_reward), jnp.float32),
+        terms=scoring.empty_terms(),
+    )
+
+
+def _profile_log_prior(config, profiles) -> jax.Array:
+    """``[8]`` the normalised log prior of the pure profiles: uniform, or over the allowed ``profiles``."""
+    if profiles is not None and config.mixture_prior != "pure":
+        raise ValueError("a known profile (init's profiles) needs LearnerConfig.mixture_prior 'pure', "
+                         f"got {config.mixture_prior!r}")
+    if profiles is None:
+        return jnp.full(NUM_PROFILES, -math.log(NUM_PROFILES), jnp.float32)
+    allowed = jnp.asarray(profiles, bool).reshape(NUM_PROFILES)
+    return jnp.where(allowed, 0.0, -jnp.inf) - jnp.log(jnp.sum(allowed).astype(jnp.float32))
+
+
+def _initial_tables(spec: LearnerSpec, rng_key) -> jax.Array:
+    """``[P_g, n_unknown]`` the meaning-table particles: every table (joint), the known one, or drawn."""
+    config, vocabulary = spec.config, spec.vocabulary
+    if spec.all_tables is not None:
+        return spec.all_tables
+    if config.known_table is not None:
+        return jnp.asarray(config.known_table, jnp.int32).reshape(1, vocabulary.num_unknown)
+    return jax.random.randint(rng_key, (spec.num_tables, vocabulary.num_unknown), 0, spec.num_meanings)

@@ -43,78 +43,77 @@ def _page() -> str:
     return resources.files("birl_jax.teach").joinpath("teach.html").read_text(encoding="utf-8")
 
 
+def _forbidden() -> Response:
+    return JSONResponse({"error": "a valid token is required (?token= or the X-Token header)"}, status_code=403)
+
+
+def _guarded(token: str):
+    """A decorator: the handler answers only a request that carries the token (403 otherwise), on every route."""
+
+    def guard(handler):
+        async def guarded(request: Request, *rest) -> Response:
+            given = request.query_params.get("token") or request.headers.get("x-token") or ""
+            if not hmac.compare_digest(given.encode(), token.encode()):
+                return _forbidden()
+            return await handler(request, *rest)
+
+        return guarded
+
+    return guard
+
+
+async def _answer(session: TeachSession, request: Request) -> Response:
+    """``POST /api/answer``: ``{"utterance": "...", "step": N}`` recorded, then learned from."""
+    try:
+        body = await request.json()
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return JSONResponse({"error": 'the body must be JSON: {"utterance": "...", "step": N}'}, status_code=400)
+    if not isinstance(body, dict) or "utterance" not in body:
+        return JSONResponse({"error": 'the body must be {"utterance": "...", "step": N} ("" is silence)'},
+                            status_code=400)
+    try:
+        return JSONResponse(await run_in_threadpool(session.answer, body["utterance"], body.get("step")))
+    except AnswerError as err:
+        return JSONResponse({"error": str(err), "allowed": list(session.vocabulary.utterances)}, status_code=400)
+    except StaleAnswer as err:
+        return JSONResponse({"error": str(err), "step": session.step}, status_code=409)
+
+
 def make_app(session: TeachSession, token: str, on_done=None) -> Starlette:
     """The ASGI app of one session. ``on_done(result)`` is called after ``POST /api/done`` answers."""
     page = _page().replace("__PROFILE_NAMES__", json.dumps(list(PROFILE_NAMES)))
-
-    def authorised(request: Request) -> bool:
-        given = request.query_params.get("token") or request.headers.get("x-token") or ""
-        return hmac.compare_digest(given.encode(), token.encode())
-
-    def forbidden() -> Response:
-        return JSONResponse({"error": "a valid token is required (?token= or the X-Token header)"}, status_code=403)
+    guarded = _guarded(token)
 
     async def index(request: Request) -> Response:
-        if not authorised(request):
-            return forbidden()
         return HTMLResponse(page, headers={"Cache-Control": "no-store"})
 
     async def status(request: Request) -> Response:
-        if not authorised(request):
-            return forbidden()
         ready = session.ready
         return JSONResponse({"ready": ready, "step": session.step if ready else None, "done": session.is_done,
                              "error": session.error})
 
     async def state(request: Request) -> Response:
-        if not authorised(request):
-            return forbidden()
         try:
             return JSONResponse(await run_in_threadpool(session.state))
         except RuntimeError as err:
             return JSONResponse({"error": str(err)}, status_code=500)
 
-    async def answer(request: Request) -> Response:
-        if not authorised(request):
-            return forbidden()
-        try:
-            body = await request.json()
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            return JSONResponse({"error": 'the body must be JSON: {"utterance": "...", "step": N}'}, status_code=400)
-        if not isinstance(body, dict) or "utterance" not in body:
-            return JSONResponse({"error": 'the body must be {"utterance": "...", "step": N} ("" is silence)'},
-                                status_code=400)
-        try:
-            return JSONResponse(await run_in_threadpool(session.answer, body["utterance"], body.get("step")))
-        except AnswerError as err:
-            return JSONResponse({"error": str(err), "allowed": list(session.vocabulary.utterances)}, status_code=400)
-        except StaleAnswer as err:
-            return JSONResponse({"error": str(err), "step": session.step}, status_code=409)
-
     async def done(request: Request) -> Response:
-        if not authorised(request):
-            return forbidden()
         result = await run_in_threadpool(session.done)
         if on_done is not None:
             on_done(result)
         return JSONResponse(result)
 
-    async def not_found(request: Request) -> Response:
-        if not authorised(request):
-            return forbidden()
+    async def on_404(request: Request, exc) -> Response:
         return JSONResponse({"error": f"no such page: {request.url.path}"}, status_code=404)
 
     async def on_405(request: Request, exc) -> Response:
-        if not authorised(request):
-            return forbidden()
         return JSONResponse({"error": f"{request.method} is not allowed on {request.url.path}"}, status_code=405)
 
-    routes = [Route("/", index), Route("/api/status", status), Route("/api/state", state),
-              Route("/api/answer", answer, methods=["POST"]), Route("/api/done", done, methods=["POST"])]
-    async def on_404(request: Request, exc) -> Response:
-        return await not_found(request)
-
-    return Starlette(routes=routes, exception_handlers={404: on_404, 405: on_405})
+    routes = [Route("/", guarded(index)), Route("/api/status", guarded(status)), Route("/api/state", guarded(state)),
+              Route("/api/answer", guarded(lambda request: _answer(session, request)), methods=["POST"]),
+              Route("/api/done", guarded(done), methods=["POST"])]
+    return Starlette(routes=routes, exception_handlers={404: guarded(on_404), 405: guarded(on_405)})
 
 
 def serve(session: TeachSession, host: str = "127.0.0.1", port: int = 8765, token: str | None = None,
