@@ -1,7 +1,7 @@
 """birl_jax: batched Bayesian inverse RL from a teacher of unknown protocol and words.
 
 A JAX implementation of Lopes, Cederborg and Oudeyer (2011), "Simultaneous
-Acquisition of Task and Feedback Models". See ``shared/spec/MODEL.md``.
+Acquisition of Task and Feedback Models". See ``docs/model.md`` (the model in the repository).
 
 Axis letters used in shapes throughout the package:
 

@@ -10,7 +10,7 @@ random strategy uniformly. A new criterion is one function added to ``CRITERIA``
   with ``pi_i`` uniform over ``A*(x, R_i)``. A tie shared by every particle
   scores 0.
 - ``entropy``: the paper-literal ``H(sum_i w_i pi_i)``; it also rewards
-  genuine ties, which MODEL.md records as no better than random.
+  genuine ties, which docs/model.md records as no better than random.
 
 The learner keeps each slot's ``QueryCache`` rows with its Q values and
 updates them only where a move writes a slot, so a step's criterion is two

@@ -4,7 +4,7 @@ A run that ends unsolved either *locked in* (an inference failure: the truth
 explains the session better than what the learner settled on, so a better
 sampler would have found it) or met a session that is *genuinely ambiguous*
 (the learner's belief explains it at least as well as the truth). The test is
-the learner's own model (MODEL.md section 5): ``session_log_likelihood`` of
+the learner's own model (docs/model.md section 5): ``session_log_likelihood`` of
 a (task, profile, meaning table) over every logged step, the Q of the task
 solved as the learner solves its proposals (``vi_iters`` backups from zero).
 """

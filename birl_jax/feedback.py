@@ -15,7 +15,7 @@ robot action:
 profiles with weights ``M[8]``. The *action model* of a reward at a query is a
 pair ``(named[..., A], p_correct[...])``: the distribution of the action named
 under "A", and the probability that the robot's action counts as correct. The
-hard model takes both from the optimal-action set; the soft model (MODEL.md
+hard model takes both from the optimal-action set; the soft model (docs/model.md
 section 5) from ``softmax(eta * Q)`` and ``exp(eta * (Q(x, a) - max Q(x)))``.
 """
 

@@ -1,4 +1,4 @@
-"""The observation likelihood ``log p(g | x, a, R, M, m)`` (MODEL.md section 5).
+"""The observation likelihood ``log p(g | x, a, R, M, m)`` (docs/model.md section 5).
 
     p(g | x, a, R, M, m) = sum_f p(g | f, m) * sum_k M_k * p_k(f | x, a, R)
 

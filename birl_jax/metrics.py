@@ -1,4 +1,4 @@
-"""What is measured at every step of a run (MODEL.md section 6).
+"""What is measured at every step of a run (docs/model.md section 6).
 
 - ``policy_loss``: mean over states of ``V*_true(s) - V^pi(s)`` under the true
   reward, pi uniform over the optimal set of the posterior-mean reward (both

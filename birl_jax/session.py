@@ -1,4 +1,4 @@
-"""Session logs: JSON Lines records of an interaction (MODEL.md section 7).
+"""Session logs: JSON Lines records of an interaction (docs/model.md section 7).
 
 Line 1 is the header::
 

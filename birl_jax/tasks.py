@@ -1,4 +1,4 @@
-"""The benchmark tasks of MODEL.md section 2, in its canonical numbering.
+"""The benchmark tasks of docs/model.md section 2, in its canonical numbering.
 
 A task is static Python configuration (sizes, names) around an MDP pytree and
 pure functions over *hypotheses*: pytrees with any leading batch axes that a
@@ -230,7 +230,7 @@ class _GridTask(_GoalTask):
 
 
 class _ObjectCollectingTask(Task):
-    """The paper's object-collecting task (MODEL.md section 2)."""
+    """The paper's object-collecting task (docs/model.md section 2)."""
 
     def __init__(self, size: int, n_classes: int, p_obj, gamma: float):
         size = _check_int("object_collecting", "size", size, 2)
@@ -326,7 +326,7 @@ class _ObjectCollectingTask(Task):
         """Flip one collect flag (half the time) or move one delivery cell.
 
         A moved cell goes to a neighbouring cell half the time and is redrawn
-        uniformly otherwise. Symmetric, as MODEL.md section 5 records.
+        uniformly otherwise. Symmetric, as docs/model.md section 5 records.
         """
         collect = jnp.asarray(hypotheses.collect, bool)
         dest = jnp.asarray(hypotheses.dest, jnp.int32)

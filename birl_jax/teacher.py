@@ -1,12 +1,12 @@
 """A simulated teacher: a true task, a profile mixture, true word meanings, noise.
 
-By default the teacher answers with the hard model (MODEL.md section 3): draw
+By default the teacher answers with the hard model (docs/model.md section 3): draw
 a profile from M; the robot's action is correct when it is in ``A*(x, R_true)``;
 "A" names an optimal action uniformly; the meaning is then said with a
 uniformly chosen utterance of that meaning, and with probability epsilon the
 learner hears a uniformly random utterance instead. A teacher given its own
 rationality eta (``make_teacher(..., eta=ETA)``, ``simulate --teacher-eta``)
-judges and names with the Boltzmann model of MODEL.md section 5 instead: the
+judges and names with the Boltzmann model of docs/model.md section 5 instead: the
 action counts as correct with probability ``exp(eta (Q(x, a) - max_b Q(x, b)))``
 and the action named is drawn from ``softmax(eta Q(x, :))``.
 """
@@ -35,7 +35,7 @@ class TeacherConfig:
 
     Attributes:
       epsilon: perceptual noise: the probability that the learner hears a uniformly random utterance.
-      eta: None for the hard teacher, else the Boltzmann rationality of a soft one (MODEL.md section 5).
+      eta: None for the hard teacher, else the Boltzmann rationality of a soft one (docs/model.md section 5).
     """
 
     epsilon: float = option(DEFAULT_EPSILON, "the teacher's perceptual noise, in [0, 1]", float)

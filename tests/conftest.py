@@ -73,7 +73,11 @@ def object_task():
 def pytest_terminal_summary(terminalreporter):
     """Say how many bit-identity fixture comparisons ran (tests/test_bit_identity.py), so that a run where they
     did not is seen in CI's summary."""
-    reports = [r for r in terminalreporter.stats.get("passed", []) if getattr(r, "when", "") == "call"]
+    ran = [r for reports in terminalreporter.stats.values() for r in reports
+           if "test_bit_identity" in getattr(r, "nodeid", "") and getattr(r, "when", "") == "call"]
+    if not ran:
+        return
+    reports = [r for r in ran if r.outcome == "passed"]
     arrays = [value for r in reports for key, value in r.user_properties if key == "bit_identity_arrays"]
     terminalreporter.write_line(f"bit identity: {len(arrays)} fixture comparisons ran ({sum(arrays)} arrays equal "
                                 "to the reference commit's)")

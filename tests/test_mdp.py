@@ -43,7 +43,7 @@ def test_matches_numpy_on_random_mdps(seed, num_states, num_actions, num_succ, g
     temperature = 0.5 if soft else None
     # The value scale is max|R| / (1 - gamma) (plus the soft bonus); a residual r leaves an
     # error of at most r * gamma / (1 - gamma), so r = 2e-6 * scale keeps it under 1e-4 * scale
-    # while staying reachable in float32 (MODEL.md: absolute tolerances of 1e-6 are not).
+    # while staying reachable in float32 (docs/model.md: absolute tolerances of 1e-6 are not).
     scale = max(1.0, (np.abs(R).max() + (0.5 * np.log(num_actions) if soft else 0.0)) / (1.0 - gamma))
     tol = 2e-6 * scale
     Q, residual = value_iteration(mdp, R, max_iters=5000, tol=tol, temperature=temperature)

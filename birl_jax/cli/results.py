@@ -79,14 +79,22 @@ def _cmd_summary(args) -> int:
 def _print_diagnosis(records: list, counts: dict, picked: bool) -> None:
     print(f"{len(records)} {'picked' if picked else 'unsolved'} run(s): {counts['inference failure']} inference "
           f"failure(s) (the truth scores higher), {counts['ambiguous']} ambiguous (the belief scores at least as high)")
-    if records:
-        print("\n| condition | profile | strategy | run | loss | truth (task, profile) | log-lik | "
-              "belief (task, profile) | log-lik | verdict |\n|---|---|---|---|---|---|---|---|---|---|")
-    for r in records:
-        truth, belief = r["truth"], r["belief"]
-        print(f"| {r['condition']} | {r['profile']} | {r['strategy']} | {r['run']} | {r['policy_loss']:.3f} | "
-              f"{truth['task']}, {truth['profile']} | {truth['log_lik']:.1f} | {belief['task']}, {belief['profile']} | "
-              f"{belief['log_lik']:.1f} | {r['verdict']} |")
+    if not records:
+        return
+    print()
+    _print_table(("condition", "profile", "strategy", "run", "loss", "truth (task, profile)", "log-lik",
+                  "belief (task, profile)", "log-lik", "verdict"),
+                 [(r["condition"], r["profile"], r["strategy"], r["run"], f"{r['policy_loss']:.3f}",
+                   f"{r['truth']['task']}, {r['truth']['profile']}", f"{r['truth']['log_lik']:.1f}",
+                   f"{r['belief']['task']}, {r['belief']['profile']}", f"{r['belief']['log_lik']:.1f}", r["verdict"])
+                  for r in records])
+
+
+def _print_table(headings, rows) -> None:
+    """A Markdown table."""
+    print("| " + " | ".join(headings) + " |\n|" + "---|" * len(headings))
+    for cells in rows:
+        print("| " + " | ".join(map(str, cells)) + " |")
 
 
 def _cmd_diagnose(args) -> int:
@@ -224,13 +232,13 @@ def _setting(text: str) -> tuple[str, object]:
 
 def _print_reruns(records: list, settings: dict) -> None:
     print(f"learner changes: {settings or 'none'}")
-    print("| condition | profile | strategy | run | loss: stored / rerun | steps to solve: stored / rerun | "
-          "profile weight: stored / rerun |\n|---|---|---|---|---|---|---|")
-    for r in records:
-        s, n = r["stored"], r["rerun"]
-        print(f"| {r['condition']} | {r['profile']} | {r['strategy']} | {r['run']} | {s['policy_loss']:.3f} / "
-              f"{n['policy_loss']:.3f} | {s['steps_to_solve']} / {n['steps_to_solve']} | "
-              f"{s['true_profile_weight']:.3f} / {n['true_profile_weight']:.3f} |")
+    _print_table(("condition", "profile", "strategy", "run", "loss: stored / rerun", "steps to solve: stored / rerun",
+                  "profile weight: stored / rerun"),
+                 [(r["condition"], r["profile"], r["strategy"], r["run"],
+                   f"{r['stored']['policy_loss']:.3f} / {r['rerun']['policy_loss']:.3f}",
+                   f"{r['stored']['steps_to_solve']} / {r['rerun']['steps_to_solve']}",
+                   f"{r['stored']['true_profile_weight']:.3f} / {r['rerun']['true_profile_weight']:.3f}")
+                  for r in records])
 
 
 def _cmd_rerun(args) -> int:

@@ -41,7 +41,7 @@ re-scored on the whole history at every step, MH moves every step) and
 ``joint`` where the tables can be enumerated (``8 * F**n_unknown`` small),
 else ``mean`` (``map`` under ``table2``).
 
-Why the default: MODEL.md section 5 records two failures of the literal
+Why the default: docs/model.md section 5 records two failures of the literal
 scheme (a self-supporting wrong pair of MAP plug-ins; reward particles
 collapsing on a wrong cell and never moving again). The value iteration of a
 proposal starts from zero: measured on the object task,

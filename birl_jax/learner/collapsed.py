@@ -2,7 +2,7 @@
 
 Under the ``marginal`` scoring a slot is judged under the emission the table filter
 plugs in; a wrong task and a wrong reading of the words can then hold each other in
-place (MODEL.md section 5, failure (a)): at full size, 5 of the first 320 runs of
+place (docs/model.md section 5, failure (a)): at full size, 5 of the first 320 runs of
 ``results/full`` ended in such a pair ("collect everything, and the synonym of ok
 means silence"), 140-520 nats below the truth (docs/results.md). Here the unknown words are
 summed out of each slot's likelihood, word by word under their uniform prior:

@@ -7,7 +7,7 @@ ESS triggers resampling, and ``reward_moves`` reward particles, every mixture
 particle and every meaning table take Metropolis-Hastings moves scored on the
 whole history. Re-scoring lets an early mistake of one filter be undone once
 the others improve; moves at every step keep the reward particles exploring
-even when their weights are equal (MODEL.md section 5, failure (b)).
+even when their weights are equal (docs/model.md section 5, failure (b)).
 """
 
 from __future__ import annotations

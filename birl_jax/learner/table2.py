@@ -6,7 +6,7 @@ current observation only, plugging in the others' estimate (``map`` by
 default): rewards with ``p(f_t | x, a, R, M*)``, mixtures with
 ``p(f_t | x, a, R*, M)``, tables with ``p(g_t | f_t, m)``. A filter is
 resampled on low ESS, and its resampled particles are jittered (moved
-without accept/reject). MODEL.md section 5 records how this locks in; it is
+without accept/reject). docs/model.md section 5 records how this locks in; it is
 kept for comparison on the same seeds.
 """
 

@@ -2,7 +2,7 @@
 
 ``TeachSession`` is the engine both user interfaces drive (``birl_jax.teach.web`` and
 ``birl_jax.teach.terminal``). It holds the learner's state, the query it is asking
-now, and the session log (MODEL.md section 7), and it is safe to call from several
+now, and the session log (docs/model.md section 7), and it is safe to call from several
 threads: one lock orders the answers, so two answers are never interleaved.
 
 Keys, so that ``birl-jax replay LOG --method particles`` gives the posterior the session

@@ -1,4 +1,4 @@
-"""Issue 10: marginal reward scoring, prior proposals, impossible sessions, --known baselines, diagnosis."""
+"""Inference beyond the plain learner: the marginal scoring, prior proposals, impossible sessions, the --known baselines, the diagnosis."""
 
 import dataclasses
 import json

@@ -1,4 +1,4 @@
-"""Issue 11's lock-in fix: reward slots scored with the unknown words' meanings collapsed out."""
+"""The collapsed scoring (the default learner's): reward slots scored with the unknown words' meanings summed out."""
 
 import itertools
 import math
