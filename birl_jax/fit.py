@@ -432,7 +432,8 @@ class FitConfig:
       fd_step: particles: the central finite difference's step for the curvature (unconstrained space).
     """
 
-    steps: int = option(200, "optimiser steps at most (Adam's, not interaction steps)", int)
+    steps: int = option(200, "optimiser steps at most (Adam's, not interaction steps)", int,
+                        flag="--optimiser-steps", aliases=("--steps",))
     lr: float = option(0.05, "Adam's learning rate, decayed along a cosine", float)
     tol: float | None = option(None, "stop below this gradient max-norm (exact, default 1e-4) or move per learner "
                                      "rerun (particles, default 1e-3), in the unconstrained space", float,

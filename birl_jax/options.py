@@ -19,10 +19,13 @@ __all__ = ["DEFAULT_EPSILON", "flag_of", "flags_in", "option", "option_fields"]
 DEFAULT_EPSILON = 0.1
 
 
-def option(default, help: str, type: Any = None, flag: str | None = None, shown: str | None = None) -> Any:
+def option(default, help: str, type: Any = None, flag: str | None = None, shown: str | None = None,
+           aliases: tuple[str, ...] = ()) -> Any:
     """A config field shown on the command line with this help text (``flag`` overrides ``flag_of``; ``shown``
-    is how the help states the default, where the value itself would not say it)."""
-    return dataclasses.field(default=default, metadata={"help": help, "type": type, "flag": flag, "shown": shown})
+    is how the help states the default, where the value itself would not say it; ``aliases``: other flags
+    that set it, kept for compatibility)."""
+    return dataclasses.field(default=default, metadata={"help": help, "type": type, "flag": flag, "shown": shown,
+                                                        "aliases": tuple(aliases)})
 
 
 def option_fields(cls) -> list[dataclasses.Field]:

@@ -183,6 +183,9 @@ def _check_teach(path, teach) -> None:
         else:
             _require(is_integer(value) and value >= low, path, 1, f"teach.{field}",
                      f"must be an integer >= {low}, got {value!r}")
+    if "learner" in teach:  # the learner options the session was taught with, beyond its size
+        _require(isinstance(teach["learner"], dict), path, 1, "teach.learner",
+                 f"must be an object of learner options, got {teach['learner']!r}")
 
 
 def _parse_header(path, record) -> tuple[Task, Vocabulary, float, float | None, dict | None, dict | None]:

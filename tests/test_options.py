@@ -15,7 +15,8 @@ from birl_jax.teacher import TeacherConfig
 
 CONFIGS = (LearnerConfig, RunConfig, TeacherConfig, FitConfig)
 POSITIONALS = {"replay": ["log"], "fit": ["log"], "summary": ["d"], "plot": ["d", "--out", "x"],
-               "diagnose": ["d"], "merge": ["a", "b", "--out", "x"], "simulate": ["--out", "x"]}
+               "diagnose": ["d"], "merge": ["a", "b", "--out", "x"], "simulate": ["--out", "x"],
+               "rerun": ["d", "--runs", "0:1"]}
 
 
 def _commands() -> dict[str, argparse.ArgumentParser]:
@@ -40,9 +41,9 @@ def test_every_flag_has_help_with_its_default_and_config_flags_default_to_their_
         flag, field = action.option_strings[0], getattr(args, "fields", {}).get(action.dest)
         if field is not None:
             assert flag == flag_of(field) and action.dest == dest_of(field)
-            assert defaults[action.dest] == field.default, f"{command} {flag}"
+            value = args.overrides.get(action.dest, field.default)  # a command's own default (teach's size)
+            assert defaults[action.dest] == value, f"{command} {flag}"
             if field.metadata.get("shown") is None:
-                value = field.default
                 text = "none" if value is None else (",".join(map(str, value)) or "none") \
                     if isinstance(value, tuple) else str(value)
                 assert f"(default: {text})" in action.help, f"{command} {flag}: {action.help}"
@@ -96,6 +97,22 @@ def test_one_default_epsilon():
     from birl_jax.options import DEFAULT_EPSILON
 
     assert LearnerConfig().epsilon == TeacherConfig().epsilon == RunConfig().teacher_epsilon == DEFAULT_EPSILON
+
+
+def test_fit_steps_are_optimiser_steps_under_either_flag():
+    parser = _commands()["fit"]
+    for flag in ("--optimiser-steps", "--steps"):
+        settings = resolve(parser.parse_args(["log", flag, "7"]))
+        assert settings["optimiser_steps"] == 7
+    from birl_jax.cli.options import config_from
+
+    assert config_from(FitConfig, settings).steps == 7
+
+
+def test_teach_names_its_flags(tmp_path, capsys):
+    assert main(["teach", "--strategy", "clever", "--log", str(tmp_path / "t.jsonl")]) == 2
+    assert "--strategy must be one of active, random, got 'clever'" in capsys.readouterr().err
+    assert not (tmp_path / "t.jsonl").exists()
 
 
 def test_simulate_names_the_teacher_flags(tmp_path, capsys):

@@ -80,11 +80,11 @@ def test_vocabulary_and_options_name_the_bad_field():
                            ([""], "non-empty"), ([" ba"], "surrounding")):
         with pytest.raises(ValueError, match=message):
             teach_vocabulary(task, words)
-    with pytest.raises(ValueError, match="--strategy.*active, random"):
+    with pytest.raises(ValueError, match="TeachOptions.strategy.*active, random"):
         small_options(strategy="clever")
-    with pytest.raises(ValueError, match="--task: teach supports object_collecting"):
+    with pytest.raises(ValueError, match="TeachOptions.task: teach supports object_collecting"):
         small_options(task={"name": "grid", "size": 3})
-    with pytest.raises(ValueError, match="--n-reward"):
+    with pytest.raises(ValueError, match="TeachOptions.n_reward"):
         small_options(n_reward=0)
 
 
@@ -170,6 +170,28 @@ def test_resume_goes_on_from_the_very_state(tmp_path, mask):
     assert TeachSession.resume(str(cut))._resumed.num_steps == 5 and cut.read_text().endswith("}\n")
     with pytest.raises(ValueError, match=r"--seed 4 \(the log has 3\).*--words ba \(the log has ba,ko\)"):
         TeachSession.resume(str(cut), {"seed": 4, "words": ("ba",), "size": 3, "strategy": None})
+
+
+def test_learner_options_reach_the_session_its_log_and_its_resume(tmp_path):
+    """Every learner option reaches a teaching session (TeachOptions.learner): it is written to the header's
+    teach object, read back for resume and replay, and a differing one given on resume is refused."""
+    from birl_jax.session import read_session
+
+    log = tmp_path / "l.jsonl"
+    session = TeachSession.start(small_options(learner={"prior_proposals": 0.3, "table_moves": 2}), str(log))
+    assert session.config.prior_proposals == 0.3 and session.config.table_moves == 2
+    assert read_session(log).teach["learner"] == {"prior_proposals": 0.3, "table_moves": 2}
+    resumed = TeachSession.resume(str(log), {"learner": {"table_moves": 2, "prior_proposals": None}})
+    assert resumed.options.learner == {"prior_proposals": 0.3, "table_moves": 2}
+    with pytest.raises(ValueError, match=r"--table-moves 3 \(the log has 2\)"):
+        TeachSession.resume(str(log), {"learner": {"table_moves": 3}})
+    with pytest.raises(ValueError, match=r"--vi-iters 7 \(the log has 80\)"):  # the default, not in the log
+        TeachSession.resume(str(log), {"learner": {"vi_iters": 7}})
+    with pytest.raises(ValueError, match="TeachOptions.learner: n_particles not a learner option here"):
+        small_options(learner={"n_particles": 3})
+    with pytest.raises(ValueError, match="LearnerConfig.prior_proposals must be in"):
+        small_options(learner={"prior_proposals": 2.0})
+    assert "learner" not in small_options().header_record()  # a default session's header is as before
 
 
 # --- the JSON API, in process ------------------------------------------------------------------------------------

@@ -20,7 +20,7 @@ from birl_jax.validation import require_integer
 __all__ = ["Command", "UsageError", "add_task_options", "config_from", "dest_of", "integer", "non_negative_int",
            "parse_list", "positive_int", "replace_config", "resolve", "task_from", "usage_error"]
 
-_BOOKKEEPING = ("handler", "command", "defaults", "config", "config_keys", "fields")
+_BOOKKEEPING = ("handler", "command", "defaults", "config", "config_keys", "fields", "overrides")
 
 
 class UsageError(ValueError):
@@ -65,8 +65,9 @@ class Command:
         self.defaults: dict[str, Any] = {}
         self.config_keys: set[str] = set()  # the options a --config file may set
         self.fields: dict[str, dataclasses.Field] = {}  # the options that are config fields, by dest
+        self.overrides: dict[str, Any] = {}  # this command's own defaults of config fields, by dest
         self.parser.set_defaults(handler=handler, defaults=self.defaults, config_keys=self.config_keys,
-                                 fields=self.fields)
+                                 fields=self.fields, overrides=self.overrides)
 
     def add(self, *flags: str, default=None, help: str, type=str, dest: str | None = None, in_file: bool = True,
             default_text: str | None = None, **kwargs) -> None:
@@ -86,8 +87,11 @@ class Command:
                 continue
             default = (defaults or {}).get(field.name, field.default)
             self.fields[dest_of(field)] = field
-            self.add(flag_of(field), default=default, help=field.metadata["help"], type=field.metadata["type"],
-                     dest=dest_of(field), default_text=field.metadata.get("shown"))
+            if field.name in (defaults or {}):
+                self.overrides[dest_of(field)] = default
+            self.add(flag_of(field), *field.metadata.get("aliases", ()), default=default,
+                     help=field.metadata["help"], type=field.metadata["type"], dest=dest_of(field),
+                     default_text=field.metadata.get("shown"))
 
     def flag(self, *flags: str, help: str) -> None:
         """A switch (off by default)."""

@@ -139,7 +139,7 @@ def _read_log(args):
     except SessionLogError as err:
         raise UsageError(str(err)) from None
     taught = session.teach or {}
-    options = resolve(args, {"n_reward": taught["n_reward"]} if taught else {})
+    options = resolve(args, {"n_reward": taught["n_reward"], **taught.get("learner", {})} if taught else {})
     seed = options["seed"] if options["seed"] is not None else taught.get("seed", 0)
     config = run_config(options, 1).learner if method == "particles" else None
     return session, options, config, seed

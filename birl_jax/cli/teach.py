@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from birl_jax.cli.options import Command, UsageError, non_negative_int, positive_int, resolve
+from birl_jax.cli.options import Command, UsageError, non_negative_int, positive_int, resolve, usage_error
 from birl_jax.cli.runtime import use_compilation_cache
 
 __all__ = ["new_log_name", "register"]
@@ -27,17 +27,21 @@ def _session(args):
     from birl_jax.teach import TeachOptions, TeachSession
 
     words = None if args.words is None else tuple(w.strip() for w in args.words.split(","))
+    learner_names = [dest for dest in args.fields if dest not in _TEACH_OWN]
     given = {"task": args.task, "size": args.size, "words": words, "strategy": args.strategy,
-             "n_reward": args.n_reward, "max_steps": args.max_steps, "seed": args.seed}
+             "n_reward": args.n_reward, "max_steps": args.max_steps, "seed": args.seed, "epsilon": args.epsilon,
+             "learner": {name: getattr(args, name) for name in learner_names if getattr(args, name) is not None}}
     if args.resume is not None:
         if args.log is not None and os.path.abspath(args.log) != os.path.abspath(args.resume):
             raise UsageError(f"--log: {args.log} is not the file --resume continues ({args.resume}); "
                              "omit --log or name the same file")
         return TeachSession.resume(args.resume, given)
     options = resolve(args)
+    learner = {name: options[name] for name in learner_names if options[name] != args.fields[name].default}
     teach_options = TeachOptions(task={"name": options["task"], "size": options["size"]},
                                  words=UNKNOWN_WORDS if words is None else words, strategy=options["strategy"],
-                                 n_reward=options["n_reward"], max_steps=options["max_steps"], seed=options["seed"])
+                                 n_reward=options["n_reward"], max_steps=options["max_steps"], seed=options["seed"],
+                                 epsilon=options["epsilon"], learner=learner)
     log = args.log or new_log_name(time.strftime("session-%Y%m%d-%H%M%S"))
     return TeachSession.start(teach_options, log)
 
@@ -67,7 +71,7 @@ def _cmd_teach(args) -> int:
     try:
         session = _session(args)
     except (ValueError, FileExistsError, SessionLogError) as err:
-        raise UsageError(str(err)) from None
+        raise usage_error(err) from None
     use_compilation_cache()
     if args.ui == "terminal":
         from birl_jax.teach.terminal import run_terminal
@@ -80,6 +84,7 @@ def register(sub) -> None:
     import dataclasses
 
     from birl_jax.language import UNKNOWN_WORDS
+    from birl_jax.learner import LearnerConfig
     from birl_jax.teach.engine import TeachOptions
 
     defaults = {field.name: field.default for field in dataclasses.fields(TeachOptions)}
@@ -89,7 +94,6 @@ def register(sub) -> None:
     teach.add("--size", type=positive_int, default=4, help="the grid's side")
     teach.add("--words", default_text=",".join(UNKNOWN_WORDS), help="the unknown words, comma-separated")
     teach.add("--strategy", default=defaults["strategy"], help="active or random query states")
-    teach.add("--n-reward", type=positive_int, default=defaults["n_reward"], help="reward particles")
     teach.add("--max-steps", type=positive_int, default=defaults["max_steps"],
               help="the learner's history capacity: the session ends when it is full")
     teach.add("--seed", type=non_negative_int, default=defaults["seed"], help="the session's seed")
@@ -100,3 +104,7 @@ def register(sub) -> None:
     teach.parser.add_argument("--ui", default="web", help="web or terminal (default: web)")
     teach.parser.add_argument("--port", type=int, default=8765, help="the web page's port; 0: any free (default: 8765)")
     teach.parser.add_argument("--host", default="127.0.0.1", help="the web page's address (default: 127.0.0.1)")
+    teach.add_fields(LearnerConfig, defaults={"n_reward": defaults["n_reward"]})  # every learner option
+
+
+_TEACH_OWN = ("n_reward", "epsilon")  # learner fields that are TeachOptions' own (written to the header as such)

@@ -34,6 +34,7 @@ from birl_jax.experiment import RunConfig, make_ask
 from birl_jax.feedback import PROFILE_TABLE, RESPONSES
 from birl_jax.language import Vocabulary, default_vocabulary
 from birl_jax.learner import LearnerConfig, make_learner
+from birl_jax.options import DEFAULT_EPSILON, option_fields
 from birl_jax.replay import hypothesis_marginal
 from birl_jax.session import FORMAT, Session, SessionLogError, read_session
 from birl_jax.tasks import Task, make_task
@@ -83,6 +84,9 @@ class TeachOptions:
       max_steps: the learner's history capacity: the session ends when it is full.
       seed: the session's seed (see the module docstring).
       epsilon: the learner's perceptual noise, written to the header.
+      learner: any other ``LearnerConfig`` options (field -> value), so that every learner option reaches a
+        teaching session; written to the header's ``teach`` object where given, so that resume and replay
+        build the same learner.
     """
 
     task: dict
@@ -91,19 +95,33 @@ class TeachOptions:
     n_reward: int = 200
     max_steps: int = 200
     seed: int = 0
-    epsilon: float = 0.1
+    epsilon: float = DEFAULT_EPSILON
+    learner: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
-        require_choice("--strategy", self.strategy, STRATEGIES)
-        require_integer("--n-reward", self.n_reward, low=1)
-        require_integer("--max-steps", self.max_steps, low=1)
-        require_integer("--seed", self.seed, low=0)
+        require_choice("TeachOptions.strategy", self.strategy, STRATEGIES)
+        require_integer("TeachOptions.n_reward", self.n_reward, low=1)
+        require_integer("TeachOptions.max_steps", self.max_steps, low=1)
+        require_integer("TeachOptions.seed", self.seed, low=0)
         if self.task.get("name") != "object_collecting":
-            raise ValueError(f"--task: teach supports object_collecting, got {self.task.get('name')!r}")
+            raise ValueError(f"TeachOptions.task: teach supports object_collecting, got {self.task.get('name')!r}")
+        own = {"n_reward", "max_steps", "epsilon", "vocabulary"}
+        allowed = sorted({f.name for f in option_fields(LearnerConfig)} - own)
+        bad = sorted(set(self.learner) - set(allowed))
+        if bad:
+            raise ValueError(f"TeachOptions.learner: {', '.join(bad)} not a learner option here; allowed: "
+                             f"{', '.join(allowed)}")
+        self.learner_config(None)  # the learner's own checks, naming LearnerConfig's fields
+
+    def learner_config(self, vocabulary) -> LearnerConfig:
+        """The session's learner: its size, capacity and noise, and ``learner``'s options."""
+        return LearnerConfig(n_reward=self.n_reward, vocabulary=vocabulary, max_steps=self.max_steps,
+                             epsilon=self.epsilon, **self.learner)
 
     def header_record(self) -> dict[str, Any]:
         """The header's ``"teach"`` object."""
-        return {"seed": self.seed, "strategy": self.strategy, "n_reward": self.n_reward, "max_steps": self.max_steps}
+        record = {"seed": self.seed, "strategy": self.strategy, "n_reward": self.n_reward, "max_steps": self.max_steps}
+        return {**record, "learner": dict(self.learner)} if self.learner else record
 
 
 class TeachSession:
@@ -128,8 +146,7 @@ class TeachSession:
         self.reason = ""
         self.step = 0
         self.latencies: list[float] = []  # seconds per answered step (learner update and the next query)
-        self.config = LearnerConfig(n_reward=options.n_reward, vocabulary=self.vocabulary,
-                                    max_steps=options.max_steps, epsilon=options.epsilon)
+        self.config = options.learner_config(self.vocabulary)
         self.learner = make_learner(self.task, self.config)
         root = jax.random.key(options.seed)
         self._init_key, self._steps_key = jax.random.split(root)
@@ -167,15 +184,15 @@ class TeachSession:
         _drop_partial_last_line(log_path)
         session = read_session(log_path)
         options = options_of_log(log_path, session)
-        differ = []
-        for name, value in (given or {}).items():
-            if value is None:
-                continue
-            recorded = {"task": options.task["name"], "size": options.task.get("size"),
-                        "words": options.words, "strategy": options.strategy, "n_reward": options.n_reward,
-                        "max_steps": options.max_steps, "seed": options.seed}[name]
-            if (tuple(value) if name == "words" else value) != recorded:
-                differ.append(f"--{name.replace('_', '-')} {_flag_text(value)} (the log has {_flag_text(recorded)})")
+        given = dict(given or {})
+        learner_given = given.pop("learner", None) or {}  # learner options: the log's, else the defaults
+        learner = options.learner_config(None)
+        recorded = {"task": options.task["name"], "size": options.task.get("size"), "words": options.words,
+                    "strategy": options.strategy, "n_reward": options.n_reward, "max_steps": options.max_steps,
+                    "seed": options.seed, "epsilon": options.epsilon, **{name: getattr(learner, name) for name in learner_given}}
+        differ = [f"--{name.replace('_', '-')} {_flag_text(value)} (the log has {_flag_text(recorded[name])})"
+                  for name, value in {**given, **learner_given}.items()
+                  if value is not None and (tuple(value) if name == "words" else value) != recorded[name]]
         if differ:
             raise ValueError(f"--resume {log_path}: these flags differ from the log's header: {'; '.join(differ)}")
         if session.num_steps > options.max_steps:
@@ -366,9 +383,9 @@ def options_of_log(path, session: Session) -> TeachOptions:
     try:
         return TeachOptions(task=dict(session.task.spec), words=tuple(session.vocabulary.unknown_utterances),
                             strategy=teach["strategy"], n_reward=teach["n_reward"], max_steps=teach["max_steps"],
-                            seed=teach["seed"], epsilon=session.epsilon)
+                            seed=teach["seed"], epsilon=session.epsilon, learner=dict(teach.get("learner", {})))
     except ValueError as err:
-        raise SessionLogError(path, 1, "teach", str(err).replace("--", "")) from None
+        raise SessionLogError(path, 1, "teach", str(err).replace("TeachOptions.", "teach.")) from None
 
 
 def _json_line(record) -> str:
