@@ -10,15 +10,15 @@ ends in ``block_until_ready``; times are medians of ``repeats`` calls.
   fraction of the memory roof (``4 * P * S * (A + 2)`` bytes per backup sweep
   over the measured read bandwidth).
 - **The step stage by stage**, on the state of a real run after each
-  ``filled`` count of steps: the robot's question (``experiment.make_ask``),
+  ``filled`` count of steps, as the run pays it: inside the run's own scan (a
+  stretch of ``STRETCH`` steps timed, divided by its length), the step is cut
+  after each of its pieces: the robot's question (``experiment.make_ask``),
   the teacher, each of the learner kernel's own stages
-  (``learner.history.Stages``: the ``history`` scheme; other schemes are one
-  ``learner step``), and the metrics, each jitted alone on the inputs the
-  stages before it produced, its input buffers donated (fresh copies made
-  outside the timer), so a stage costs what it costs inside the step, not a
-  copy of the state; and the **whole step** as a run pays it, inside the
-  run's own scan (a stretch of steps timed, divided by its length). The
-  stages' sum is compared with it (``pieces_sum``).
+  (``learner.history.Stages``; another scheme's learner is one piece), then
+  the metrics; what the cut has computed is folded into the carry, so XLA
+  keeps it and nothing is copied that the step does not copy. A piece costs
+  the cut after it less the cut before it; their sum (``pieces_sum``) is
+  compared with the whole step, timed apart.
 """
 
 from __future__ import annotations
@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import statistics
 import time
-import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -48,18 +47,8 @@ __all__ = ["PIECES", "median_seconds", "median_time", "profile_step", "read_band
 
 ASK, TEACHER, METRICS, WHOLE = "ask (query and action)", "teacher", "metrics", "whole step (in the run's scan)"
 LEARNER_STAGES = ("record", "reweight", "predict", "move", "protocol", "finish")
-PIECES = (ASK, TEACHER, *(f"learner: {name}" for name in LEARNER_STAGES), METRICS, WHOLE)
+PIECES = (ASK, TEACHER, *(f"learner: {name}" for name in LEARNER_STAGES), METRICS, WHOLE)  # METRICS: the rest
 STRETCH = 5  # steps of the run's scan timed for the whole step
-
-
-def _fresh(tree):
-    """New buffers holding the same values (keys included), for a call that donates its arguments."""
-    def copy(x):
-        if isinstance(x, jax.Array) and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
-            return jax.random.wrap_key_data(jnp.copy(jax.random.key_data(x)))
-        return jnp.copy(x) if isinstance(x, jax.Array) else x
-
-    return jax.block_until_ready(jax.tree.map(copy, tree))
 
 
 def median_time(fn: Callable[[], Any], repeats: int) -> float:
@@ -73,25 +62,13 @@ def median_time(fn: Callable[[], Any], repeats: int) -> float:
     return statistics.median(times)
 
 
-def median_seconds(fn: Callable, *args, repeats: int = 5, donate: bool = False) -> tuple[float, float]:
-    """``(compile seconds, median run seconds)`` of ``jit(fn)(*args)``, compiled ahead of time; with ``donate``
-    the arguments' buffers are donated, each call on fresh copies made outside the timer."""
+def median_seconds(fn: Callable, *args, repeats: int = 5) -> tuple[float, float]:
+    """``(compile seconds, median run seconds)`` of ``jit(fn)(*args)``, compiled ahead of time."""
     start = time.perf_counter()
-    jitted = jax.jit(fn, donate_argnums=tuple(range(len(args))) if donate else ())
-    with warnings.catch_warnings():  # the buffers an output cannot reuse are only copied, as they would be
-        warnings.filterwarnings("ignore", "Some donated buffers were not usable")
-        compiled = jitted.lower(*args).compile()
+    compiled = jax.jit(fn).lower(*args).compile()
     compile_s = time.perf_counter() - start
-    jax.block_until_ready(compiled(*(_fresh(args) if donate else args)))  # warm-up
-    if not donate:
-        return compile_s, median_time(lambda: compiled(*args), repeats)
-    times = []
-    for _ in range(repeats):
-        call_args = _fresh(args)
-        start = time.perf_counter()
-        jax.block_until_ready(compiled(*call_args))
-        times.append(time.perf_counter() - start)
-    return compile_s, statistics.median(times)
+    jax.block_until_ready(compiled(*args))  # warm-up
+    return compile_s, median_time(lambda: compiled(*args), repeats)
 
 
 def read_bandwidth(repeats: int = 5, size_mib: int = 256) -> float:
@@ -117,51 +94,87 @@ def whole_runs(task, config: RunConfig, runs: int, repeats: int = 1, profile: in
     return compile_s, inputs[0].shape[0] * runner.config.steps / seconds  # padded runs are computed too
 
 
-def _stage_inputs(task, steps, context, carry, t) -> dict[str, tuple[Callable, tuple]]:
-    """Each piece of step ``t`` as ``(function, its real inputs)``, the inputs made by the pieces before it."""
-    learner, config = steps.learner, steps.config
-    query_key, action_key, teacher_key, learner_key = jax.random.split(jax.random.fold_in(context.steps_key, t), 4)
-    state = carry.state
-    ask = make_ask(task, learner, config)
-    x, a = jax.jit(ask)(query_key, action_key, state)
-    g = jax.jit(context.teacher.respond)(teacher_key, x, a)
-    pieces = {ASK: (ask, (query_key, action_key, state)), TEACHER: (context.teacher.respond, (teacher_key, x, a))}
-    spec = learner.spec
-    if spec.config.scheme != "history":
-        pieces["learner step"] = (learner.step, (learner_key, state, x, a, g))
-        return pieces
+def _with(state, **fields):
+    """``state`` with some fields replaced, ``log_evidence`` kept dependent on ``depend`` (scalars a prefix
+    computed and nothing else reads), so that XLA keeps them."""
+    depend = fields.pop("depend", 0.0)
+    return state._replace(**fields, log_evidence=fields.get("log_evidence", state.log_evidence) + 0.0 * depend)
+
+
+def _prefix_step(task, steps, stop: int) -> Callable:
+    """The run's step cut after ``stop`` of its pieces (``PIECES`` order), its outputs so far folded into the
+    carry (what a later piece would have written stays as it was): ``(context, carry, t) -> carry``."""
+    learner, spec = steps.learner, steps.learner.spec
     coupling = make_coupling(spec)
     stages = make_stages(spec, coupling, make_reward_scoring(spec, coupling))
-    resample_key, move_key, *protocol_keys = jax.random.split(learner_key, 5)
-    recorded = jax.jit(stages.record)(state, x, a, g)
-    reweighted = jax.jit(stages.reweight)(resample_key, state, recorded)
-    predictive, impossible = jax.jit(stages.predict)(state, recorded, reweighted)
-    allowed = jnp.isfinite(predictive) & ~impossible
-    moved = jax.jit(stages.move)(move_key, state, recorded, reweighted.rewards, allowed)
-    keys = ProtocolKeys(*protocol_keys)
-    protocol = jax.jit(stages.protocol)(keys, state, recorded, moved[0])
-    inputs = {"record": (state, x, a, g), "reweight": (resample_key, state, recorded),
-              "predict": (state, recorded, reweighted), "move": (move_key, state, recorded, reweighted.rewards, allowed),
-              "protocol": (keys, state, recorded, moved[0]),
-              "finish": (state, recorded, reweighted, predictive, impossible, moved, protocol)}
-    return {**pieces, **{f"learner: {name}": (getattr(stages, name), inputs[name]) for name in LEARNER_STAGES}}
+    ask = make_ask(task, learner, steps.config)
+
+    def step(context, carry, t):
+        query_key, action_key, teacher_key, learner_key = jax.random.split(jax.random.fold_in(context.steps_key, t), 4)
+        state = carry.state
+        x, a = ask(query_key, action_key, state)
+        g = context.teacher.respond(teacher_key, x, a)
+        if stop <= 2:
+            return carry._replace(state=_with(state, depend=x + a if stop == 1 else x + a + g))
+        resample_key, move_key, *protocol_keys = jax.random.split(learner_key, 5)
+        recorded = stages.record(state, x, a, g)
+        reweighted = stages.reweight(resample_key, state, recorded)
+        predictive, impossible = stages.predict(state, recorded, reweighted)
+        moved = stages.move(move_key, state, recorded, reweighted.rewards, jnp.isfinite(predictive) & ~impossible)
+        protocol = stages.protocol(ProtocolKeys(*protocol_keys), state, recorded, moved[0])
+        new = {3: dict(rewards=recorded.rewards, history=recorded.history),
+               4: dict(rewards=reweighted.rewards, history=recorded.history, depend=reweighted.ess),
+               5: dict(rewards=reweighted.rewards, history=recorded.history, depend=predictive + impossible),
+               6: dict(rewards=moved[0], history=recorded.history, depend=predictive + impossible + moved[1]),
+               7: dict(rewards=moved[0], history=recorded.history, mixtures=protocol.mixtures, tables=protocol.tables,
+                       profile_emission=protocol.profile_emission, depend=predictive + impossible + moved[1])}
+        if stop in new:
+            return carry._replace(state=_with(state, **new[stop]))
+        return carry._replace(state=stages.finish(state, recorded, reweighted, predictive, impossible, moved,
+                                                  protocol)[0])
+
+    return step
 
 
-def _scan_step_seconds(steps, context, carry, t, repeats: int) -> float:
-    """Seconds per step inside the run's own scan: ``STRETCH`` steps from ``t`` timed, divided."""
-    @jax.jit
+def _scan_seconds(step: Callable, context, carry, t, repeats: int) -> float:
+    """Seconds per step of ``step(context, carry, t) -> carry`` inside a scan: ``STRETCH`` steps from ``t``."""
     def advance(context, carry, times):
-        return jax.lax.scan(lambda c, s: (steps.step(context, c, s)[0], None), carry, times)[0]
+        return jax.lax.scan(lambda c, s: (step(context, c, s), None), carry, times)[0]
 
     times = jnp.arange(STRETCH, dtype=jnp.int32) + t
     return median_seconds(advance, context, carry, times, repeats=repeats)[1] / STRETCH
 
 
+def _piece_seconds(task, steps, context, carry, t, repeats: int) -> dict[str, float]:
+    """Each piece's cost as the run's scan pays it: the step cut after that piece less the step cut before it
+    (the history scheme's stages; another scheme's learner is one piece), and the whole step."""
+    whole = lambda context, carry, t: steps.step(context, carry, t)[0]  # noqa: E731
+    if steps.learner.spec.config.scheme == "history":
+        names = PIECES[:-1]
+        cuts = [_prefix_step(task, steps, stop) for stop in range(1, len(names))] + [whole]
+    else:
+        names = (ASK, TEACHER, "learner step", METRICS)
+        cuts = [_prefix_step(task, steps, 1), _prefix_step(task, steps, 2), None, whole]
+        cuts[2] = lambda context, carry, t: carry._replace(state=steps.learner.step(  # noqa: E731
+            jax.random.split(jax.random.fold_in(context.steps_key, t), 4)[3], carry.state,
+            *_ask_and_answer(task, steps, context, carry.state, t))[0])
+    seconds = [_scan_seconds(cut, context, carry, t, repeats) for cut in cuts]
+    pieces = dict(zip(names, np.diff([0.0, *seconds])))
+    return {**pieces, "pieces_sum": float(sum(pieces.values())), WHOLE: _scan_seconds(whole, context, carry, t,
+                                                                                        repeats)}
+
+
+def _ask_and_answer(task, steps, context, state, t):
+    query_key, action_key, teacher_key, _ = jax.random.split(jax.random.fold_in(context.steps_key, t), 4)
+    x, a = make_ask(task, steps.learner, steps.config)(query_key, action_key, state)
+    return x, a, context.teacher.respond(teacher_key, x, a)
+
+
 def profile_step(task, config: RunConfig, filled: Sequence[int] = (10, 150, 300), repeats: int = 5,
                  profile: int = 3) -> dict[int, dict[str, float]]:
-    """Seconds per call of each piece of a step (``PIECES``), on one run's real state after each ``filled``
-    steps, and ``pieces_sum`` (the pieces but the whole step). The history capacity is
-    ``max(config.steps, max(filled)) + STRETCH``."""
+    """Seconds per step of each piece of a run's step (``PIECES``), on one run's real state after each
+    ``filled`` steps, as the run's scan pays them, with their sum and the whole step timed apart. The
+    history capacity is ``max(config.steps, max(filled)) + STRETCH``."""
     capacity = max(config.steps, *filled) + STRETCH
     config = dataclasses.replace(config, steps=capacity,
                                  learner=dataclasses.replace(config.learner, max_steps=capacity))
@@ -175,13 +188,9 @@ def profile_step(task, config: RunConfig, filled: Sequence[int] = (10, 150, 300)
     out, done = {}, 0
     for count in sorted(filled):
         carry = advance(context, carry, done, count)
-        done, t = count, jnp.int32(count)
-        times = {name: median_seconds(fn, *args, repeats=repeats, donate=True)[1]
-                 for name, (fn, args) in _stage_inputs(task, steps, context, carry, t).items()}
-        times[METRICS] = median_seconds(steps.metrics, context, carry, repeats=repeats)[1]
-        times["pieces_sum"] = sum(times.values())
-        times[WHOLE] = _scan_step_seconds(steps, context, carry, t, repeats)
-        out[count] = times
+        done = count
+        out[count] = {k: float(v) for k, v in
+                      _piece_seconds(task, steps, context, carry, jnp.int32(count), repeats).items()}
     return out
 
 

@@ -1,6 +1,7 @@
 """``birl-jax bench``: its JSON contract on a tiny task (timings are measured, never asserted)."""
 
 import json
+import math
 
 from birl_jax.bench import PIECES, WHOLE
 from birl_jax.cli import main
@@ -10,13 +11,14 @@ TINY = ["--task", "chain", "--n-reward", "16", "--reward-moves", "4", "--n-unkno
 
 
 def test_bench_json_has_the_contract_keys(capsys):
-    """One bench on a tiny chain: the keys, every stage of the kernel timed, the stages' sum beside the step."""
+    """One bench on a tiny chain: the keys, every stage of the kernel timed, their sum beside the whole step."""
     assert main(["bench", *TINY, "--coupling", "mean", "--filled", "6", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     for key in ("seed_steps_per_s", "compile_s", "vi_backups_per_s", "roof_fraction"):
         assert isinstance(result[key], float) and result[key] > 0, key
     assert sorted(result["pieces"]) == sorted([*PIECES, "pieces_sum"])
-    assert all(seconds > 0 for seconds in result["pieces"].values())
+    assert all(math.isfinite(seconds) for seconds in result["pieces"].values())  # differences: noise can be < 0
+    assert result["pieces"][WHOLE] > 0
     assert sorted(result["pieces_by_history"]) == ["6"]
     pieces = result["pieces"]
     assert abs(pieces["pieces_sum"] - sum(v for k, v in pieces.items() if k not in ("pieces_sum", WHOLE))) < 1e-12

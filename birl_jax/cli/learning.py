@@ -188,8 +188,8 @@ def _cmd_bench(args) -> int:
           "seed-steps/s")
     print(f"value iteration: {result['vi_backups_per_s'] / 1e9:.2f} G backups/s, "
           f"{100 * result['roof_fraction']:.0f} % of the memory roof")
-    print("the step stage by stage (one run; ms per step; each stage jitted alone on its real inputs, the whole "
-          "step inside the run's scan; see birl_jax.bench):")
+    print("the step stage by stage (one run; ms per step inside the run's scan: the step cut after a stage less "
+          "the step cut before it; the whole step timed apart; see birl_jax.bench):")
     print("\n".join(summary_rows(profile)))
     return 0
 
