@@ -44,8 +44,8 @@ from birl_jax.teacher import Teacher
 from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
 
 __all__ = ["KNOWN", "RunCarry", "RunConfig", "RunContext", "RunSteps", "config_from_description", "describe",
-           "final_belief", "make_ask", "make_run", "upgrade_description", "make_run_steps", "resolve_run_config", "run_key", "true_hypothesis",
-           "true_meaning_table"]
+           "final_belief", "make_ask", "make_run", "make_run_steps", "resolve_run_config", "run_key", "true_hypothesis",
+           "true_meaning_table", "upgrade_description"]
 
 _RUNNER_NAMES = ("Runner", "RunResult", "default_batch_runs", "make_runner", "program_inputs", "run_batch",
                  "run_local", "run_state_bytes")

@@ -64,7 +64,10 @@ def sweep_identity(config: dict[str, Any]) -> dict[str, Any]:
     ``experiment.upgrade_description``)."""
     identity = {key: value for key, value in config.items() if key not in _NOT_IDENTITY}
     if "run_config" in identity:
-        identity["run_config"] = upgrade_description(identity["run_config"])
+        try:
+            identity["run_config"] = upgrade_description(identity["run_config"])
+        except ValueError as err:
+            raise SweepError(str(err)) from None
     return identity
 
 
@@ -149,9 +152,12 @@ def _machine() -> dict[str, Any]:
     }
 
 
-def resolved_learner(learner: Learner) -> dict[str, str]:
+def resolved_learner(learner: Learner | None) -> dict[str, str]:
     """What the learner's ``auto`` settings resolved to (part of a sweep's identity: a version that resolves
-    them otherwise computes other numbers, and its chunks must not be mixed with these on ``--resume``)."""
+    them otherwise computes other numbers, and its chunks must not be mixed with these on ``--resume``);
+    nothing for a runner of another learner family (``runner.runner_of``)."""
+    if learner is None or learner.spec is None:
+        return {}
     return {"coupling": learner.spec.coupling, "reward_scoring": learner.spec.reward_scoring}
 
 
@@ -166,7 +172,8 @@ def strategy_runners(task, config: RunConfig, strategies: Sequence[str]) -> dict
 
 def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequence[str], *, runs: int,
               seed: int, out: str, first_run: int = 0, chunk_runs: int | None = None, resume: bool = False,
-              progress: Callable[[int, int], None] | None = None) -> tuple[dict[str, np.ndarray], list[dict]]:
+              progress: Callable[[int, int], None] | None = None,
+              make_runners: Callable = None) -> tuple[dict[str, np.ndarray], list[dict]]:
     """Run (or resume) a sweep into the folder ``out``; return its ``(metrics, conditions)``.
 
     Args:
@@ -177,6 +184,9 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
       resume: continue the sweep already in ``out`` (redo only missing chunks);
         without it a folder that holds a sweep is refused.
       progress: ``progress(runs_done, runs_total)``, called on process 0 after every chunk.
+      make_runners: ``(task, config, strategies) -> {strategy: Runner}``; default ``strategy_runners``
+        (the particle learner). Another learner family passes its own (``runner.runner_of``); chunks,
+        resume, merge, summary and plot then work on its metrics unchanged.
 
     Raises:
       SweepError: before any work, if ``out`` holds a sweep and ``resume`` is
@@ -184,7 +194,7 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
     """
     conditions = [{"profile": int(p), "strategy": s, "known": list(config.known)} for p in profiles
                   for s in strategies]
-    runners = strategy_runners(task, config, strategies)
+    runners = (make_runners or strategy_runners)(task, config, strategies)
     first = next(iter(runners.values()))
     config, multiple = dataclasses.replace(first.config, strategy=config.strategy), first.multiple
     identity = {"task": task.spec, "profiles": [int(p) for p in profiles],

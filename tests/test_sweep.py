@@ -299,6 +299,15 @@ def test_a_stored_run_config_reads_back():
         stored = json.loads(json.dumps(describe(config)))
         assert config_from_description(task, stored) == config
         assert describe(config_from_description(task, stored)) == stored
+    # a config.json written before LearnerConfig.warm_start was removed (always false) reads back, and compares
+    # equal for --resume and merge; a true one is refused, named
+    from birl_jax.sweep import SweepError, sweep_identity
+
+    older = {**stored, "learner": {**stored["learner"], "warm_start": False}}
+    assert config_from_description(task, older) == RunConfig()
+    assert sweep_identity({"run_config": older}) == sweep_identity({"run_config": stored})
+    with pytest.raises(SweepError, match="warm_start true"):
+        sweep_identity({"run_config": {**stored, "learner": {**stored["learner"], "warm_start": True}}})
 
 
 def test_rerun_reproduces_then_varies_a_sweep(reference, capsys):
@@ -319,3 +328,38 @@ def test_rerun_reproduces_then_varies_a_sweep(reference, capsys):
     with pytest.raises(SystemExit):
         main(["rerun", reference, "--runs", "1:x"])
     assert "is not C:R,R,..." in capsys.readouterr().err
+
+
+def test_another_learner_family_runs_through_the_same_sweep_resume_and_summary(tmp_path, capsys):
+    """The runner's interface (birl_jax.runner docstring): any pure ``one_run(key_data, mixture) -> (metrics,
+    log, info)`` goes through ``run_sweep``, its chunks, ``--resume`` and ``summary`` unchanged."""
+    import jax.numpy as jnp
+
+    from birl_jax.metrics import METRIC_NAMES
+    from birl_jax.runner import runner_of
+    from birl_jax.sweep import run_sweep
+
+    steps = 6
+
+    def one_run(key_data, mixture):  # a 'learner' whose policy loss halves each step, from a per-run start
+        start = 1.0 + jax.random.uniform(jax.random.wrap_key_data(key_data))
+        loss = start * 0.5 ** jnp.arange(steps + 1, dtype=jnp.float32)
+        metrics = {name: loss if name == "policy_loss" else jnp.full(steps + 1, mixture[2]) for name in METRIC_NAMES}
+        return metrics, tuple(jnp.zeros(steps, jnp.int32) for _ in range(3)), {}
+
+    def make_runners(task, config, strategies):
+        return {s: runner_of(one_run, dataclasses.replace(config, strategy=s), batch_runs=2) for s in strategies}
+
+    config = RunConfig(learner=LearnerConfig(n_reward=4, n_tables=4, n_unknown=1), steps=steps, batch_runs=2)
+    out = str(tmp_path / "family")
+    metrics, conditions = run_sweep(chain(5), config, [3], ["random"], runs=4, seed=0, out=out, chunk_runs=2,
+                                    make_runners=make_runners)
+    assert metrics["policy_loss"].shape == (1, 4, steps + 1) and np.all(metrics["true_profile_weight"] == 1.0)
+    np.testing.assert_allclose(metrics["policy_loss"][0, :, 1], metrics["policy_loss"][0, :, 0] / 2)
+    os.remove(os.path.join(out, "chunks", sorted(os.listdir(os.path.join(out, "chunks")))[0]))
+    again, _ = run_sweep(chain(5), config, [3], ["random"], runs=4, seed=0, out=out, resume=True,
+                         make_runners=make_runners)
+    np.testing.assert_array_equal(again["policy_loss"], metrics["policy_loss"])
+    assert main(["summary", out, "--json"]) == 0
+    row = json.loads(capsys.readouterr().out)["conditions"][0]
+    assert row["runs"] == 4 and row["solved"]["6"] == 0.0
