@@ -27,6 +27,7 @@ import numpy as np
 
 from birl_jax.experiment import run_key, true_hypothesis
 from birl_jax.stats import wilson_interval
+from birl_jax.sweep import read_partial as sweep_read_partial
 from birl_jax.tasks import make_task
 
 NAMES = ("policy_loss", "true_profile_weight", "heard_symbols", "heard_symbols_correct", "symbols_correct")
@@ -34,30 +35,8 @@ DISTINGUISHABLE = ("heard_distinguishable_symbols", "heard_distinguishable_symbo
 
 
 def read_partial(folder: str) -> tuple[dict, list[dict], dict, np.ndarray]:
-    """``(metrics [conditions, runs, steps + 1], conditions, config, run indices)``: a finished sweep's
-    ``metrics.npz``, else the chunk files, keeping the runs present in every condition."""
-    with open(os.path.join(folder, "config.json")) as f:
-        config = json.load(f)
-    conditions = [{"profile": p, "strategy": s} for p in config["profiles"] for s in config["strategies"]]
-    assembled = os.path.join(folder, "metrics.npz")
-    if os.path.exists(assembled):
-        with np.load(assembled) as data:
-            metrics = {name: data[name] for name in (*NAMES, *DISTINGUISHABLE) if name in data.files}
-        return metrics, conditions, config, np.arange(config["first_run"], config["first_run"] + config["runs"])
-    by_condition: list[dict[int, dict]] = [{} for _ in conditions]
-    for path in sorted(glob.glob(os.path.join(folder, "chunks", "c*_r*.npz"))):
-        with np.load(path) as chunk:
-            c = int(chunk["condition"])
-            names = [name for name in (*NAMES, *DISTINGUISHABLE) if name in chunk.files]
-            for i, run in enumerate(chunk["run_indices"]):
-                by_condition[c][int(run)] = {name: chunk[name][i] for name in names}
-    runs = sorted(set.intersection(*(set(d) for d in by_condition))) if by_condition else []
-    if not runs:
-        return ({name: np.zeros((len(conditions), 0, config["steps"] + 1)) for name in NAMES}, conditions, config,
-                np.zeros(0, np.int64))
-    present = set.intersection(*(set(d[r]) for d in by_condition for r in runs))  # an older chunk lacks some
-    metrics = {name: np.stack([np.stack([d[r][name] for r in runs]) for d in by_condition]) for name in present}
-    return metrics, conditions, config, np.asarray(runs, np.int64)
+    """``birl_jax.sweep.read_partial`` of the metrics these checks read."""
+    return sweep_read_partial(folder, (*NAMES, *DISTINGUISHABLE))
 
 
 def nonempty_tasks(config: dict, runs: np.ndarray) -> np.ndarray:

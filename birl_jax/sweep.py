@@ -44,7 +44,7 @@ from birl_jax.runner import Runner, make_runner, run_local
 from birl_jax.teacher import pure_mixture
 
 __all__ = ["LOG_NAMES", "SweepError", "differing_fields", "merge_sweeps", "read_chunks", "read_diagnostics",
-           "read_sweep", "run_sweep", "sweep_identity", "write_metrics"]
+           "read_partial", "read_sweep", "run_sweep", "sweep_identity", "write_metrics"]
 
 LOG_NAMES = ("log_states", "log_actions", "log_utterances")
 
@@ -366,6 +366,37 @@ def read_diagnostics(folder: str) -> dict[str, np.ndarray]:
         with np.load(os.path.join(folder, "chunks", chunks[0])) as chunk:
             names += tuple(key for key in chunk.files if key.startswith(_FINAL))
     return read_chunks(folder, num_conditions, config["first_run"], config["runs"], config["steps"], names)
+
+
+def read_partial(folder: str, names: Sequence[str] = METRIC_NAMES) -> tuple[dict[str, np.ndarray], list[dict],
+                                                                            dict, np.ndarray]:
+    """``(metrics [conditions, runs, steps + 1], conditions, config, run indices)`` of a sweep, finished or not:
+    its ``metrics.npz`` once assembled, else its chunk files, keeping the runs that have one in every condition
+    (so a running sweep reads as a smaller one) and the ``names`` every chunk holds."""
+    try:
+        with open(os.path.join(folder, "config.json")) as f:
+            config = json.load(f)
+    except (OSError, ValueError) as err:
+        raise SweepError(f"cannot read a sweep in {folder}: {err}") from None
+    conditions = [{"profile": p, "strategy": s, "known": list(config["run_config"].get("known", []))}
+                  for p in config["profiles"] for s in config["strategies"]]
+    if os.path.exists(os.path.join(folder, "metrics.npz")):
+        metrics, _, _ = read_sweep(folder, with_config=False)
+        return metrics, conditions, config, np.arange(config["first_run"], config["first_run"] + config["runs"])
+    by_condition: list[dict[int, dict]] = [{} for _ in conditions]
+    for name in sorted(os.listdir(os.path.join(folder, "chunks"))) if os.path.isdir(os.path.join(folder, "chunks")) \
+            else []:
+        if _CHUNK.fullmatch(name):
+            with np.load(os.path.join(folder, "chunks", name)) as chunk:
+                held = [key for key in names if key in chunk.files]
+                for i, run in enumerate(chunk["run_indices"]):
+                    by_condition[int(chunk["condition"])][int(run)] = {key: chunk[key][i] for key in held}
+    runs = sorted(set.intersection(*(set(d) for d in by_condition))) if by_condition else []
+    if not runs:
+        return {}, conditions, config, np.zeros(0, np.int64)
+    present = set.intersection(*(set(d[r]) for d in by_condition for r in runs))  # an older chunk lacks some
+    metrics = {key: np.stack([np.stack([d[r][key] for r in runs]) for d in by_condition]) for key in sorted(present)}
+    return metrics, conditions, config, np.asarray(runs, np.int64)
 
 
 def read_sweep(folder: str, with_config: bool = True) -> tuple[dict[str, np.ndarray], list[dict], dict | None]:

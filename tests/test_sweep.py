@@ -363,3 +363,30 @@ def test_another_learner_family_runs_through_the_same_sweep_resume_and_summary(t
     assert main(["summary", out, "--json"]) == 0
     row = json.loads(capsys.readouterr().out)["conditions"][0]
     assert row["runs"] == 4 and row["solved"]["6"] == 0.0
+
+
+def test_a_running_sweep_reads_and_summarises_as_its_complete_runs(reference, tmp_path, capsys):
+    """sweep.read_partial: before metrics.npz is assembled, the runs with a chunk file in every condition, equal
+    to the finished sweep's rows; summary says it is summarising a running sweep."""
+    import shutil
+
+    from birl_jax.sweep import read_partial
+
+    running = str(tmp_path / "running")
+    shutil.copytree(reference, running)
+    for name in ("metrics.npz", "conditions.json"):
+        os.remove(os.path.join(running, name))
+    os.remove(os.path.join(running, "chunks", "c001_r000002-000004.npz"))  # condition 1 lacks runs 2 and 3
+    metrics, conditions, _, runs = read_partial(running)
+    finished, stored, _, all_runs = read_partial(reference)
+    assert list(runs) == [0, 1] and list(all_runs) == [0, 1, 2, 3] and conditions == stored
+    for name in METRIC_NAMES:
+        np.testing.assert_array_equal(metrics[name], finished[name][:, :2], err_msg=name)
+    assert main(["summary", running, "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "still running: 2 of 4 runs complete" in captured.err
+    assert json.loads(captured.out)["conditions"][0]["runs"] == 2
+    for name in os.listdir(os.path.join(running, "chunks")):
+        os.remove(os.path.join(running, "chunks", name))
+    assert main(["summary", running]) == 2
+    assert "no run complete in every condition yet" in capsys.readouterr().err

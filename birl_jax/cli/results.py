@@ -21,6 +21,25 @@ def _read(folder: str):
     return metrics, conditions
 
 
+def _read_running(folder: str):
+    """A sweep's metrics and conditions, finished or still running (its complete runs, said on stderr)."""
+    import os
+    import sys
+
+    from birl_jax.sweep import SweepError, read_partial
+
+    try:
+        metrics, conditions, config, runs = read_partial(folder)
+    except SweepError as err:
+        raise UsageError(f"DIR: {err}") from None
+    if not os.path.exists(os.path.join(folder, "metrics.npz")):
+        if runs.size == 0:
+            raise UsageError(f"DIR: {folder} is a sweep with no run complete in every condition yet")
+        print(f"birl-jax summary: {folder} is still running: {runs.size} of {config['runs']} runs complete in "
+              "every condition, summarised", file=sys.stderr)
+    return metrics, conditions
+
+
 def _finite(value):
     """``value`` with NaN and infinite floats as None, dict keys as strings (for ``json.dumps(allow_nan=False)``)."""
     if isinstance(value, dict):
@@ -55,7 +74,7 @@ def _cmd_summary(args) -> int:
 
     if args.compare is not None and len(parse_list(args.compare, "compare", str)) != 2:
         raise UsageError(f"--compare: two comma-separated strategies (e.g. active,random), got {args.compare!r}")
-    metrics, conditions = _read(args.dir)
+    metrics, conditions = _read_running(args.dir)
     rows, comparison, strategies = _summary_rows(args, metrics, conditions)
     if args.json:
         document = {"conditions": [{**row, "steps_to_solve": list(row["steps_to_solve"])} for row in rows]}
@@ -182,7 +201,7 @@ def _register_plot(sub) -> None:
 
 def _register_summary(sub) -> None:
     summary = sub.add_parser("summary", help="Markdown tables of a sweep's metrics (mean ± std) at chosen steps")
-    summary.add_argument("dir", help="a sweep's output folder")
+    summary.add_argument("dir", help="a sweep's output folder, finished or still running (its complete runs)")
     summary.add_argument("--steps", default=None,
                          help="comma-separated steps (default: 50, 100 and 200 where the sweep has them, and its "
                               "last step)")
