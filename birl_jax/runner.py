@@ -49,7 +49,7 @@ def run_state_bytes(task, config: RunConfig, learner: Learner | None = None) -> 
     """Bytes of one run's learner state (its working set), from the state's shapes alone (``learner``: the
     run's, if built already)."""
     if learner is None:
-        learner = make_learner(task, dataclasses.replace(config.learner, max_steps=config.steps))
+        learner = make_learner(task, resolve_run_config(task, config).learner)
     shapes = jax.eval_shape(learner.init, jax.random.key(0))
     return int(sum(math.prod(x.shape) * getattr(x.dtype, "itemsize", 8) for x in jax.tree.leaves(shapes)))
 
