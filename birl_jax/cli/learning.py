@@ -59,10 +59,13 @@ _COLUMNS = (  # (metric, heading, format): what run prints, one column each
 
 def _print_run(metrics: dict, steps: int, every: int) -> None:
     """The run's metrics every ``every`` steps, with a legend of what each column counts."""
-    print("columns: the policy loss of the learner's mean reward; the posterior weight of the teacher's profile; "
-          "unknown words whose most probable meaning is their true one (at step 0 a word counts if its "
-          "prior's tie breaks its way); the same over the words whose true meaning the teacher's profile can "
-          "express; heard words whose most probable meaning is true / unknown words heard so far")
+    print("columns:\n"
+          "  policy loss          of the greedy policy of the learner's mean reward (below 0.01: solved)\n"
+          "  true profile weight  the posterior weight of the teacher's Table I profile\n"
+          "  words right          unknown words whose most probable meaning is the true one (at step 0 by\n"
+          "                       chance: the prior's random table particles)\n"
+          "  expressible right    the same over the words whose true meaning the teacher's profile can say\n"
+          "  heard: right/heard   of the unknown words heard 3 times with their true meaning, those right")
     head = "  ".join(f"{heading:>{len(format(0.0, fmt))}s}" for _, heading, fmt in _COLUMNS)
     print(f"{'step':>5s}  {head}  {'heard: right/heard':>18s}")
     for t in sorted(set(range(0, steps + 1, every)) | {steps}):
