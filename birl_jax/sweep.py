@@ -373,16 +373,18 @@ def read_partial(folder: str, names: Sequence[str] = METRIC_NAMES) -> tuple[dict
     """``(metrics [conditions, runs, steps + 1], conditions, config, run indices)`` of a sweep, finished or not:
     its ``metrics.npz`` once assembled, else its chunk files, keeping the runs that have one in every condition
     (so a running sweep reads as a smaller one) and the ``names`` every chunk holds."""
+    if os.path.exists(os.path.join(folder, "metrics.npz")):  # finished: its own files
+        metrics, conditions, config = read_sweep(folder)
+        first = config.get("first_run", 0)
+        return metrics, conditions, config, np.arange(first, first + next(iter(metrics.values())).shape[1])
     try:
         with open(os.path.join(folder, "config.json")) as f:
             config = json.load(f)
-    except (OSError, ValueError) as err:
-        raise SweepError(f"cannot read a sweep in {folder}: {err}") from None
-    conditions = [{"profile": p, "strategy": s, "known": list(config["run_config"].get("known", []))}
-                  for p in config["profiles"] for s in config["strategies"]]
-    if os.path.exists(os.path.join(folder, "metrics.npz")):
-        metrics, _, _ = read_sweep(folder, with_config=False)
-        return metrics, conditions, config, np.arange(config["first_run"], config["first_run"] + config["runs"])
+        conditions = [{"profile": p, "strategy": s, "known": list(config["run_config"].get("known", []))}
+                      for p in config["profiles"] for s in config["strategies"]]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise SweepError(f"cannot read a sweep in {folder}: not a finished sweep, nor a running one ({err!r})") \
+            from None
     by_condition: list[dict[int, dict]] = [{} for _ in conditions]
     for name in sorted(os.listdir(os.path.join(folder, "chunks"))) if os.path.isdir(os.path.join(folder, "chunks")) \
             else []:
