@@ -98,7 +98,7 @@ def _with(state, **fields):
     """``state`` with some fields replaced, ``log_evidence`` kept dependent on ``depend`` (scalars a prefix
     computed and nothing else reads), so that XLA keeps them."""
     depend = fields.pop("depend", 0.0)
-    return state._replace(**fields, log_evidence=fields.get("log_evidence", state.log_evidence) + 0.0 * depend)
+    return state._replace(**fields, log_evidence=state.log_evidence + 0.0 * depend)
 
 
 def _prefix_step(task, steps, stop: int) -> Callable:

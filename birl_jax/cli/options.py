@@ -18,7 +18,7 @@ from birl_jax.options import flag_of, flags_in, option_fields
 from birl_jax.validation import require_integer
 
 __all__ = ["Command", "UsageError", "add_task_options", "config_from", "dest_of", "integer", "non_negative_int",
-           "parse_list", "positive_int", "replace_config", "resolve", "task_from", "usage_error"]
+           "parse_list", "positive_int", "resolve", "task_from", "usage_error"]
 
 _BOOKKEEPING = ("handler", "command", "defaults", "config", "config_keys", "fields", "overrides")
 
@@ -141,14 +141,6 @@ def config_from(cls, options: dict, **fields):
         return cls(**values)
     except (ValueError, TypeError) as err:
         raise usage_error(err, (cls,)) from None
-
-
-def replace_config(config, **fields):
-    """``dataclasses.replace`` with usage errors by flag."""
-    try:
-        return dataclasses.replace(config, **fields)
-    except (ValueError, TypeError) as err:
-        raise usage_error(err, (type(config),)) from None
 
 
 def parse_list(text, field: str, kind, allowed=None) -> list:
