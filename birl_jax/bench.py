@@ -106,7 +106,8 @@ def _prefix_step(task, steps, stop: int) -> Callable:
     carry (what a later piece would have written stays as it was): ``(context, carry, t) -> carry``."""
     learner, spec = steps.learner, steps.learner.spec
     coupling = make_coupling(spec)
-    stages = make_stages(spec, coupling, make_reward_scoring(spec, coupling))
+    stages = make_stages(spec, coupling, make_reward_scoring(spec, coupling)) if spec.config.scheme == "history" \
+        else None
     ask = make_ask(task, learner, steps.config)
 
     def step(context, carry, t):
@@ -116,6 +117,8 @@ def _prefix_step(task, steps, stop: int) -> Callable:
         g = context.teacher.respond(teacher_key, x, a)
         if stop <= 2:
             return carry._replace(state=_with(state, depend=x + a if stop == 1 else x + a + g))
+        if stages is None:  # another scheme: its learner is one piece
+            return carry._replace(state=learner.step(learner_key, state, x, a, g)[0])
         resample_key, move_key, *protocol_keys = jax.random.split(learner_key, 5)
         recorded = stages.record(state, x, a, g)
         reweighted = stages.reweight(resample_key, state, recorded)
@@ -136,38 +139,33 @@ def _prefix_step(task, steps, stop: int) -> Callable:
     return step
 
 
-def _scan_seconds(step: Callable, context, carry, t, repeats: int) -> float:
-    """Seconds per step of ``step(context, carry, t) -> carry`` inside a scan: ``STRETCH`` steps from ``t``."""
-    def advance(context, carry, times):
-        return jax.lax.scan(lambda c, s: (step(context, c, s), None), carry, times)[0]
-
-    times = jnp.arange(STRETCH, dtype=jnp.int32) + t
-    return median_seconds(advance, context, carry, times, repeats=repeats)[1] / STRETCH
+def _scanned(step: Callable) -> Callable:
+    """``jit(advance)``: ``STRETCH`` steps of ``step(context, carry, t) -> carry`` in a scan from ``times``."""
+    return jax.jit(lambda context, carry, times: jax.lax.scan(lambda c, s: (step(context, c, s), None), carry,
+                                                             times)[0])
 
 
-def _piece_seconds(task, steps, context, carry, t, repeats: int) -> dict[str, float]:
-    """Each piece's cost as the run's scan pays it: the step cut after that piece less the step cut before it
-    (the history scheme's stages; another scheme's learner is one piece), and the whole step."""
+def _cuts(task, steps) -> dict[str, Callable]:
+    """The jitted scanned step cut after each piece, by the piece's name (the last: the whole run step)."""
     whole = lambda context, carry, t: steps.step(context, carry, t)[0]  # noqa: E731
-    if steps.learner.spec.config.scheme == "history":
-        names = PIECES[:-1]
-        cuts = [_prefix_step(task, steps, stop) for stop in range(1, len(names))] + [whole]
-    else:
-        names = (ASK, TEACHER, "learner step", METRICS)
-        cuts = [_prefix_step(task, steps, 1), _prefix_step(task, steps, 2), None, whole]
-        cuts[2] = lambda context, carry, t: carry._replace(state=steps.learner.step(  # noqa: E731
-            jax.random.split(jax.random.fold_in(context.steps_key, t), 4)[3], carry.state,
-            *_ask_and_answer(task, steps, context, carry.state, t))[0])
-    seconds = [_scan_seconds(cut, context, carry, t, repeats) for cut in cuts]
-    pieces = dict(zip(names, np.diff([0.0, *seconds])))
-    return {**pieces, "pieces_sum": float(sum(pieces.values())), WHOLE: _scan_seconds(whole, context, carry, t,
-                                                                                        repeats)}
+    history = steps.learner.spec.config.scheme == "history"
+    names = PIECES[:-1] if history else (ASK, TEACHER, "learner step", METRICS)
+    cuts = [_prefix_step(task, steps, stop) for stop in range(1, len(names))] + [whole]
+    return dict(zip(names, map(_scanned, cuts)))
 
 
-def _ask_and_answer(task, steps, context, state, t):
-    query_key, action_key, teacher_key, _ = jax.random.split(jax.random.fold_in(context.steps_key, t), 4)
-    x, a = make_ask(task, steps.learner, steps.config)(query_key, action_key, state)
-    return x, a, context.teacher.respond(teacher_key, x, a)
+def _piece_seconds(cuts: dict[str, Callable], context, carry, t, repeats: int) -> dict[str, float]:
+    """Each piece's cost as the run's scan pays it: the step cut after that piece less the step cut before it,
+    their sum, and the whole step timed apart (the last cut again), seconds per step."""
+    times = jnp.arange(STRETCH, dtype=jnp.int32) + t
+
+    def seconds(advance):
+        jax.block_until_ready(advance(context, carry, times))  # compiled on the first count, then warm
+        return median_time(lambda: advance(context, carry, times), repeats) / STRETCH
+
+    cumulative = [seconds(advance) for advance in cuts.values()]
+    pieces = dict(zip(cuts, np.diff([0.0, *cumulative]).tolist()))
+    return {**pieces, "pieces_sum": sum(pieces.values()), WHOLE: seconds(list(cuts.values())[-1])}
 
 
 def profile_step(task, config: RunConfig, filled: Sequence[int] = (10, 150, 300), repeats: int = 5,
@@ -185,12 +183,12 @@ def profile_step(task, config: RunConfig, filled: Sequence[int] = (10, 150, 300)
     def advance(context, carry, start, stop):  # dynamic bounds: one compilation for every stretch
         return jax.lax.fori_loop(start, stop, lambda t, c: steps.step(context, c, t)[0], carry)
 
+    cuts = _cuts(task, steps)  # compiled once, timed at every filled count
     out, done = {}, 0
     for count in sorted(filled):
         carry = advance(context, carry, done, count)
         done = count
-        out[count] = {k: float(v) for k, v in
-                      _piece_seconds(task, steps, context, carry, jnp.int32(count), repeats).items()}
+        out[count] = _piece_seconds(cuts, context, carry, jnp.int32(count), repeats)
     return out
 
 

@@ -31,7 +31,7 @@ def add_learning_options(command: Command) -> None:
     from birl_jax.learner import LearnerConfig
 
     command.add_fields(LearnerConfig)
-    command.add_fields(RunConfig, skip=("steps", "strategy"))
+    command.add_fields(RunConfig)
     command.add("--cpu-devices", type=positive_int, in_file=False, default_text="one per core available",
                 help="on CPU, split the cores into this many JAX devices, so that runs go in parallel")
     command.parser.add_argument("--config", default=None,
@@ -159,7 +159,7 @@ def _bench_result(task, config, runs: int, repeats: int, filled: list[int]) -> d
     profile = profile_step(task, config, filled=filled, repeats=repeats)
     return {"seed_steps_per_s": rate, "compile_s": compile_s, "vi_backups_per_s": backups, "roof_fraction": roof,
             "pieces": profile[filled[-1]], "pieces_by_history": {str(c): profile[c] for c in filled},
-            "profile": profile, "device": str(jax.devices()[0]), "devices": jax.device_count(),
+            "device": str(jax.devices()[0]), "devices": jax.device_count(),
             "jax": jax.__version__, "machine": platform.machine()}
 
 
@@ -181,7 +181,6 @@ def _cmd_bench(args) -> int:
     from birl_jax.bench import summary_rows
 
     result = _bench_result(task, config, runs, repeats, filled)
-    profile = result.pop("profile")
     if args.json:
         print(json.dumps(result, allow_nan=False))
         return 0
@@ -193,7 +192,7 @@ def _cmd_bench(args) -> int:
           f"{100 * result['roof_fraction']:.0f} % of the memory roof")
     print("the step stage by stage (one run; ms per step inside the run's scan: the step cut after a stage less "
           "the step cut before it; the whole step timed apart; see birl_jax.bench):")
-    print("\n".join(summary_rows(profile)))
+    print("\n".join(summary_rows({int(c): pieces for c, pieces in result["pieces_by_history"].items()})))
     return 0
 
 

@@ -80,11 +80,9 @@ class Command:
         suffix = "(required)" if kwargs.get("required") else f"(default: {shown})"
         self.parser.add_argument(*flags, dest=dest, type=type, default=None, help=f"{help} {suffix}", **kwargs)
 
-    def add_fields(self, cls, *, skip=(), defaults: dict | None = None) -> None:
+    def add_fields(self, cls, *, defaults: dict | None = None) -> None:
         """A flag per option field of the config dataclass ``cls`` (``defaults``: this command's own)."""
         for field in option_fields(cls):
-            if field.name in skip:
-                continue
             default = (defaults or {}).get(field.name, field.default)
             self.fields[dest_of(field)] = field
             if field.name in (defaults or {}):
