@@ -118,3 +118,11 @@ def test_teach_names_its_flags(tmp_path, capsys):
 def test_simulate_names_the_teacher_flags(tmp_path, capsys):
     assert main(["simulate", "--teacher-eta", "-1", "--out", str(tmp_path / "s.jsonl")]) == 2
     assert "--teacher-eta must be None (the hard teacher) or a number > 0, got -1.0" in capsys.readouterr().err
+
+
+def test_fit_flags_are_checked_before_the_log_is_read(tmp_path, capsys):
+    missing = str(tmp_path / "missing.jsonl")
+    for command in ("fit", "replay"):
+        assert main([command, missing, "--lr", "-1"]) == 2
+        err = capsys.readouterr().err
+        assert "--lr must be > 0, got -1.0" in err and "missing.jsonl" not in err

@@ -127,13 +127,16 @@ def _print_posterior(result: dict, session) -> None:
 def _read_log(args):
     """``(session, options, learner config or None, seed)``: the flags checked first, then the log read; a log
     ``birl-jax teach`` wrote gives its learner's size and seed as defaults (the header's ``teach``)."""
+    from birl_jax.fit import FitConfig
     from birl_jax.session import SessionLogError, read_session
 
-    method = resolve(args)["method"]
+    given = resolve(args)
+    method = given["method"]
     if method not in ("exact", "particles"):
         raise UsageError(f"--method: unknown method {method!r}; allowed: exact, particles")
-    if method == "particles":  # the flags checked before the log is read
-        run_config(resolve(args), 1)
+    config_from(FitConfig, given)  # the flags checked before the log is read
+    if method == "particles":
+        run_config(given, 1)
     try:
         session = read_session(args.log)
     except SessionLogError as err:
