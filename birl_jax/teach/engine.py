@@ -189,7 +189,8 @@ class TeachSession:
         learner = options.learner_config(None)
         recorded = {"task": options.task["name"], "size": options.task.get("size"), "words": options.words,
                     "strategy": options.strategy, "n_reward": options.n_reward, "max_steps": options.max_steps,
-                    "seed": options.seed, "epsilon": options.epsilon, **{name: getattr(learner, name) for name in learner_given}}
+                    "seed": options.seed, "epsilon": options.epsilon,
+                    **{name: getattr(learner, name) for name in learner_given}}
         differ = [f"--{name.replace('_', '-')} {_flag_text(value)} (the log has {_flag_text(recorded[name])})"
                   for name, value in {**given, **learner_given}.items()
                   if value is not None and (tuple(value) if name == "words" else value) != recorded[name]]
