@@ -1,0 +1,170 @@
+"""Labelled signal sets: the shared recordings, user files and synthetic data of a given quality.
+
+A signal set is ``X [n, d]`` float features and ``Y [n]`` labels ``1..C``, class ``c`` the frame's
+``c``-th meaning (feedback: 1 correct, 2 incorrect; guidance: 1..4 up, down, right, left), the layout of
+``../shared/data/grizou/*.npz``. ``--signals`` names a file of that layout or
+``synthetic:d=2,quality=0.9-1.0[,n=200][,seed=0]``: C Gaussian classes in ``d`` dimensions, ``n`` signals
+each, whose separation is tuned (bisection) until the 10-fold accuracy of the Gaussian decoder falls in
+the quality range (the thesis's artificial datasets).
+
+Quality is measured as the thesis does: 10-fold cross-validated accuracy of the decoder (shrinkage 0.5)
+trained on the true labels (``cross_validated_accuracy``).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["MIN_PER_MEANING", "SignalSet", "SignalsError", "cross_validated_accuracy", "load_signals",
+           "parse_synthetic", "synthetic_signals"]
+
+MIN_PER_MEANING = 5  # fewer signals of a meaning than this cannot feed a 10-fold accuracy nor a session
+
+
+class SignalsError(ValueError):
+    """A signal set that cannot be used (the message names the problem in one line)."""
+
+
+class SignalSet(NamedTuple):
+    """``signals [n, d]`` float32, ``meanings [n]`` int32 in ``0..C-1`` (the file's labels minus one)."""
+
+    signals: np.ndarray
+    meanings: np.ndarray
+    spec: str
+
+    @property
+    def dim(self) -> int:
+        return self.signals.shape[1]
+
+    def class_indices(self, num_meanings: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(indices [C, n_max] int32, counts [C] int32)``: each meaning's rows, padded with its first."""
+        rows = [np.flatnonzero(self.meanings == c) for c in range(num_meanings)]
+        width = max(len(r) for r in rows)
+        table = np.stack([np.concatenate([r, np.full(width - len(r), r[0])]) for r in rows]).astype(np.int32)
+        return table, np.asarray([len(r) for r in rows], np.int32)
+
+
+def check_signals(signals, labels, num_meanings: int, spec: str) -> SignalSet:
+    """Validate ``X``, ``Y`` for a frame of ``num_meanings`` meanings; raise ``SignalsError`` in one line."""
+    signals, labels = np.asarray(signals), np.asarray(labels)
+    where = f"--signals: {spec}:"
+    if signals.ndim != 2 or labels.ndim != 1 or signals.shape[0] != labels.shape[0]:
+        raise SignalsError(f"{where} X must be [n, d] and Y [n], got X {signals.shape} and Y {labels.shape}")
+    if not np.issubdtype(signals.dtype, np.number) or not np.isfinite(signals).all():
+        raise SignalsError(f"{where} X has NaN or infinite features (row {int(np.argwhere(~np.isfinite(signals))[0, 0])})"
+                           if np.issubdtype(signals.dtype, np.number) else f"{where} X is not numeric")
+    if not np.issubdtype(labels.dtype, np.number) or not np.all(labels == np.round(labels)):
+        raise SignalsError(f"{where} Y must hold integer labels 1..{num_meanings}")
+    present = set(np.unique(labels).astype(int))
+    if not present <= set(range(1, num_meanings + 1)):
+        raise SignalsError(f"{where} labels {sorted(present)} do not fit the frame's {num_meanings} meanings "
+                           f"(allowed: 1..{num_meanings})")
+    counts = np.bincount(labels.astype(int) - 1, minlength=num_meanings)
+    if counts.min() < MIN_PER_MEANING:
+        raise SignalsError(f"{where} too few signals: meaning {int(counts.argmin()) + 1} has {int(counts.min())}, "
+                           f"at least {MIN_PER_MEANING} per meaning are needed")
+    return SignalSet(signals.astype(np.float32), labels.astype(np.int32) - 1, spec)
+
+
+def parse_synthetic(spec: str) -> dict:
+    """``synthetic:d=2,quality=0.9-1.0[,n=200][,seed=0]`` -> its fields (errors name the key)."""
+    fields = {"d": 2, "quality": (0.9, 1.0), "n": 200, "seed": 0}
+    body = spec.split(":", 1)[1] if ":" in spec else ""
+    for part in filter(None, (p.strip() for p in body.split(","))):
+        key, _, value = part.partition("=")
+        if key not in fields:
+            raise SignalsError(f"--signals: {spec}: unknown key {key!r}; allowed: d, quality, n, seed")
+        try:
+            if key == "quality":
+                low, _, high = value.partition("-")
+                fields[key] = (float(low), float(high or low))
+            else:
+                fields[key] = int(value)
+        except ValueError:
+            raise SignalsError(f"--signals: {spec}: {key}={value!r} is not a number") from None
+    low, high = fields["quality"]
+    if not 0.0 < low <= high <= 1.0:
+        raise SignalsError(f"--signals: {spec}: quality must be a range LOW-HIGH within (0, 1], got {low}-{high}")
+    if fields["d"] < 1 or fields["n"] < MIN_PER_MEANING:
+        raise SignalsError(f"--signals: {spec}: d must be >= 1 and n >= {MIN_PER_MEANING}")
+    return fields
+
+
+def cross_validated_accuracy(data: SignalSet, num_meanings: int, *, folds: int = 10, shrink: float = 0.5,
+                             seed: int = 0) -> float:
+    """The decoder's ``folds``-fold cross-validated accuracy on the true labels (stratified folds)."""
+    import jax.numpy as jnp
+
+    from birl_jax.signals import decoder
+
+    rng = np.random.default_rng(seed)
+    fold_of = np.empty(len(data.meanings), np.int64)
+    for c in range(num_meanings):
+        rows = np.flatnonzero(data.meanings == c)
+        fold_of[rng.permutation(rows)] = np.arange(len(rows)) % folds
+    right = 0
+    for k in range(folds):
+        train, test = fold_of != k, fold_of == k
+        x = jnp.asarray(data.signals[train], jnp.float32)
+        weights = jnp.eye(num_meanings, dtype=jnp.float32)[data.meanings[train]]
+        pooled = decoder.fit_stats(x, jnp.ones((x.shape[0], 1), jnp.float32))
+        prior = decoder.prior_of("pooled", decoder.Stats(pooled.count[0], pooled.mean[0], pooled.scatter[0]),
+                                 data.dim)
+        stats = decoder.fit_stats(x, weights)
+        log_t = decoder.log_predictive(stats, prior, jnp.asarray(data.signals[test])[None], shrink)  # [C, N]
+        right += int(np.sum(np.asarray(log_t).argmax(axis=0) == data.meanings[test]))
+    return right / len(data.meanings)
+
+
+def synthetic_signals(spec: str, num_meanings: int) -> SignalSet:
+    """A synthetic set: ``num_meanings`` Gaussian classes (random means on a sphere, random covariances),
+    their spread scaled by bisection until the 10-fold accuracy lies in the spec's quality range."""
+    fields = parse_synthetic(spec)
+    low, high = fields["quality"]
+    dim, per_class = fields["d"], fields["n"]
+    rng = np.random.default_rng(fields["seed"])
+    directions = rng.normal(size=(num_meanings, dim))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    mixing = rng.normal(size=(num_meanings, dim, dim)) / np.sqrt(dim) + np.eye(dim)
+    noise = rng.normal(size=(num_meanings, per_class, dim))
+    labels = np.repeat(np.arange(1, num_meanings + 1), per_class)
+
+    def make(separation: float) -> SignalSet:
+        points = separation * directions[:, None, :] + np.einsum("cij,cnj->cni", mixing, noise)
+        return check_signals(points.reshape(-1, dim), labels, num_meanings, spec)
+
+    target = (low + high) / 2
+    near, far = 0.0, 64.0
+    for _ in range(40):
+        middle = (near + far) / 2
+        data = make(middle)
+        accuracy = cross_validated_accuracy(data, num_meanings)
+        if low <= accuracy <= high and (abs(accuracy - target) < 0.01 or high - low < 0.02):
+            return data
+        near, far = (middle, far) if accuracy < target else (near, middle)
+    if low <= accuracy <= high:
+        return data
+    raise SignalsError(f"--signals: {spec}: no separation gives a 10-fold accuracy in {low}-{high} "
+                       f"(reached {accuracy:.3f}); widen the range")
+
+
+def load_signals(spec: str, num_meanings: int) -> SignalSet:
+    """The signal set ``--signals`` names: an ``.npz`` file with ``X [n, d]`` and ``Y [n]``, or ``synthetic:...``."""
+    if spec.startswith("synthetic"):
+        return synthetic_signals(spec, num_meanings)
+    if not os.path.isfile(spec):
+        raise SignalsError(f"--signals: no file {spec} (give an .npz with X [n, d] and Y [n], or synthetic:d=..)")
+    try:
+        with np.load(spec, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError) as err:
+        raise SignalsError(f"--signals: cannot read {spec}: {err}") from None
+    missing = [name for name in ("X", "Y") if name not in arrays]
+    if missing:
+        raise SignalsError(f"--signals: {spec} has no {' or '.join(missing)} array (it holds "
+                           f"{', '.join(arrays) or 'nothing'}); expected X [n, d] and Y [n] labels 1..C")
+    return check_signals(arrays["X"], arrays["Y"].reshape(-1) if arrays["Y"].ndim == 2 and 1 in arrays["Y"].shape
+                         else arrays["Y"], num_meanings, spec)

@@ -1,0 +1,361 @@
+"""A teaching session with unlabelled signals: the task and one decoder per task hypothesis, learned at once.
+
+Each step (one run; runs are vmapped and sharded by ``birl_jax.runner``):
+
+1. The robot acts: before ``init_steps`` signals, at random; once a hypothesis is identified, greedily
+   toward its goal; otherwise by ``strategy``: ``random``, ``greedy`` (an optimal action of the most
+   probable hypothesis) or ``egreedy`` (greedy, random with probability ``greedy_epsilon``).
+2. The teacher means something about that action under its target task (``frames``; error rate
+   ``teacher_alpha``) and sends a recorded signal of that meaning, drawn without replacement: each
+   meaning's recordings in a random order, per run; once a meaning's recordings are all used they are
+   reused in the same order (``draws`` counts them; the thesis's dispatcher refills an empty class too).
+3. Under each hypothesis ``h`` the signal's meaning probabilities ``W[h] = p(c | h, s, a)`` (the learner's
+   ``learner_alpha``) and ``h``'s decoder (``decoder``) give the signal's likelihood, added to ``h``'s
+   log-likelihood (the thesis's "filter"), by ``likelihood``:
+     - ``model``:    ``log sum_c W[h, c] t_hc(x)`` (the Student-t predictive densities);
+     - ``simple``:   ``log sum_c W[h, c] p_h(c | x)`` (the decoder's class posterior; the untempered
+       "simple matching");
+     - ``matching``: ``log sum_c W[h, c] sum_c' P_h(c | c') p_h(c' | x)``, the decoder's output tempered by its
+       confusion matrix ``P_h(true c | predicted c')`` (``simple_vs_matching``). The thesis estimates the
+       confusion by 10-fold cross-validation at every step; here it is accumulated prequentially: each
+       signal's prediction, made before the signal joins the decoder, is added to ``h``'s confusion counts
+       with the labels ``W[h]`` (out-of-sample like cross-validation, one rank-one update per step;
+       pseudo-counts ``1 / C`` per cell).
+   With ``power_prior`` (feedback frame, EEG) ``log(mean power of the signals labelled incorrect / labelled
+   correct)`` under ``h`` is added to its score (the ``bci`` chapter's prior: error potentials are larger).
+   Then the signal joins every decoder with weights ``W`` (one rank-one step of the stacked statistics).
+4. Confidence: ``p_h`` by ``confidence_rule``: ``normalized`` (the softmax of the scores) or ``pairwise``
+   (``min_h' sigmoid(score_h - score_h')``, the UAI paper's). A hypothesis is identified when its
+   ``p_h > confidence``. When the robot stands on the identified goal, the task is counted right or
+   wrong, its labels are given to every hypothesis (their statistics, confusions and label agreement
+   become its own), the log-likelihoods are reset, and the teacher picks a new target (uniformly among
+   the others).
+
+The calibration baseline (``calibration = N``): the first ``N`` steps collect ``N`` labelled signals, 80 %
+of them "correct" (``calibration_correct``; guidance: the meanings in turn); a decoder fitted on them
+(the same for every hypothesis) is then fixed for the rest of the session, whose likelihoods use it.
+
+Axes: H hypotheses, C meanings, d signal dimensions, T steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from birl_jax.options import option
+from birl_jax.signals import decoder
+from birl_jax.signals.datasets import SignalSet
+from birl_jax.signals.frames import FRAMES, meaning_probs, num_meanings
+from birl_jax.signals.worlds import World
+from birl_jax.validation import require_choice, require_integer, require_interval
+
+__all__ = ["CONFIDENCE_RULES", "LIKELIHOODS", "SIGNAL_METRICS", "SIGNAL_STRATEGIES", "SessionState",
+           "SignalsConfig", "confidence_probs", "make_signals_run"]
+
+LIKELIHOODS = ("matching", "simple", "model")
+CONFIDENCE_RULES = ("normalized", "pairwise")
+LABELS = ("posterior", "prior")
+SIGNAL_STRATEGIES = ("random", "greedy", "egreedy")
+# What a run records per step ([steps + 1]; index 0 before any signal).
+SIGNAL_METRICS = ("tasks_right", "tasks_wrong", "decoder_accuracy", "labels_right", "target_posterior", "confident")
+
+
+def _on_off(text) -> bool:
+    if isinstance(text, bool):
+        return text
+    if str(text).lower() in ("1", "true", "on", "yes"):
+        return True
+    if str(text).lower() in ("0", "false", "off", "no"):
+        return False
+    raise ValueError(f"expected on or off, got {text!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SignalsConfig:
+    """Static configuration of a session with unlabelled signals (``steps``, ``strategy`` and ``batch_runs`` are
+    set by the command; the rest are its flags)."""
+
+    signals: str | None = option(None, "world tasks: the teacher's signals, an .npz with X [n, d] and Y [n] "
+                                 "(labels 1..C) or synthetic:d=2,quality=0.9-1.0", str, shown="none")
+    frame: str = option("feedback", "world tasks: the interaction frame, feedback or guidance", str)
+    teacher_alpha: float = option(0.0, "world tasks: the teacher's error rate in the frame", float)
+    learner_alpha: float = option(0.1, "world tasks: the error rate the learner assumes", float)
+    likelihood: str = option("matching", "world tasks: matching (confusion-tempered), simple or model", str)
+    shrink: float = option(0.5, "world tasks: covariance shrinkage lambda of the decoders", float)
+    prior: str = option("pooled", "world tasks: the decoders' NIW prior, pooled or fixed", str)
+    confidence: float = option(0.9, "world tasks: a hypothesis is identified above this probability", float)
+    confidence_rule: str = option("normalized", "world tasks: normalized or pairwise (UAI 2014)", str)
+    init_steps: int = option(12, "world tasks: signals collected before any likelihood (random actions)", int)
+    calibration: int = option(0, "world tasks: calibration steps before a fixed decoder (0: self-calibrating)",
+                              int)
+    calibration_correct: float = option(0.8, "world tasks: share of correct actions during calibration", float)
+    power_prior: bool = option(False, "world tasks: add the ErrP power prior (feedback frame), on or off", _on_off)
+    labels: str = option("posterior", "world tasks: the decoders learn each signal with its prior label "
+                         "probabilities (the frame's) or its posterior ones", str)
+    greedy_epsilon: float = option(0.1, "world tasks: exploration of the egreedy strategy", float)
+    steps: int = 500
+    strategy: str = "egreedy"
+    batch_runs: int = 1
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad field and what is allowed."""
+        name = "SignalsConfig.{}".format
+        for field, allowed in (("frame", FRAMES), ("likelihood", LIKELIHOODS), ("prior", decoder.PRIORS),
+                               ("confidence_rule", CONFIDENCE_RULES), ("strategy", SIGNAL_STRATEGIES),
+                               ("labels", LABELS)):
+            require_choice(name(field), getattr(self, field), allowed)
+        for field in ("teacher_alpha", "learner_alpha", "shrink", "calibration_correct", "greedy_epsilon"):
+            require_interval(name(field), getattr(self, field), 0.0, 1.0)
+        require_interval(name("confidence"), self.confidence, 0.5, 1.0)
+        require_integer(name("steps"), self.steps, low=1)
+        require_integer(name("init_steps"), self.init_steps, low=0)
+        require_integer(name("batch_runs"), self.batch_runs, low=1)
+        require_integer(name("calibration"), self.calibration, low=0, high=self.steps - 1,
+                        bounds=f"in 0..{self.steps - 1} (below --steps)")
+        if self.power_prior and self.frame != "feedback":
+            raise ValueError("SignalsConfig.power_prior needs the feedback frame (--frame feedback), "
+                             f"got {self.frame!r}")
+
+    def describe(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+class SessionState(NamedTuple):
+    """One run's session, carried through the steps."""
+
+    state: jax.Array  # [] int32 the robot's state
+    target: jax.Array  # [] int32 the teacher's task
+    stats: decoder.Stats  # [H, C] (calibration: [1, C], fixed)
+    pooled: decoder.Stats  # [] every signal, unlabelled (the pooled prior's)
+    confusion: jax.Array  # [H, C, C] (true, predicted) soft counts (calibration: [1, C, C])
+    log_lik: jax.Array  # [H]
+    agreement: jax.Array  # [H] summed weight of each past signal's true meaning
+    draws: jax.Array  # [C] int32 signals of each meaning sent so far
+    history: jax.Array  # [T, d] the signals received
+    meanings: jax.Array  # [T] int32 their true meanings (-1: not yet)
+    tasks_right: jax.Array  # [] int32
+    tasks_wrong: jax.Array  # [] int32
+
+
+def confidence_probs(scores: jax.Array, rule: str) -> jax.Array:
+    """``p_h`` ``[H]`` of the scores ``[H]``: their softmax, or ``sigmoid(score_h - max_{h' != h} score_h')``."""
+    if rule == "normalized":
+        return jax.nn.softmax(scores)
+    top2 = jax.lax.top_k(scores, 2)[0]
+    rival = jnp.where(scores >= top2[0], top2[1], top2[0])
+    return jax.nn.sigmoid(scores - rival)
+
+
+def _argmax_random(key, values: jax.Array) -> jax.Array:
+    """An index of the largest value, uniform among ties."""
+    best = values >= values.max()
+    return jax.random.choice(key, values.shape[0], p=best / best.sum()).astype(jnp.int32)
+
+
+def _uniform_among(key, allowed: jax.Array) -> jax.Array:
+    """A uniform index among ``allowed [A]`` (bool; all if none is)."""
+    allowed = jnp.where(allowed.any(), allowed, True)
+    return jax.random.choice(key, allowed.shape[0], p=allowed / allowed.sum())
+
+
+def _power_term(stats: decoder.Stats) -> jax.Array:
+    """``log(mean power labelled incorrect / labelled correct)`` per hypothesis ``[H]`` (0 without data)."""
+    power = (jnp.trace(stats.scatter, axis1=-2, axis2=-1) + stats.count * jnp.sum(stats.mean**2, axis=-1))
+    mean = power / jnp.maximum(stats.count, 1e-12)  # [H, C]
+    ok = (stats.count > 0).all(axis=-1) & (mean > 0).all(axis=-1)
+    return jnp.where(ok, jnp.log(jnp.where(ok, mean[:, 1] / mean[:, 0], 1.0)), 0.0)
+
+
+def _calibration_meanings(config: SignalsConfig, count: int) -> np.ndarray:
+    """The meanings of the calibration signals: ``round(share N)`` correct then incorrect (guidance: in turn)."""
+    if config.frame == "feedback":
+        correct = int(round(config.calibration_correct * count))
+        return np.asarray([0] * correct + [1] * (count - correct), np.int32)
+    return np.arange(count, dtype=np.int32) % num_meanings(config.frame)
+
+
+def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype=jnp.float32):
+    """``one_run(key_data [2], mixture) -> (metrics, log, info)`` for ``runner.runner_of`` (``mixture`` unused).
+
+    ``metrics[name]`` ``[steps + 1]`` for ``SIGNAL_METRICS``; ``log = (states, actions, signal_rows)`` ``[steps]``
+    (``signal_rows``: the row of ``data`` sent); ``info``: ``meanings``, ``best`` (the most probable hypothesis
+    after the step), ``reached`` (+1 right, -1 wrong, 0) ``[steps]`` and ``final_log_lik`` ``[H]``.
+    """
+    count_meanings = num_meanings(config.frame)
+    next_state = jnp.asarray(world.next_state)
+    optimal = jnp.asarray(world.optimal)
+    goals = jnp.asarray(world.goals)
+    signals = jnp.asarray(data.signals, dtype)
+    class_table, class_counts = (jnp.asarray(a) for a in data.class_indices(count_meanings))
+    num_hyp, num_actions = world.num_hypotheses, world.num_actions
+    dim = data.dim
+    calibrating = config.calibration > 0
+    interaction_steps = config.steps - config.calibration
+    frame, rule = config.frame, config.confidence_rule
+
+    def draw(order, draws, meaning):
+        """The row of the next signal of ``meaning`` and the updated counters."""
+        position = order[meaning, draws[meaning] % class_counts[meaning]]
+        return class_table[meaning, position], draws.at[meaning].add(1)
+
+    def score(state: SessionState, active):
+        scores = state.log_lik
+        if config.power_prior:
+            scores = scores + jnp.where(active, _power_term(state.stats), 0.0)
+        return scores
+
+    def decoder_accuracy(state: SessionState, best, filled):
+        stats = jax.tree.map(lambda x: x[jnp.minimum(best, x.shape[0] - 1)], state.stats)
+        prior = decoder.prior_of(config.prior, state.pooled, dim, dtype)
+        log_t = decoder.log_predictive(stats, prior, state.history[None], config.shrink)  # [C, T]
+        right = (log_t.argmax(axis=0) == state.meanings) & (jnp.arange(state.history.shape[0]) < filled)
+        return right.sum() / jnp.maximum(filled, 1)
+
+    def absorb_labelled(carry, meaning_and_row):
+        """Calibration: one signal with its true meaning joins the single decoder."""
+        stats, pooled, confusion = carry
+        meaning, row = meaning_and_row
+        x = signals[row]
+        weights = jax.nn.one_hot(meaning, count_meanings, dtype=dtype)[None]  # [1, C]
+        prior = decoder.prior_of(config.prior, pooled, dim, dtype)
+        predicted = jax.nn.softmax(decoder.log_predictive(stats, prior, x[None, None], config.shrink)[..., 0], -1)
+        confusion = confusion + weights[:, :, None] * predicted[:, None, :]
+        return (decoder.absorb(stats, x, weights), decoder.absorb(pooled, x, jnp.ones((), dtype)), confusion), None
+
+    def init(key) -> SessionState:
+        k_order, k_state, k_target, k_calibration = jax.random.split(key, 4)
+        valid = jnp.arange(class_table.shape[1])[None, :] < class_counts[:, None]
+        order = jnp.argsort(jnp.where(valid, jax.random.uniform(k_order, class_table.shape), 2.0), axis=1)
+        leading = 1 if calibrating else num_hyp
+        stats = decoder.empty_stats((leading, count_meanings), dim, dtype)
+        pooled = decoder.empty_stats((), dim, dtype)
+        confusion = jnp.full((leading, count_meanings, count_meanings), 1.0 / count_meanings, dtype)
+        draws = jnp.zeros(count_meanings, jnp.int32)
+        if calibrating:
+            meanings = jnp.asarray(_calibration_meanings(config, config.calibration))
+            rows = []
+            for meaning in range(count_meanings):  # the draws of each meaning, in the dispatcher's order
+                picks = jnp.cumsum(meanings == meaning) - 1
+                rows.append(class_table[meaning, order[meaning, picks % class_counts[meaning]]])
+            rows = jnp.stack(rows)[meanings, jnp.arange(config.calibration)]
+            (stats, pooled, confusion), _ = jax.lax.scan(absorb_labelled, (stats, pooled, confusion),
+                                                         (meanings, rows))
+            draws = jnp.bincount(meanings, length=count_meanings).astype(jnp.int32)
+        state = SessionState(
+            state=jax.random.randint(k_state, (), 0, world.num_states, jnp.int32),
+            target=jax.random.randint(k_target, (), 0, num_hyp, jnp.int32),
+            stats=stats, pooled=pooled, confusion=confusion,
+            log_lik=jnp.zeros(num_hyp, dtype), agreement=jnp.zeros(num_hyp, dtype), draws=draws,
+            history=jnp.zeros((interaction_steps, dim), dtype), meanings=jnp.full(interaction_steps, -1, jnp.int32),
+            tasks_right=jnp.zeros((), jnp.int32), tasks_wrong=jnp.zeros((), jnp.int32))
+        return state, order
+
+    def step(carry, t):
+        state, order, run_key = carry
+        k_tie, k_greedy, k_random, k_explore, k_meaning, k_tie2, k_target = jax.random.split(
+            jax.random.fold_in(run_key, t), 7)
+        active = calibrating | (t >= config.init_steps)
+        scores = score(state, active)
+        probs = confidence_probs(scores, rule)
+        follow = _argmax_random(k_tie, scores)
+        confident = probs[follow] > config.confidence
+
+        # 1. the robot acts
+        s = state.state
+        optimal_here = optimal[:, s, :]  # [H, A]
+        greedy = _uniform_among(k_greedy, optimal_here[follow])
+        random_action = jax.random.randint(k_random, (), 0, num_actions, jnp.int32)
+        explore = {"random": True, "greedy": False,
+                   "egreedy": jax.random.uniform(k_explore) < config.greedy_epsilon}[config.strategy]
+        explore = (explore | ~active) & ~confident
+        action = jnp.where(explore, random_action, greedy).astype(jnp.int32)
+
+        # 2. the teacher's meaning and signal
+        intended = meaning_probs(frame, optimal[state.target, s][None], action, config.teacher_alpha)[0]
+        meaning = jax.random.choice(k_meaning, count_meanings, p=intended).astype(jnp.int32)
+        row, draws = draw(order, state.draws, meaning)
+        x = signals[row]
+
+        # 3. every hypothesis's likelihood of it, then its decoder absorbs it
+        weights = meaning_probs(frame, optimal_here, action, config.learner_alpha).astype(dtype)  # [H, C]
+        prior = decoder.prior_of(config.prior, state.pooled, dim, dtype)
+        log_t = decoder.log_predictive(state.stats, prior, x[None, None, None], config.shrink)[..., 0]  # [H|1, C]
+        class_post = jax.nn.softmax(log_t, axis=-1)
+        if config.likelihood == "model":
+            increment = jax.nn.logsumexp(jnp.log(weights) + log_t, axis=-1)
+        elif config.likelihood == "simple":
+            increment = jnp.log(jnp.sum(weights * class_post, axis=-1) + 1e-300)
+        else:
+            channel = state.confusion / state.confusion.sum(axis=-1, keepdims=True)  # P(predicted c' | true c)
+            corrected = jnp.einsum("hij,hj->hi", channel, class_post)
+            increment = jnp.log(jnp.sum(weights * corrected, axis=-1) + 1e-300)
+        log_lik = state.log_lik + jnp.where(active, increment, 0.0)
+        if config.labels == "posterior":  # each signal's meaning under h given the signal: W[h, c] t_hc(x), normalised
+            weights = jnp.where(active, jax.nn.softmax(jnp.log(weights) + log_t, axis=-1), weights)
+        if calibrating:
+            stats, pooled, confusion = state.stats, state.pooled, state.confusion
+        else:
+            confusion = state.confusion + weights[:, :, None] * class_post[:, None, :]
+            stats = decoder.absorb(state.stats, x, weights)
+            pooled = decoder.absorb(state.pooled, x, jnp.ones((), dtype))
+        agreement = state.agreement + weights[:, meaning]
+        state = state._replace(
+            stats=stats, pooled=pooled, confusion=confusion, log_lik=log_lik, agreement=agreement, draws=draws,
+            history=state.history.at[t].set(x), meanings=state.meanings.at[t].set(meaning))
+
+        # 4. confidence, and a target reached
+        scores = score(state, active)
+        probs = confidence_probs(scores, rule)
+        best = _argmax_random(k_tie2, scores)
+        confident = probs[best] > config.confidence
+        moved_to = next_state[s, action]
+        reached = confident & (moved_to == goals[best])
+        right = reached & (best == state.target)
+        target_posterior = jax.nn.softmax(scores)[state.target]
+        accuracy = decoder_accuracy(state, best, t + 1)
+        labels_right = state.agreement[best] / (t + 1)
+        new_target = (state.target + 1 + jax.random.randint(k_target, (), 0, max(num_hyp - 1, 1), jnp.int32)) % num_hyp
+        switched = state._replace(
+            target=new_target, log_lik=jnp.zeros_like(state.log_lik),
+            agreement=jnp.broadcast_to(state.agreement[best], state.agreement.shape))
+        if not calibrating:
+            switched = switched._replace(
+                stats=decoder.propagate(state.stats, best),
+                confusion=jnp.broadcast_to(state.confusion[best], state.confusion.shape))
+        state = jax.tree.map(lambda a, b: jnp.where(reached, a, b), switched, state)
+        state = state._replace(state=moved_to, tasks_right=state.tasks_right + right,
+                               tasks_wrong=state.tasks_wrong + (reached & ~right))
+        metrics = {"tasks_right": state.tasks_right, "tasks_wrong": state.tasks_wrong,
+                   "decoder_accuracy": accuracy, "labels_right": labels_right,
+                   "target_posterior": target_posterior, "confident": confident}
+        info = {"meanings": meaning, "best": best, "reached": jnp.where(reached, jnp.where(right, 1, -1), 0)}
+        return (state, order, run_key), (metrics, (s, action, row), info)
+
+    def one_run(key_data, mixture=None):
+        del mixture
+        run_key = jax.random.wrap_key_data(key_data)
+        state, order = init(jax.random.fold_in(run_key, 2**31 - 1))
+        (state, _, _), (metrics, log, info) = jax.lax.scan(step, (state, order, run_key),
+                                                           jnp.arange(interaction_steps))
+        start = {"tasks_right": 0, "tasks_wrong": 0, "decoder_accuracy": jnp.nan, "labels_right": jnp.nan,
+                 "target_posterior": 1.0 / num_hyp, "confident": 0}
+        lead = 1 + config.calibration
+        metrics = {name: jnp.concatenate([jnp.full(lead, start[name], jnp.float32),
+                                          metrics[name].astype(jnp.float32)]) for name in SIGNAL_METRICS}
+        if calibrating:  # during calibration the robot stands still and sends labelled signals
+            pad = config.calibration
+            log = tuple(jnp.concatenate([jnp.full(pad, -1, part.dtype), part]) for part in log)
+            info = {name: jnp.concatenate([jnp.full(pad, -1 if name != "reached" else 0, value.dtype), value])
+                    for name, value in info.items()}
+        info["final_log_lik"] = state.log_lik
+        return metrics, log, info
+
+    return one_run

@@ -1,0 +1,234 @@
+"""Worlds with an enumerated set of task hypotheses (Grizou, Lopes, Oudeyer 2013-2014).
+
+A ``World`` is a deterministic MDP (``next_state[S, A]``) and ``H`` task hypotheses, each a reward
+over states (a goal state, or a reward table of the user's), with their optimal actions
+``optimal[H, S, A]`` computed once here by float64 value iteration (discount 0.95, the thesis's).
+The teacher's and the learner's policies are uniform over the optimal actions.
+
+Built-in worlds: ``gridworld(n)`` (actions N, S, E, W, no-op; a move into a wall stays put;
+state ``s`` is row ``s % n``, column ``s // n``, MATLAB's column-major order) and
+``pick_and_place()`` (3 cubes, 4 robot positions, two levels; actions clockwise,
+counter-clockwise, grasp, release; the 624 reachable states in the order of the thesis's
+``mdp_pick_and_place.m``/``reduce_pick_and_place.m``). ``world_from_arrays`` is the way to bring
+your own; ``load_world`` reads it from an ``.npz`` file.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["GAMMA", "GRID_ACTIONS", "PICK_AND_PLACE_ACTIONS", "World", "WorldError", "gridworld", "load_world",
+           "optimal_actions", "parse_world", "pick_and_place", "world_from_arrays", "is_world_spec"]
+
+GAMMA = 0.95
+GRID_ACTIONS = ("N", "S", "E", "W", "noop")
+PICK_AND_PLACE_ACTIONS = ("clockwise", "counter-clockwise", "grasp", "release")
+
+
+class WorldError(ValueError):
+    """A world the arrays or the name do not make (the message names the field)."""
+
+
+class World(NamedTuple):
+    """``next_state[S, A]`` int32, ``optimal[H, S, A]`` bool, ``goals[H]`` int32 (the state where hypothesis
+    h's reward is highest: where the robot goes once it believes h), ``action_names`` and a ``spec``
+    string (what ``--task`` said)."""
+
+    next_state: np.ndarray
+    optimal: np.ndarray
+    goals: np.ndarray
+    action_names: tuple[str, ...]
+    spec: str
+
+    @property
+    def num_states(self) -> int:
+        return self.next_state.shape[0]
+
+    @property
+    def num_actions(self) -> int:
+        return self.next_state.shape[1]
+
+    @property
+    def num_hypotheses(self) -> int:
+        return self.optimal.shape[0]
+
+
+def optimal_actions(next_state: np.ndarray, rewards: np.ndarray, gamma: float = GAMMA,
+                    tol: float = 1e-10) -> np.ndarray:
+    """``optimal[H, S, A]``: the actions within ``1e-6`` (relative) of the best Q value, by float64 value
+    iteration of ``Q[h, s, a] = R[h, s, a] + gamma max_a' Q[h, next(s, a), a']`` to ``tol``.
+
+    ``rewards`` is ``[H, S]`` (a reward for being in a state, whatever the action) or ``[H, S, A]``.
+    Jitted (the 625-hypothesis worlds take about 1.5 s, NumPy took 12 s).
+    """
+    import jax
+
+    rewards = np.asarray(rewards, np.float64)
+    if rewards.ndim == 2:
+        rewards = np.broadcast_to(rewards[:, :, None], (*rewards.shape, next_state.shape[1]))
+    with jax.enable_x64(True):
+        q = np.asarray(_q_values(rewards, np.asarray(next_state), gamma, tol))
+    best = q.max(axis=2, keepdims=True)
+    return q >= best - 1e-6 * np.maximum(np.abs(best), 1e-12)
+
+
+def _q_values(rewards, next_state, gamma, tol):
+    import jax
+    import jax.numpy as jnp
+
+    @jax.jit
+    def solve(rewards, next_state):
+        def backup(carry):
+            value, _, count = carry
+            new = (rewards + gamma * value[:, next_state]).max(axis=2)
+            return new, jnp.max(jnp.abs(new - value)), count + 1
+
+        start = (jnp.zeros(rewards.shape[:2]), jnp.inf, 0)
+        value, _, _ = jax.lax.while_loop(lambda c: (c[1] > tol) & (c[2] < 100_000), backup, start)
+        return rewards + gamma * value[:, next_state]
+
+    return solve(rewards, next_state)
+
+
+def world_from_arrays(next_state, goals=None, rewards=None, *, action_names=None, gamma: float = GAMMA,
+                      spec: str = "arrays") -> World:
+    """A world from a transition table and a hypothesis set.
+
+    Args:
+      next_state: ``[S, A]`` ints, the state each action leads to (deterministic worlds).
+      goals: ``[H]`` states, one hypothesis per goal (reward 1 in that state, 0 elsewhere); or
+      rewards: ``[H, S]`` or ``[H, S, A]`` reward tables, one per hypothesis (exactly one of the two).
+      action_names: ``A`` names (default ``a0, a1, ...``).
+    """
+    next_state = np.asarray(next_state)
+    if next_state.ndim != 2 or not np.issubdtype(next_state.dtype, np.integer):
+        raise WorldError(f"next_state: must be an integer [states, actions] table, got {next_state.dtype} "
+                         f"{next_state.shape}")
+    num_states, num_actions = next_state.shape
+    if next_state.min(initial=0) < 0 or next_state.max(initial=0) >= num_states:
+        raise WorldError(f"next_state: every entry must be a state in 0..{num_states - 1}")
+    if (goals is None) == (rewards is None):
+        raise WorldError("goals, rewards: give exactly one (goal states, or reward tables [H, S] / [H, S, A])")
+    if goals is not None:
+        goals = np.asarray(goals)
+        if goals.ndim != 1 or not np.issubdtype(goals.dtype, np.integer) or goals.size == 0 \
+                or goals.min() < 0 or goals.max() >= num_states:
+            raise WorldError(f"goals: must be a non-empty list of states in 0..{num_states - 1}")
+        rewards = np.zeros((goals.size, num_states))
+        rewards[np.arange(goals.size), goals] = 1.0
+    rewards = np.asarray(rewards, np.float64)
+    if rewards.ndim not in (2, 3) or rewards.shape[1] != num_states or \
+            (rewards.ndim == 3 and rewards.shape[2] != num_actions) or not np.isfinite(rewards).all():
+        raise WorldError(f"rewards: must be finite [H, {num_states}] or [H, {num_states}, {num_actions}], "
+                         f"got {rewards.shape}")
+    if goals is None:
+        per_state = rewards if rewards.ndim == 2 else rewards.max(axis=2)
+        goals = per_state.argmax(axis=1)
+    names = tuple(action_names) if action_names is not None else tuple(f"a{a}" for a in range(num_actions))
+    if len(names) != num_actions:
+        raise WorldError(f"action_names: {len(names)} names for {num_actions} actions")
+    return World(next_state.astype(np.int32), optimal_actions(next_state, rewards, gamma),
+                 np.asarray(goals, np.int32), names, spec)
+
+
+def grid_next_state(n: int) -> np.ndarray:
+    """``[n * n, 5]``: N, S, E, W, no-op on an ``n x n`` grid (state = row + n * column; walls stop)."""
+    state = np.arange(n * n)
+    row, col = state % n, state // n
+    moves = [(np.maximum(row - 1, 0), col), (np.minimum(row + 1, n - 1), col),
+             (row, np.minimum(col + 1, n - 1)), (row, np.maximum(col - 1, 0)), (row, col)]
+    return np.stack([r + n * c for r, c in moves], axis=1)
+
+
+def gridworld(n: int) -> World:
+    """The ``n x n`` gridworld, one hypothesis per goal state (hypothesis h: reach state h)."""
+    if not isinstance(n, (int, np.integer)) or n < 2:
+        raise WorldError(f"gridworld: the size must be an integer >= 2, got {n!r}")
+    return world_from_arrays(grid_next_state(n), goals=np.arange(n * n), action_names=GRID_ACTIONS,
+                             spec=f"gridworld:{n}")
+
+
+# pick-and-place: state (grasp, robot, cube 1, cube 2, cube 3) with grasp 0/1, robot 0..3, and a cube at a lower
+# position 0..3, an upper one 4..7 (on top of position p - 4) or 8 (held); MATLAB's column-major linear index.
+_M, _HELD = 4, 8
+_DIMS = (2, _M, 2 * _M + 1, 2 * _M + 1, 2 * _M + 1)
+
+
+def _possible(grasp: int, cubes: tuple[int, int, int]) -> bool:
+    if len(set(cubes)) != 3:
+        return False
+    if any(_M <= c < _HELD and (c - _M) not in cubes for c in cubes):
+        return False  # an upper cube needs one under it
+    return (_HELD in cubes) == (grasp == 1)
+
+
+def _pick_and_place_step(grasp: int, robot: int, cubes: tuple[int, int, int], action: int):
+    cubes = list(cubes)
+    if action == 0:
+        return grasp, min(robot + 1, _M - 1), tuple(cubes)
+    if action == 1:
+        return grasp, max(robot - 1, 0), tuple(cubes)
+    if action == 2:  # grasp the top cube at the robot's position
+        if grasp == 0 and robot in cubes:
+            top = robot + _M if robot + _M in cubes else robot
+            cubes[cubes.index(top)] = _HELD
+            return 1, robot, tuple(cubes)
+        return grasp, robot, tuple(cubes)
+    if grasp == 1 and robot + _M not in cubes:  # release on the floor or on top of one cube
+        cubes[cubes.index(_HELD)] = robot + _M if robot in cubes else robot
+        return 0, robot, tuple(cubes)
+    return grasp, robot, tuple(cubes)
+
+
+def pick_and_place() -> World:
+    """The thesis's pick-and-place world: 624 reachable states, one hypothesis per target state."""
+    def index(grasp, robot, cubes):
+        return int(np.ravel_multi_index((grasp, robot, *cubes), _DIMS, order="F"))
+
+    states = sorted((index(g, r, c), (g, r, c)) for g, r in itertools.product(range(2), range(_M))
+                    for c in itertools.product(range(2 * _M + 1), repeat=3) if _possible(g, c))
+    position = {linear: i for i, (linear, _) in enumerate(states)}
+    next_state = np.array([[position[index(*_pick_and_place_step(*state, a))] for a in range(4)]
+                           for _, state in states])
+    return world_from_arrays(next_state, goals=np.arange(len(states)), action_names=PICK_AND_PLACE_ACTIONS,
+                             spec="pick_and_place")
+
+
+def load_world(path: str) -> World:
+    """A world from an ``.npz`` file: ``next_state [S, A]`` and ``goals [H]`` or ``rewards [H, S(, A)]``
+    (optional ``action_names``)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (OSError, ValueError) as err:
+        raise WorldError(f"--task: cannot read the world file {path}: {err}") from None
+    if "next_state" not in arrays:
+        raise WorldError(f"--task: {path} has no next_state array (it holds {', '.join(arrays) or 'nothing'})")
+    names = arrays.get("action_names")
+    return world_from_arrays(arrays["next_state"], arrays.get("goals"), arrays.get("rewards"),
+                             action_names=None if names is None else [str(x) for x in names], spec=path)
+
+
+def is_world_spec(spec: str | None) -> bool:
+    """Whether ``--task`` names a world of this module (``gridworld:N``, ``pick_and_place``, a ``.npz`` file)."""
+    return spec is not None and (spec.startswith("gridworld:") or spec == "pick_and_place" or spec.endswith(".npz"))
+
+
+def parse_world(spec: str) -> World:
+    """The world ``--task`` names: ``gridworld:N``, ``pick_and_place`` or a world ``.npz`` file."""
+    if spec.startswith("gridworld:"):
+        size = spec.split(":", 1)[1]
+        if not size.isdigit() or int(size) < 2:
+            raise WorldError(f"--task: gridworld:N needs an integer N >= 2, got {spec!r}")
+        return gridworld(int(size))
+    if spec == "pick_and_place":
+        return pick_and_place()
+    if spec.endswith(".npz"):
+        if not os.path.isfile(spec):
+            raise WorldError(f"--task: no world file {spec}")
+        return load_world(spec)
+    raise WorldError(f"--task: {spec!r} is not a world; allowed: gridworld:N, pick_and_place, a world .npz file")
