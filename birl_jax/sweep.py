@@ -380,8 +380,13 @@ def read_partial(folder: str, names: Sequence[str] = METRIC_NAMES) -> tuple[dict
     try:
         with open(os.path.join(folder, "config.json")) as f:
             config = json.load(f)
-        conditions = [{"profile": p, "strategy": s, "known": list(config["run_config"].get("known", []))}
-                      for p in config["profiles"] for s in config["strategies"]]
+        if config.get("kind") == "signals":  # birl_jax.signals.sweep's
+            from birl_jax.signals.session import SIGNAL_METRICS
+
+            conditions, names = config["conditions"], SIGNAL_METRICS if names == METRIC_NAMES else names
+        else:
+            conditions = [{"profile": p, "strategy": s, "known": list(config["run_config"].get("known", []))}
+                          for p in config["profiles"] for s in config["strategies"]]
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise SweepError(f"cannot read a sweep in {folder}: not a finished sweep, nor a running one ({err!r})") \
             from None

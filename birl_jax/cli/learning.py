@@ -18,6 +18,7 @@ from birl_jax.cli.options import (
 )
 from birl_jax.cli.runtime import start_distributed, use_cpu_devices
 from birl_jax.feedback import NUM_PROFILES
+from birl_jax.signals.worlds import is_world_spec
 
 __all__ = ["add_learning_options", "register", "run_config"]
 
@@ -83,6 +84,10 @@ def _cmd_run(args) -> int:
 
     options = resolve(args)
     use_cpu_devices(args.cpu_devices)  # before anything starts JAX (the task's arrays do)
+    if is_world_spec(options.get("task")):
+        from birl_jax.cli.signals import run_signals
+
+        return run_signals(args, options)
     task = task_from(options)
     if options["profile"] not in range(1, NUM_PROFILES + 1):
         raise UsageError(f"--profile: must be in 1..8, got {options['profile']!r}")
@@ -119,6 +124,14 @@ def _cmd_sweep(args) -> int:
     options = resolve(args)
     if options.get("out") is None:
         raise UsageError("--out: the output folder is required")
+    if is_world_spec(options.get("task")):
+        from birl_jax.cli.signals import sweep_signals
+
+        for field in ("seed", "first_run"):
+            integer(options, field, low=0)
+        use_cpu_devices(args.cpu_devices)
+        start_distributed(args)
+        return sweep_signals(args, options)
     profiles, strategies = _sweep_lists(options)
     runs, steps = integer(options, "runs"), integer(options, "steps")
     chunk = None if options.get("chunk_runs") is None else integer(options, "chunk_runs")
@@ -200,12 +213,14 @@ def _register_run(sub) -> None:
     run = Command(sub, "run", "one learning run; prints its metrics every --print-every steps", _cmd_run)
     add_task_options(run)
     run.add("--profile", type=int, default=3, help="the teacher's Table I profile, 1..8")
-    run.add("--strategy", default="active", help="query states: active or random")
+    run.add("--strategy", default="active", help="query states: active or random (a world task: random, greedy or "
+            "egreedy, default egreedy)")
     run.add("--steps", type=int, default=200, help="interaction steps")
     run.add("--seed", type=int, default=0, help="the run's seed (run 0 of a sweep with this seed)")
     run.add("--print-every", type=int, default=20, help="print the metrics every this many steps")
     run.add("--plot", in_file=False, default_text="no plot", help="write the three panels to this PNG")
     add_learning_options(run)
+    _add_signal_options(run)
 
 
 def _register_sweep(sub) -> None:
@@ -213,7 +228,8 @@ def _register_sweep(sub) -> None:
                     _cmd_sweep)
     add_task_options(sweep)
     sweep.add("--profiles", default="1,2,3,4,5,6,7,8", help="comma-separated Table I profiles 1..8")
-    sweep.add("--strategies", default="active,random", help="comma-separated query strategies: active, random")
+    sweep.add("--strategies", default="active,random", help="comma-separated query strategies: active, random (a "
+              "world task: random, greedy, egreedy; default egreedy)")
     sweep.add("--runs", type=int, default=16, help="runs per condition")
     sweep.add("--steps", type=int, default=200, help="interaction steps per run")
     sweep.add("--seed", type=int, default=0, help="the sweep's seed: run r's key is fold_in(key(seed), r)")
@@ -232,6 +248,18 @@ def _register_sweep(sub) -> None:
     sweep.add("--process-id", type=non_negative_int, in_file=False, default_text="none: one host",
               help="this process's index, 0 .. num-processes - 1 (multi-host)")
     add_learning_options(sweep)
+    _add_signal_options(sweep)
+    sweep.add("--calibrations", default_text="--calibration's value",
+              help="world tasks: comma-separated calibration lengths, one condition each (0: self-calibrating)")
+    sweep.add("--likelihoods", default_text="--likelihood's value",
+              help="world tasks: comma-separated likelihoods (matching, simple, model), one condition each")
+
+
+def _add_signal_options(command: Command) -> None:
+    """The flags of a world task's sessions (``SignalsConfig``)."""
+    from birl_jax.signals.session import SignalsConfig
+
+    command.add_fields(SignalsConfig)
 
 
 def _register_bench(sub) -> None:

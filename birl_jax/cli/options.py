@@ -166,7 +166,8 @@ def add_task_options(command: Command, default: str | None = "object_collecting"
     """``--task`` and its size flags."""
     from birl_jax.tasks import TASK_NAMES
 
-    command.add("--task", default=default, help=f"the task: {', '.join(TASK_NAMES)}")
+    command.add("--task", default=default, help=f"the task: {', '.join(TASK_NAMES)}, or (run, sweep) a world with "
+                "enumerated task hypotheses: gridworld:N, pick_and_place or a world .npz (with --signals)")
     if sizes:
         command.add("--size", type=positive_int, help="grid side (grid, object task)", default_text="the task's")
         command.add("--n", type=positive_int, help="chain length (chain)", default_text="the task's")

@@ -75,6 +75,10 @@ def _cmd_summary(args) -> int:
     if args.compare is not None and len(parse_list(args.compare, "compare", str)) != 2:
         raise UsageError(f"--compare: two comma-separated strategies (e.g. active,random), got {args.compare!r}")
     metrics, conditions = _read_running(args.dir)
+    if "tasks_right" in metrics:  # a sweep of sessions with unlabelled signals
+        from birl_jax.cli.signals import summary_signals
+
+        return summary_signals(args, metrics, conditions)
     rows, comparison, strategies = _summary_rows(args, metrics, conditions)
     if args.json:
         document = {"conditions": [{**row, "steps_to_solve": list(row["steps_to_solve"])} for row in rows]}
@@ -167,6 +171,10 @@ def _cmd_plot(args) -> int:
         if value not in allowed:
             raise UsageError(f"{flag}: {value!r} is not allowed; allowed: {', '.join(allowed)}")
     metrics, conditions = _read(args.dir)
+    if "tasks_right" in metrics:  # a sweep of sessions with unlabelled signals
+        from birl_jax.cli.signals import plot_signals_sweep
+
+        return plot_signals_sweep(args, metrics, conditions)
     profile = conditions[0]["profile"] if args.profile is None else args.profile
     try:
         series = figure_series(metrics, conditions, figure=args.figure, profile=profile, strategy=args.strategy,

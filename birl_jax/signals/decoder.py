@@ -30,8 +30,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["PRIORS", "Prior", "Stats", "absorb", "class_log_probs", "empty_stats", "log_predictive",
-           "prior_of", "propagate"]
+__all__ = ["PRIORS", "Prior", "Stats", "absorb", "cholesky", "class_log_probs", "empty_stats", "fit_stats",
+           "forward_solve", "log_predictive", "prior_of", "propagate"]
 
 PRIORS = ("pooled", "fixed")
 KAPPA0 = 1.0
@@ -114,14 +114,48 @@ def _predictive(stats: Stats, prior: Prior, shrink: float):
     return location, scale, dof
 
 
+def cholesky(matrices: jax.Array) -> jax.Array:
+    """The lower Cholesky factors of ``matrices [..., d, d]`` (positive definite), column by column in plain XLA.
+
+    Not ``jnp.linalg.cholesky``: on CPU its batched LAPACK call deadlocks when several JAX devices run it at
+    once (jax 0.10, two host devices: measured), and a sweep runs on one device per core.
+    """
+    dim = matrices.shape[-1]
+    rows = jnp.arange(dim)
+
+    def column(j, factor):
+        left = jnp.einsum("...ik,...k->...i", factor, jax.lax.dynamic_index_in_dim(factor, j, -2, keepdims=False))
+        residual = jax.lax.dynamic_index_in_dim(matrices, j, -1, keepdims=False) - left  # [..., d]
+        pivot = jnp.sqrt(jax.lax.dynamic_index_in_dim(residual, j, -1, keepdims=True))
+        values = jnp.where(rows > j, residual / pivot, jnp.where(rows == j, pivot, 0.0))
+        return jax.lax.dynamic_update_index_in_dim(factor, values[..., None], j, -1)
+
+    return jax.lax.fori_loop(0, dim, column, jnp.zeros_like(matrices))
+
+
+def forward_solve(factor: jax.Array, values: jax.Array) -> jax.Array:
+    """``y`` with ``factor y = values``: ``factor [..., d, d]`` lower triangular, ``values [..., d, N]``."""
+    dim = factor.shape[-1]
+
+    def row(i, solved):
+        lower = jax.lax.dynamic_index_in_dim(factor, i, -2, keepdims=False)  # [..., d]
+        partial = jnp.einsum("...k,...kn->...n", lower, solved)
+        diagonal = jax.lax.dynamic_index_in_dim(lower, i, -1, keepdims=True)
+        target = jax.lax.dynamic_index_in_dim(values, i, -2, keepdims=False)
+        return jax.lax.dynamic_update_index_in_dim(solved, ((target - partial) / diagonal)[..., None, :], i, -2)
+
+    return jax.lax.fori_loop(0, dim, row, jnp.zeros(jnp.broadcast_shapes(factor.shape[:-2], values.shape[:-2])
+                                                      + values.shape[-2:], values.dtype))
+
+
 def log_predictive(stats: Stats, prior: Prior, signals: jax.Array, shrink: float) -> jax.Array:
     """``log t(signals)`` under each decoder: ``signals [..., N, d]`` (broadcast against the stats' leading
     axes) -> ``[..., N]``; one Cholesky factor per decoder."""
     location, scale, dof = _predictive(stats, prior, shrink)
     dim = location.shape[-1]
-    chol = jnp.linalg.cholesky(scale)  # [..., d, d]
+    chol = cholesky(scale)  # [..., d, d]
     centred = signals - location[..., None, :]  # [..., N, d]
-    solved = jax.scipy.linalg.solve_triangular(chol, jnp.swapaxes(centred, -1, -2), lower=True)  # [..., d, N]
+    solved = forward_solve(chol, jnp.swapaxes(centred, -1, -2))  # [..., d, N]
     maha = jnp.sum(solved**2, axis=-2)  # [..., N]
     log_det = jnp.sum(jnp.log(jnp.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)  # [...]
     dof = dof[..., None]

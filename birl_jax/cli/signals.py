@@ -1,0 +1,144 @@
+"""``run`` and ``sweep`` on a world task (``--task gridworld:5``, ``pick_and_place``, a world ``.npz``) with
+unlabelled teaching signals (``--signals``); ``summary`` and ``plot`` of their sweeps."""
+
+from __future__ import annotations
+
+import json
+
+from birl_jax.cli.options import UsageError, config_from, integer, parse_list, usage_error
+
+__all__ = ["plot_signals_sweep", "run_signals", "summary_signals", "sweep_signals"]
+
+_COLUMNS = (("tasks_right", "right", "5.0f"), ("tasks_wrong", "wrong", "5.0f"),
+            ("decoder_accuracy", "decoder accuracy", "16.3f"), ("labels_right", "labels right", "12.3f"),
+            ("target_posterior", "target posterior", "16.3f"), ("confident", "confident", "9.0f"))
+
+
+def _setup(options: dict, steps: int, strategy: str, explicit_strategy: bool):
+    """``(world, signal set, SignalsConfig)`` of the resolved options; every error names its flag."""
+    from birl_jax.signals.datasets import SignalsError, load_signals
+    from birl_jax.signals.frames import num_meanings
+    from birl_jax.signals.session import SIGNAL_STRATEGIES, SignalsConfig
+    from birl_jax.signals.worlds import WorldError, parse_world
+
+    if options.get("signals") is None:
+        raise UsageError("--signals: a world task needs the teacher's signals: an .npz with X [n, d] and Y [n] "
+                         "(labels 1..C), or synthetic:d=2,quality=0.9-1.0")
+    if not explicit_strategy:
+        strategy = "egreedy"
+    if strategy not in SIGNAL_STRATEGIES:
+        raise UsageError(f"--strategy: {strategy!r} is not allowed on a world task; allowed: "
+                         f"{', '.join(SIGNAL_STRATEGIES)}")
+    batch = options.get("batch_runs")
+    config = config_from(SignalsConfig, options, steps=steps, strategy=strategy,
+                         batch_runs=1 if batch is None else batch)
+    try:
+        world = parse_world(options["task"])
+        data = load_signals(options["signals"], num_meanings(config.frame))
+    except (WorldError, SignalsError) as err:
+        raise UsageError(str(err)) from None
+    if config.frame == "guidance" and world.num_actions < 4:
+        raise UsageError(f"--frame: guidance means one of the world's first 4 actions; {world.spec} has "
+                         f"{world.num_actions}")
+    return world, data, config
+
+
+def run_signals(args, options: dict) -> int:
+    """``birl-jax run --task gridworld:5 --signals ...``: one session, its metrics every ``--print-every`` steps."""
+    import time
+
+    import numpy as np
+
+    from birl_jax.runner import run_batch
+    from birl_jax.signals.sweep import signals_runner
+
+    steps, every = integer(options, "steps"), integer(options, "print_every")
+    world, data, config = _setup(options, steps, options["strategy"], args.strategy is not None)
+    start = time.perf_counter()
+    result = run_batch(signals_runner(world, data, config), options["seed"], [0], np.zeros(8))
+    metrics = result.metrics
+    print(f"birl-jax run: {world.spec} ({world.num_hypotheses} hypotheses), signals {data.spec} "
+          f"({data.signals.shape[0]} x {data.dim}), {config.frame} frame, {config.strategy}, {config.likelihood} "
+          f"likelihood, calibration {config.calibration}, {steps} steps, seed {options['seed']} "
+          f"({time.perf_counter() - start:.1f} s with compilation)")
+    print("columns: right / wrong = identified targets reached so far; decoder accuracy = the identified (or most "
+          "probable) task's decoder on the signals received; labels right = its labels' agreement with the true "
+          "meanings; target posterior = the teacher's current target's probability; confident = a task identified")
+    print(f"{'step':>5s}  " + "  ".join(f"{heading:>{len(format(0.0, fmt))}s}" for _, heading, fmt in _COLUMNS))
+    for t in sorted(set(range(0, steps + 1, every)) | {steps}):
+        print(f"{t:5d}  " + "  ".join(format(float(metrics[name][0, t]), fmt) for name, _, fmt in _COLUMNS))
+    if args.plot:
+        from birl_jax.signals.report import plot_signals
+
+        condition = {"strategy": config.strategy, "calibration": config.calibration, "likelihood": config.likelihood}
+        plot_signals(metrics, [condition], args.plot, title=f"{world.spec}, {data.spec}, seed {options['seed']}")
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def sweep_signals(args, options: dict) -> int:
+    """``birl-jax sweep --task gridworld:5 --signals ...``: strategies x calibrations x likelihoods, chunked."""
+    from birl_jax.progress import Progress
+    from birl_jax.signals.session import LIKELIHOODS, SIGNAL_STRATEGIES
+    from birl_jax.signals.sweep import make_conditions, run_signals_sweep
+    from birl_jax.sweep import SweepError
+
+    runs, steps = integer(options, "runs"), integer(options, "steps")
+    explicit = options.get("strategies") not in (None, "active,random") or args.strategies is not None
+    strategies = parse_list(options["strategies"], "strategies", str, SIGNAL_STRATEGIES) if explicit \
+        else ["egreedy"]
+    calibrations = parse_list(options.get("calibrations") or str(options.get("calibration") or 0), "calibrations",
+                              int)
+    likelihoods = parse_list(options.get("likelihoods") or options.get("likelihood") or "matching", "likelihoods",
+                             str, LIKELIHOODS)
+    for field, values in (("strategies", strategies), ("calibrations", calibrations), ("likelihoods", likelihoods)):
+        if len(set(values)) != len(values):
+            raise UsageError(f"--{field}: each value at most once, got {values}")
+    world, data, config = _setup({**options, "calibration": max(calibrations)}, steps, strategies[0], True)
+    conditions = make_conditions(strategies, calibrations, likelihoods)
+    try:
+        for condition in conditions:
+            type(config)(**{**config.describe(), **condition})  # every condition valid before any work
+    except ValueError as err:
+        raise usage_error(err, (type(config),)) from None
+    chunk = None if options.get("chunk_runs") is None else integer(options, "chunk_runs")
+    try:
+        metrics = run_signals_sweep(world, data, config, conditions, runs=runs, seed=options["seed"],
+                                    out=options["out"], first_run=options["first_run"], chunk_runs=chunk,
+                                    resume=args.resume, progress=Progress(steps))
+    except SweepError as err:
+        raise UsageError(str(err)) from None
+    shape = metrics["tasks_right"].shape
+    print(f"wrote {options['out']}/metrics.npz ({shape[0]} conditions x {shape[1]} runs x {shape[2]} steps)")
+    return 0
+
+
+def _default_steps(last: int) -> list[int]:
+    return sorted({s for s in (100, 200, 300, 400, 500) if s < last} | {last})
+
+
+def summary_signals(args, metrics: dict, conditions: list[dict]) -> int:
+    """``summary`` of a signal sweep: first targets and right / wrong tasks per N steps, with intervals."""
+    from birl_jax.signals.report import summarize_signals, summary_markdown
+
+    last = metrics["tasks_right"].shape[2] - 1
+    steps = _default_steps(last) if args.steps is None else parse_list(args.steps, "steps", int)
+    try:
+        rows = summarize_signals(metrics, conditions, steps)
+    except ValueError as err:
+        raise UsageError(f"--steps: {err}") from None
+    if args.json:
+        print(json.dumps({"conditions": rows}, allow_nan=False))
+    else:
+        print(summary_markdown(rows, steps))
+    return 0
+
+
+def plot_signals_sweep(args, metrics: dict, conditions: list[dict]) -> int:
+    """``plot`` of a signal sweep: right and wrong tasks against steps (mean and band), decoder accuracy."""
+    from birl_jax.signals.report import plot_signals
+
+    runs = metrics["tasks_right"].shape[1]
+    plot_signals(metrics, conditions, args.out, title=f"{args.dir}: {runs} runs (mean ± std)")
+    print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,79 @@
+"""Sweeps of signal sessions through the particle learner's sweep machinery: chunks, ``--resume``, ``metrics.npz``.
+
+A condition is a ``(strategy, calibration, likelihood)`` triple; the folder layout is ``birl_jax.sweep``'s
+(``config.json`` with ``"kind": "signals"`` and its ``conditions``, ``chunks/``, ``metrics.npz`` with
+``SIGNAL_METRICS`` ``[conditions, runs, steps + 1]``, ``conditions.json``), so a killed sweep resumes
+and a finished one reads back the same way. Each chunk also keeps the runs' logs (``log_states``,
+``log_actions``, ``log_signals``: the row of the signal set sent, -1 during calibration) and per-step
+``info_meanings``, ``info_best``, ``info_reached``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import time
+from collections.abc import Callable, Sequence
+
+import jax
+import numpy as np
+
+from birl_jax import sweep as base
+from birl_jax.runner import Runner, run_local, runner_of
+from birl_jax.signals.datasets import SignalSet
+from birl_jax.signals.session import SIGNAL_METRICS, SignalsConfig, make_signals_run
+from birl_jax.signals.worlds import World
+
+__all__ = ["SIGNAL_LOG_NAMES", "make_conditions", "run_signals_sweep", "signals_runner"]
+
+SIGNAL_LOG_NAMES = ("log_states", "log_actions", "log_signals")
+
+
+def make_conditions(strategies: Sequence[str], calibrations: Sequence[int], likelihoods: Sequence[str]) -> list[dict]:
+    """Every ``(strategy, calibration, likelihood)``, strategies outermost."""
+    return [{"strategy": s, "calibration": int(c), "likelihood": lik}
+            for s, c, lik in itertools.product(strategies, calibrations, likelihoods)]
+
+
+def signals_runner(world: World, data: SignalSet, config: SignalsConfig, devices=None) -> Runner:
+    """The runner of ``config``'s sessions, ``config.batch_runs`` vectorised together, sharded over the devices."""
+    return runner_of(make_signals_run(world, data, config), config, config.batch_runs, devices)
+
+
+def run_signals_sweep(world: World, data: SignalSet, config: SignalsConfig, conditions: list[dict], *, runs: int,
+                      seed: int, out: str, first_run: int = 0, chunk_runs: int | None = None, resume: bool = False,
+                      progress: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
+    """Run (or resume) the sweep into ``out``; return its metrics ``[conditions, runs, steps + 1]``.
+
+    Raises ``birl_jax.sweep.SweepError`` before any work if ``out`` holds a sweep and ``resume`` is off, or
+    one of another configuration (the differing fields named).
+    """
+    configs = [dataclasses.replace(config, **condition) for condition in conditions]
+    runners = [signals_runner(world, data, c) for c in configs]
+    identity = {"kind": "signals", "task": world.spec, "signals": data.spec, "conditions": conditions,
+                "first_run": first_run, "runs": runs, "steps": config.steps, "seed": seed,
+                "signals_config": {k: v for k, v in config.describe().items() if k not in conditions[0]}}
+    stored, chunk_runs = base._check_folder(out, identity, resume, chunk_runs, runners[0].multiple)
+    document = {**identity, "chunk_runs": chunk_runs, **base._machine()}
+    start = time.perf_counter()
+    base._prepare_folder(out, document if stored is None else None)
+    pending = base._pending_chunks(out, len(conditions), first_run, runs, chunk_runs)
+    total = runs * len(conditions)
+    finished = total - sum(hi - lo for _, lo, hi in pending)
+    if progress is not None and jax.process_index() == 0:
+        progress(finished, total)
+    for c, lo, hi in pending:
+        chunk_start = time.perf_counter()
+        rows, metrics, log, info = run_local(runners[c], seed, np.arange(lo, hi), np.zeros(8), with_info=True)
+        per_run = {**metrics, **dict(zip(SIGNAL_LOG_NAMES, log)), **{f"info_{k}": v for k, v in info.items()}}
+        base._write_chunks(out, c, lo, rows, per_run, time.perf_counter() - chunk_start)
+        finished += hi - lo
+        if progress is not None and jax.process_index() == 0:
+            progress(finished, total)
+    base._sync("birl_jax.signals.computed")
+    result = base.read_chunks(out, len(conditions), first_run, runs, config.steps, SIGNAL_METRICS)
+    if jax.process_index() == 0:
+        base._write_sweep(out, result, conditions, {**document, "wall_time_s": round(time.perf_counter() - start, 1),
+                                                    "resumed": stored is not None})
+    base._sync("birl_jax.signals.written")
+    return result
