@@ -71,7 +71,7 @@ def run_signals(args, options: dict) -> int:
         from birl_jax.signals.report import plot_signals
 
         condition = {"strategy": config.strategy, "calibration": config.calibration, "likelihood": config.likelihood}
-        plot_signals(metrics, [condition], args.plot, title=f"{world.spec}, {data.spec}, seed {options['seed']}")
+        plot_signals({name: value[None] for name, value in metrics.items()}, [condition], args.plot, title=f"{world.spec}, {data.spec}, seed {options['seed']}")
         print(f"wrote {args.plot}")
     return 0
 

@@ -13,9 +13,12 @@ trained on the true labels (``cross_validated_accuracy``).
 
 from __future__ import annotations
 
+import functools
 import os
 from typing import NamedTuple
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["MIN_PER_MEANING", "SignalSet", "SignalsError", "cross_validated_accuracy", "load_signals",
@@ -95,28 +98,38 @@ def parse_synthetic(spec: str) -> dict:
 
 def cross_validated_accuracy(data: SignalSet, num_meanings: int, *, folds: int = 10, shrink: float = 0.5,
                              seed: int = 0) -> float:
-    """The decoder's ``folds``-fold cross-validated accuracy on the true labels (stratified folds)."""
-    import jax.numpy as jnp
-
-    from birl_jax.signals import decoder
-
+    """The decoder's ``folds``-fold cross-validated accuracy on the true labels (stratified folds; the pooled
+    prior of each fold's training signals)."""
     rng = np.random.default_rng(seed)
-    fold_of = np.empty(len(data.meanings), np.int64)
+    fold_of = np.empty(len(data.meanings), np.int32)
     for c in range(num_meanings):
         rows = np.flatnonzero(data.meanings == c)
         fold_of[rng.permutation(rows)] = np.arange(len(rows)) % folds
-    right = 0
-    for k in range(folds):
-        train, test = fold_of != k, fold_of == k
-        x = jnp.asarray(data.signals[train], jnp.float32)
-        weights = jnp.eye(num_meanings, dtype=jnp.float32)[data.meanings[train]]
-        pooled = decoder.fit_stats(x, jnp.ones((x.shape[0], 1), jnp.float32))
+    right = _fold_predictions(data.signals, np.eye(num_meanings, dtype=np.float32)[data.meanings], fold_of, folds,
+                              shrink)
+    return float(np.mean(np.asarray(right)))
+
+
+def _fold_predictions(signals, labels, fold_of, folds: int, shrink: float):
+    """Whether each signal's held-out prediction is right ``[n]`` (one program for every fold)."""
+    right = _all_folds(jnp.asarray(signals, jnp.float32), jnp.asarray(labels), jnp.asarray(fold_of), folds, shrink)
+    return np.asarray(right)[fold_of, np.arange(len(fold_of))]
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4))
+def _all_folds(signals, labels, fold_of, folds: int, shrink: float):
+    """``[folds, n]``: each signal's prediction right, by the decoder trained without fold ``k``."""
+    from birl_jax.signals import decoder
+
+    def fold(k):
+        train = (fold_of != k).astype(signals.dtype)[:, None]
+        pooled = decoder.fit_stats(signals, train)
         prior = decoder.prior_of("pooled", decoder.Stats(pooled.count[0], pooled.mean[0], pooled.scatter[0]),
-                                 data.dim)
-        stats = decoder.fit_stats(x, weights)
-        log_t = decoder.log_predictive(stats, prior, jnp.asarray(data.signals[test])[None], shrink)  # [C, N]
-        right += int(np.sum(np.asarray(log_t).argmax(axis=0) == data.meanings[test]))
-    return right / len(data.meanings)
+                                 signals.shape[1])
+        log_t = decoder.log_predictive(decoder.fit_stats(signals, labels * train), prior, signals[None], shrink)
+        return log_t.argmax(axis=0) == labels.argmax(axis=1)
+
+    return jax.vmap(fold)(jnp.arange(folds))
 
 
 def synthetic_signals(spec: str, num_meanings: int) -> SignalSet:

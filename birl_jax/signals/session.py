@@ -20,10 +20,18 @@ Each step (one run; runs are vmapped and sharded by ``birl_jax.runner``):
        confusion by 10-fold cross-validation at every step; here it is accumulated prequentially: each
        signal's prediction, made before the signal joins the decoder, is added to ``h``'s confusion counts
        with the labels ``W[h]`` (out-of-sample like cross-validation, one rank-one update per step;
-       pseudo-counts ``1 / C`` per cell).
+       pseudo-counts ``1 / C`` per cell). ``tempering``: ``thesis`` normalises the counts per column, so
+       ``P_h(c | c')`` carries the labels' base rates: under egreedy the robot walks toward the most probable
+       goal, whose labels are then mostly "correct", and a decoder that predicts "correct" everywhere makes
+       that hypothesis gain on its own (measured on ``s4.npz``: first task right 19/20, then 18 wrong tasks per
+       run); ``balanced`` (the default) normalises per row first, ``P(predicted | true)``, then per column:
+       the same rule with every meaning equally frequent.
    With ``power_prior`` (feedback frame, EEG) ``log(mean power of the signals labelled incorrect / labelled
    correct)`` under ``h`` is added to its score (the ``bci`` chapter's prior: error potentials are larger).
-   Then the signal joins every decoder with weights ``W`` (one rank-one step of the stacked statistics).
+   Then the signal joins every decoder with weights ``W`` (``labels = "prior"``, the thesis's) or with its
+   meaning's posterior ``W[h, c] t_hc(x) / sum`` (``"posterior"``: sharper decoders, faster targets, but a
+   decoder that learns from its own predictions confirms its mistakes: more wrong tasks on EEG), one
+   rank-one step of the stacked statistics.
 4. Confidence: ``p_h`` by ``confidence_rule``: ``normalized`` (the softmax of the scores) or ``pairwise``
    (``min_h' sigmoid(score_h - score_h')``, the UAI paper's). A hypothesis is identified when its
    ``p_h > confidence``. When the robot stands on the identified goal, the task is counted right or
@@ -54,12 +62,13 @@ from birl_jax.signals.frames import FRAMES, meaning_probs, num_meanings
 from birl_jax.signals.worlds import World
 from birl_jax.validation import require_choice, require_integer, require_interval
 
-__all__ = ["CONFIDENCE_RULES", "LIKELIHOODS", "SIGNAL_METRICS", "SIGNAL_STRATEGIES", "SessionState",
+__all__ = ["CONFIDENCE_RULES", "LABELS", "LIKELIHOODS", "TEMPERINGS", "SIGNAL_METRICS", "SIGNAL_STRATEGIES", "SessionState",
            "SignalsConfig", "confidence_probs", "make_signals_run"]
 
 LIKELIHOODS = ("matching", "simple", "model")
 CONFIDENCE_RULES = ("normalized", "pairwise")
-LABELS = ("posterior", "prior")
+LABELS = ("prior", "posterior")
+TEMPERINGS = ("balanced", "thesis")
 SIGNAL_STRATEGIES = ("random", "greedy", "egreedy")
 # What a run records per step ([steps + 1]; index 0 before any signal).
 SIGNAL_METRICS = ("tasks_right", "tasks_wrong", "decoder_accuracy", "labels_right", "target_posterior", "confident")
@@ -95,8 +104,9 @@ class SignalsConfig:
                               int)
     calibration_correct: float = option(0.8, "world tasks: share of correct actions during calibration", float)
     power_prior: bool = option(False, "world tasks: add the ErrP power prior (feedback frame), on or off", _on_off)
-    labels: str = option("posterior", "world tasks: the decoders learn each signal with its prior label "
-                         "probabilities (the frame's) or its posterior ones", str)
+    tempering: str = option("balanced", "world tasks: the matching likelihood's confusion, balanced or thesis", str)
+    labels: str = option("prior", "world tasks: the decoders learn each signal with its label probabilities "
+                         "before it (prior: the frame's, the thesis's) or after it (posterior)", str)
     greedy_epsilon: float = option(0.1, "world tasks: exploration of the egreedy strategy", float)
     steps: int = 500
     strategy: str = "egreedy"
@@ -110,7 +120,7 @@ class SignalsConfig:
         name = "SignalsConfig.{}".format
         for field, allowed in (("frame", FRAMES), ("likelihood", LIKELIHOODS), ("prior", decoder.PRIORS),
                                ("confidence_rule", CONFIDENCE_RULES), ("strategy", SIGNAL_STRATEGIES),
-                               ("labels", LABELS)):
+                               ("labels", LABELS), ("tempering", TEMPERINGS)):
             require_choice(name(field), getattr(self, field), allowed)
         for field in ("teacher_alpha", "learner_alpha", "shrink", "calibration_correct", "greedy_epsilon"):
             require_interval(name(field), getattr(self, field), 0.0, 1.0)
@@ -164,6 +174,15 @@ def _uniform_among(key, allowed: jax.Array) -> jax.Array:
     """A uniform index among ``allowed [A]`` (bool; all if none is)."""
     allowed = jnp.where(allowed.any(), allowed, True)
     return jax.random.choice(key, allowed.shape[0], p=allowed / allowed.sum())
+
+
+def _tempering(confusion: jax.Array, kind: str) -> jax.Array:
+    """``P_h(true c | predicted c')`` ``[H, C, C]`` from the (true, predicted) counts: ``thesis`` normalises each
+    column (the label base rates included), ``balanced`` first each row (``P(predicted | true)``), as if every
+    meaning were equally frequent."""
+    if kind == "balanced":
+        confusion = confusion / confusion.sum(axis=-1, keepdims=True)
+    return confusion / confusion.sum(axis=-2, keepdims=True)
 
 
 def _power_term(stats: decoder.Stats) -> jax.Array:
@@ -294,8 +313,7 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
         elif config.likelihood == "simple":
             increment = jnp.log(jnp.sum(weights * class_post, axis=-1) + 1e-300)
         else:
-            channel = state.confusion / state.confusion.sum(axis=-1, keepdims=True)  # P(predicted c' | true c)
-            corrected = jnp.einsum("hij,hj->hi", channel, class_post)
+            corrected = jnp.einsum("hij,hj->hi", _tempering(state.confusion, config.tempering), class_post)
             increment = jnp.log(jnp.sum(weights * corrected, axis=-1) + 1e-300)
         log_lik = state.log_lik + jnp.where(active, increment, 0.0)
         if config.labels == "posterior":  # each signal's meaning under h given the signal: W[h, c] t_hc(x), normalised
@@ -318,7 +336,8 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
         confident = probs[best] > config.confidence
         moved_to = next_state[s, action]
         reached = confident & (moved_to == goals[best])
-        right = reached & (best == state.target)
+        target_before = state.target
+        right = reached & (best == target_before)
         target_posterior = jax.nn.softmax(scores)[state.target]
         accuracy = decoder_accuracy(state, best, t + 1)
         labels_right = state.agreement[best] / (t + 1)
@@ -336,7 +355,8 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
         metrics = {"tasks_right": state.tasks_right, "tasks_wrong": state.tasks_wrong,
                    "decoder_accuracy": accuracy, "labels_right": labels_right,
                    "target_posterior": target_posterior, "confident": confident}
-        info = {"meanings": meaning, "best": best, "reached": jnp.where(reached, jnp.where(right, 1, -1), 0)}
+        info = {"meanings": meaning, "best": best, "reached": jnp.where(reached, jnp.where(right, 1, -1), 0),
+                "target": target_before}
         return (state, order, run_key), (metrics, (s, action, row), info)
 
     def one_run(key_data, mixture=None):

@@ -1,0 +1,150 @@
+"""Signal sessions: the dispatcher, batches, calibration, targets and label propagation, signal sets; and the
+run / sweep / summary / plot commands on world tasks (in-process, tiny sizes)."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from birl_jax.cli import main
+from birl_jax.runner import run_batch
+from birl_jax.signals import datasets, decoder
+from birl_jax.signals.session import SIGNAL_METRICS, SignalsConfig, _power_term, make_signals_run
+from birl_jax.signals.sweep import signals_runner
+from birl_jax.signals.worlds import gridworld
+
+EASY = "synthetic:d=2,quality=0.99-1.0"
+
+
+@pytest.fixture(scope="module")
+def easy():
+    return datasets.load_signals(EASY, 2)
+
+
+def test_synthetic_sets_have_the_asked_quality():
+    for quality, meanings in (((0.9, 1.0), 2), ((0.7, 0.8), 2), ((0.9, 1.0), 4)):
+        spec = f"synthetic:d=2,quality={quality[0]}-{quality[1]},n=60,seed=1"
+        data = datasets.load_signals(spec, meanings)
+        assert data.signals.shape == (60 * meanings, 2)
+        assert quality[0] <= datasets.cross_validated_accuracy(data, meanings) <= quality[1]
+
+
+@pytest.mark.parametrize("arrays, message", [
+    ({"X": np.zeros((20, 2)), "Y": np.repeat([1, 3], 10)}, "do not fit the frame's 2 meanings"),
+    ({"X": np.zeros((20, 2)), "Y": np.repeat([1, 2], 9)}, "X must be \\[n, d\\] and Y \\[n\\]"),
+    ({"X": np.full((20, 2), np.nan), "Y": np.repeat([1, 2], 10)}, "NaN"),
+    ({"X": np.zeros((6, 2)), "Y": np.asarray([1, 1, 1, 1, 1, 2])}, "too few signals"),
+    ({"X": np.zeros((20, 2))}, "no Y array"),
+])
+def test_bad_signal_files_are_refused_in_one_line(tmp_path, capsys, arrays, message):
+    path = tmp_path / "bad.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(datasets.SignalsError, match=message):
+        datasets.load_signals(str(path), 2)
+    assert main(["run", "--task", "gridworld:3", "--signals", str(path), "--steps", "5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--signals" in err[0]
+
+
+def test_signals_are_drawn_without_replacement_then_cycled():
+    rng = np.random.default_rng(0)
+    data = datasets.check_signals(rng.normal(size=(10, 2)), np.repeat([1, 2], 5), 2, "five each")
+    config = SignalsConfig(signals="x", steps=40, strategy="random", confidence=1.0)
+    _, (_, _, rows), info = jax.jit(make_signals_run(gridworld(3), data, config))(
+        jax.random.key_data(jax.random.key(3)))
+    rows, meanings = np.asarray(rows), np.asarray(info["meanings"])
+    assert np.all(data.meanings[rows] == meanings)
+    for c in range(2):
+        sent = rows[meanings == c]
+        for start in range(0, len(sent) - 4, 5):  # each block of 5 is a permutation of the class, the same one
+            assert sorted(sent[start:start + 5]) == sorted(np.flatnonzero(data.meanings == c))
+            assert np.all(sent[start:start + 5] == sent[:5])
+
+
+def test_a_run_is_the_same_alone_and_in_a_batch(easy):
+    config = SignalsConfig(signals=EASY, steps=30, batch_runs=2)
+    runner = signals_runner(gridworld(3), easy, config)
+    alone = run_batch(runner, 5, [3], np.zeros(8))
+    batch = run_batch(runner, 5, np.arange(6), np.zeros(8))
+    for name in SIGNAL_METRICS:
+        np.testing.assert_array_equal(alone.metrics[name][0], batch.metrics[name][3])
+    np.testing.assert_array_equal(alone.log[2][0], batch.log[2][3])
+
+
+def test_targets_are_reached_and_labels_propagated(easy):
+    config = SignalsConfig(signals=EASY, steps=150)
+    metrics, _, info = jax.jit(make_signals_run(gridworld(3), easy, config))(jax.random.key_data(jax.random.key(0)))
+    right, wrong = np.asarray(metrics["tasks_right"]), np.asarray(metrics["tasks_wrong"])
+    reached = np.asarray(info["reached"])
+    assert right[-1] >= 3 and wrong[-1] == 0  # separable signals: many tasks, none wrong
+    assert np.all(np.diff(right) == (reached == 1)) and np.all(np.diff(wrong) == (reached == -1))
+    targets = np.asarray(info["target"])
+    after = np.flatnonzero(reached)[:-1] + 1
+    assert np.all(targets[after] != targets[after - 1])  # a new target after each task
+    assert np.asarray(metrics["confident"])[np.flatnonzero(reached) + 1].all()
+
+
+def test_the_calibration_decoder_is_fixed(easy):
+    config = SignalsConfig(signals=EASY, steps=60, calibration=20)
+    metrics, (states, _, rows), info = jax.jit(make_signals_run(gridworld(3), easy, config))(
+        jax.random.key_data(jax.random.key(1)))
+    assert np.all(np.asarray(rows)[:20] == -1) and np.all(np.asarray(rows)[20:] >= 0)
+    assert np.all(np.asarray(metrics["tasks_right"])[:21] == 0)
+    assert np.asarray(metrics["tasks_right"])[-1] >= 1  # a good fixed decoder still teaches
+
+
+def test_power_term_by_hand():
+    stats = decoder.fit_stats(jnp.asarray([[1.0, 0.0], [0.0, 1.0], [2.0, 2.0]]),
+                              jnp.asarray([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]]))
+    stats = decoder.Stats(*(x[None] for x in stats))
+    assert float(_power_term(stats)[0]) == pytest.approx(np.log(8.0 / 1.0), rel=1e-5)
+    with pytest.raises(ValueError, match="--frame feedback"):
+        SignalsConfig(signals=EASY, frame="guidance", power_prior=True)
+
+
+def test_config_errors_name_the_field():
+    for fields, message in (({"frame": "speech"}, "frame must be one of feedback, guidance"),
+                            ({"calibration": 500, "steps": 500}, "calibration must be an integer in 0..499"),
+                            ({"likelihood": "exact"}, "likelihood must be one of matching, simple, model")):
+        with pytest.raises(ValueError, match=message):
+            SignalsConfig(signals=EASY, **fields)
+
+
+def test_run_and_sweep_commands(tmp_path, capsys):
+    assert main(["run", "--task", "gridworld:3", "--signals", EASY, "--steps", "40", "--print-every", "20",
+                 "--plot", str(tmp_path / "run.png")]) == 0
+    out = capsys.readouterr().out
+    assert [int(line.split()[0]) for line in out.splitlines() if line.strip()[:1].isdigit()] == [0, 20, 40]
+    assert (tmp_path / "run.png").stat().st_size > 1000
+    assert main(["run", "--task", "gridworld:3", "--signals", EASY, "--strategy", "active"]) == 2
+    assert "allowed: random, greedy, egreedy" in capsys.readouterr().err
+
+    out = tmp_path / "sweep"
+    args = ["sweep", "--task", "gridworld:3", "--signals", EASY, "--runs", "3", "--steps", "30", "--chunk-runs", "2",
+            "--likelihoods", "matching,simple", "--out", str(out)]
+    assert main(args) == 0
+    metrics = np.load(out / "metrics.npz")
+    for name in ("tasks_right", "tasks_wrong", "decoder_accuracy"):
+        assert metrics[name].shape == (2, 3, 31)
+    conditions = json.loads((out / "conditions.json").read_text())
+    assert [(c["strategy"], c["calibration"], c["likelihood"]) for c in conditions] == \
+        [("egreedy", 0, "matching"), ("egreedy", 0, "simple")]
+    first = {name: metrics[name] for name in metrics.files}
+    for chunk in sorted((out / "chunks").iterdir())[-2:]:  # a sweep killed before its last chunks, resumed
+        chunk.unlink()
+    (out / "metrics.npz").unlink()
+    assert main(args) == 2 and "--resume" in capsys.readouterr().err
+    assert main([*args, "--resume"]) == 0
+    resumed = np.load(out / "metrics.npz")
+    for name, value in first.items():
+        np.testing.assert_array_equal(resumed[name], value)
+    capsys.readouterr()
+    assert main(["summary", str(out), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["conditions"]
+    assert len(rows) == 2 and set(rows[0]) >= {"first_target", "tasks_right", "tasks_wrong", "wrong_total"}
+    assert rows[0]["first_target"]["right"] <= rows[0]["first_target"]["reached"] <= 3
+    assert main(["summary", str(out)]) == 0 and "first target" in capsys.readouterr().out
+    assert main(["plot", str(out), "--out", str(tmp_path / "sweep.png")]) == 0
+    assert (tmp_path / "sweep.png").stat().st_size > 1000
