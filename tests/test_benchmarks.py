@@ -22,3 +22,11 @@ def test_bench_learner_small_runs():
                           "--n-reward", "20", "--max-steps", "10", "--filled", "3", "--repeats", "1",
                           "--numpy-steps", "1"], capture_output=True, text=True, timeout=600, check=True).stdout
     assert "| runs |" in out and "NumPy loop" in out
+
+
+@pytest.mark.slow
+def test_bench_signals_small_runs():
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_signals.py"), "--runs", "2", "--size", "3",
+                          "--dim", "3", "--steps", "3", "--repeats", "1"], capture_output=True, text=True, timeout=600,
+                         check=True).stdout
+    assert "| decoder factor |" in out and "LAPACK Cholesky (baseline)" in out

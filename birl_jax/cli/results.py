@@ -196,6 +196,8 @@ def _register_plot(sub) -> None:
     plot.add_argument("--figure", type=int, choices=(2, 3), default=3,
                       help="2: one condition's three panels; 3: active against random (default: 3)")
     plot.add_argument("--profile", type=int, default=None, help="the profile shown (default: the sweep's first)")
+    plot.add_argument("--conditions", default=None,
+                      help="a signal sweep's conditions shown, comma-separated indices (default: all)")
     plot.add_argument("--strategy", default=None, help="Figure 2's strategy (default: the sweep's first)")
     plot.add_argument("--band", default="clip",
                       help="the spread over runs: clip (mean ± std clipped to the metric's range), std (unclipped), "

@@ -139,6 +139,10 @@ def plot_signals_sweep(args, metrics: dict, conditions: list[dict]) -> int:
     from birl_jax.signals.report import plot_signals
 
     runs = metrics["tasks_right"].shape[1]
+    if getattr(args, "conditions", None) is not None:
+        chosen = parse_list(args.conditions, "conditions", int, range(len(conditions)))
+        metrics = {name: value[chosen] for name, value in metrics.items()}
+        conditions = [conditions[c] for c in chosen]
     plot_signals(metrics, conditions, args.out, title=f"{args.dir}: {runs} runs (mean ± std)")
     print(f"wrote {args.out}")
     return 0
