@@ -27,7 +27,9 @@ Each step (one run; runs are vmapped and sharded by ``birl_jax.runner``):
        run); ``balanced`` (the default) normalises per row first, ``P(predicted | true)``, then per column:
        the same rule with every meaning equally frequent.
    With ``power_prior`` (feedback frame, EEG) ``log(mean power of the signals labelled incorrect / labelled
-   correct)`` under ``h`` is added to its score (the ``bci`` chapter's prior: error potentials are larger).
+   correct)`` under ``h``'s labels is added to its score, recomputed from the statistics at every step (the
+   ``bci`` chapter's prior: error potentials are larger; the thesis weighs the powers by the decoder's
+   tempered predictions instead).
    Then the signal joins every decoder with weights ``W`` (``labels = "prior"``, the thesis's) or with its
    meaning's posterior ``W[h, c] t_hc(x) / sum`` (``"posterior"``: sharper decoders, faster targets, but a
    decoder that learns from its own predictions confirms its mistakes: more wrong tasks on EEG), one
@@ -205,8 +207,9 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
     """``one_run(key_data [2], mixture) -> (metrics, log, info)`` for ``runner.runner_of`` (``mixture`` unused).
 
     ``metrics[name]`` ``[steps + 1]`` for ``SIGNAL_METRICS``; ``log = (states, actions, signal_rows)`` ``[steps]``
-    (``signal_rows``: the row of ``data`` sent); ``info``: ``meanings``, ``best`` (the most probable hypothesis
-    after the step), ``reached`` (+1 right, -1 wrong, 0) ``[steps]`` and ``final_log_lik`` ``[H]``.
+    (``signal_rows``: the row of ``data`` sent, -1 during calibration); ``info``: ``meanings``, ``best`` (the most
+    probable hypothesis after the step), ``reached`` (+1 right, -1 wrong, 0), ``target`` (the teacher's, before
+    the step's switch) ``[steps]`` and ``final_log_lik`` ``[H]``.
     """
     count_meanings = num_meanings(config.frame)
     next_state = jnp.asarray(world.next_state)
@@ -249,8 +252,9 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
         confusion = confusion + weights[:, :, None] * predicted[:, None, :]
         return (decoder.absorb(stats, x, weights), decoder.absorb(pooled, x, jnp.ones((), dtype)), confusion), None
 
-    def init(key) -> SessionState:
-        k_order, k_state, k_target, k_calibration = jax.random.split(key, 4)
+    def init(key) -> tuple[SessionState, jax.Array]:
+        """The session before any step, and each meaning's dispatch order ``[C, n_max]``."""
+        k_order, k_state, k_target, _ = jax.random.split(key, 4)  # 4: the streams of results/signals
         valid = jnp.arange(class_table.shape[1])[None, :] < class_counts[:, None]
         order = jnp.argsort(jnp.where(valid, jax.random.uniform(k_order, class_table.shape), 2.0), axis=1)
         leading = 1 if calibrating else num_hyp
