@@ -148,3 +148,21 @@ def test_run_and_sweep_commands(tmp_path, capsys):
     assert main(["summary", str(out)]) == 0 and "first target" in capsys.readouterr().out
     assert main(["plot", str(out), "--out", str(tmp_path / "sweep.png")]) == 0
     assert (tmp_path / "sweep.png").stat().st_size > 1000
+
+
+def test_a_logged_session_replays_to_the_run_s_posterior(tmp_path, capsys, easy):
+    log = tmp_path / "session.jsonl"
+    assert main(["run", "--task", "gridworld:3", "--signals", EASY, "--steps", "60", "--log", str(log)]) == 0
+    lines = log.read_text().splitlines()
+    assert json.loads(lines[0])["format"] == "birl_jax.signals.session" and len(lines) == 61
+    step = json.loads(lines[5])
+    assert len(step["signal"]) == 2 and {"state", "action", "meaning", "target"} <= set(step)
+    capsys.readouterr()
+    assert main(["replay", str(log), "--json"]) == 0
+    replayed = json.loads(capsys.readouterr().out)
+    run = run_batch(signals_runner(gridworld(3), easy, SignalsConfig(signals=EASY, steps=60)), 0, [0], np.zeros(8))
+    np.testing.assert_array_equal(np.asarray(replayed["log_lik"], np.float32), run.info["final_log_lik"][0])
+    assert replayed["tasks_right"] == run.metrics["tasks_right"][0, -1]
+    assert abs(sum(replayed["posterior"]) - 1) < 1e-5
+    assert main(["run", "--task", "chain", "--steps", "5", "--log", str(log)]) == 2
+    assert "--log: only a world task" in capsys.readouterr().err

@@ -88,6 +88,8 @@ def _cmd_run(args) -> int:
         from birl_jax.cli.signals import run_signals
 
         return run_signals(args, options)
+    if args.log:
+        raise UsageError("--log: only a world task's run writes a session log (simulate writes the others')")
     task = task_from(options)
     if options["profile"] not in range(1, NUM_PROFILES + 1):
         raise UsageError(f"--profile: must be in 1..8, got {options['profile']!r}")
@@ -219,6 +221,9 @@ def _register_run(sub) -> None:
     run.add("--seed", type=int, default=0, help="the run's seed (run 0 of a sweep with this seed)")
     run.add("--print-every", type=int, default=20, help="print the metrics every this many steps")
     run.add("--plot", in_file=False, default_text="no plot", help="write the three panels to this PNG")
+    run.add("--log", in_file=False, default_text="none",
+            help="world tasks: write the session log here (JSON Lines, each step's signal vector; birl-jax replay "
+                 "reads it)")
     add_learning_options(run)
     _add_signal_options(run)
 

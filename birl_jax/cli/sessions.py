@@ -180,6 +180,10 @@ def _posterior(session, method: str, config, seed: int) -> dict:
 def _cmd_replay(args) -> int:
     import dataclasses
 
+    from birl_jax.cli.signals import is_signals_log, replay_signals
+
+    if is_signals_log(args.log):
+        return replay_signals(args)
     session, options, config, seed = _read_log(args)
     method = options["method"]
     fitted = None

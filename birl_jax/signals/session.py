@@ -305,7 +305,14 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
         intended = meaning_probs(frame, optimal[state.target, s][None], action, config.teacher_alpha)[0]
         meaning = jax.random.choice(k_meaning, count_meanings, p=intended).astype(jnp.int32)
         row, draws = draw(order, state.draws, meaning)
-        x = signals[row]
+        state, metrics, info = learn(state._replace(draws=draws), s, action, signals[row], meaning, t, active,
+                                     (k_tie2, k_target))
+        return (state, order, run_key), (metrics, (s, action, row), info)
+
+    def learn(state: SessionState, s, action, x, meaning, t, active, keys):
+        """Steps 3 and 4: the signal ``x`` [d] of the teacher's ``meaning`` after ``action`` in ``s``, learned."""
+        k_tie2, k_target = keys
+        optimal_here = optimal[:, s, :]  # [H, A]
 
         # 3. every hypothesis's likelihood of it, then its decoder absorbs it
         weights = meaning_probs(frame, optimal_here, action, config.learner_alpha).astype(dtype)  # [H, C]
@@ -330,7 +337,7 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
             pooled = decoder.absorb(state.pooled, x, jnp.ones((), dtype))
         agreement = state.agreement + weights[:, meaning]
         state = state._replace(
-            stats=stats, pooled=pooled, confusion=confusion, log_lik=log_lik, agreement=agreement, draws=draws,
+            stats=stats, pooled=pooled, confusion=confusion, log_lik=log_lik, agreement=agreement,
             history=state.history.at[t].set(x), meanings=state.meanings.at[t].set(meaning))
 
         # 4. confidence, and a target reached
@@ -361,7 +368,7 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
                    "target_posterior": target_posterior, "confident": confident}
         info = {"meanings": meaning, "best": best, "reached": jnp.where(reached, jnp.where(right, 1, -1), 0),
                 "target": target_before}
-        return (state, order, run_key), (metrics, (s, action, row), info)
+        return state, metrics, info
 
     def one_run(key_data, mixture=None):
         del mixture
@@ -382,4 +389,21 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
         info["final_log_lik"] = state.log_lik
         return metrics, log, info
 
+    def replay(key_data, states, actions, logged_signals, meanings):
+        """The learner over a logged session (``[T]`` states, actions and meanings, ``[T, d]`` signals) with the
+        run's key: its final ``SessionState`` and the per-step ``metrics`` and ``info`` of ``one_run``."""
+        run_key = jax.random.wrap_key_data(key_data)
+        state, _ = init(jax.random.fold_in(run_key, 2**31 - 1))
+
+        def one(state, inputs):
+            t, s, action, x, meaning = inputs
+            keys = jax.random.split(jax.random.fold_in(run_key, t), 7)
+            state, metrics, info = learn(state._replace(state=s), s, action, x, meaning, t,
+                                         t >= config.init_steps, (keys[5], keys[6]))
+            return state, (metrics, info)
+
+        steps = jnp.arange(states.shape[0])
+        return jax.lax.scan(one, state, (steps, states, actions, jnp.asarray(logged_signals, dtype), meanings))
+
+    one_run.replay = replay
     return one_run
