@@ -203,6 +203,83 @@ def _calibration_meanings(config: SignalsConfig, count: int) -> np.ndarray:
     return np.arange(count, dtype=np.int32) % num_meanings(config.frame)
 
 
+def _increment(config: SignalsConfig, weights, log_t, class_post, confusion) -> jax.Array:
+    """A signal's log-likelihood under each hypothesis ``[H]`` by ``config.likelihood``, from its meaning
+    probabilities ``weights [H, C]``, the decoders' log densities ``log_t`` and class posteriors ``[H|1, C]``."""
+    if config.likelihood == "model":
+        return jax.nn.logsumexp(jnp.log(weights) + log_t, axis=-1)
+    if config.likelihood == "simple":
+        return jnp.log(jnp.sum(weights * class_post, axis=-1) + 1e-300)
+    corrected = jnp.einsum("hij,hj->hi", _tempering(confusion, config.tempering), class_post)
+    return jnp.log(jnp.sum(weights * corrected, axis=-1) + 1e-300)
+
+
+def _absorb(state: SessionState, signal, weights, class_post) -> SessionState:
+    """The signal joins every decoder with its label weights, the confusion counts (its prediction, made before)
+    and the pooled statistics."""
+    return state._replace(confusion=state.confusion + weights[:, :, None] * class_post[:, None, :],
+                          stats=decoder.absorb(state.stats, signal, weights),
+                          pooled=decoder.absorb(state.pooled, signal, jnp.ones((), signal.dtype)))
+
+
+def _task_done(state: SessionState, best, new_target, *, propagate_decoders: bool) -> SessionState:
+    """After an identified target is reached: ``best``'s labels for every hypothesis (its statistics and
+    confusion, unless the decoder is a fixed calibration one), the log-likelihoods reset, a new target."""
+    done = state._replace(target=new_target, log_lik=jnp.zeros_like(state.log_lik),
+                          agreement=jnp.broadcast_to(state.agreement[best], state.agreement.shape))
+    if propagate_decoders:
+        done = done._replace(stats=decoder.propagate(state.stats, best),
+                             confusion=jnp.broadcast_to(state.confusion[best], state.confusion.shape))
+    return done
+
+
+def _decoder_accuracy(config: SignalsConfig, state: SessionState, best, filled) -> jax.Array:
+    """The accuracy of hypothesis ``best``'s decoder on the ``filled`` signals received, against their meanings."""
+    stats = jax.tree.map(lambda x: x[jnp.minimum(best, x.shape[0] - 1)], state.stats)
+    prior = decoder.prior_of(config.prior, state.pooled, state.history.shape[1], state.history.dtype)
+    log_t = decoder.log_predictive(stats, prior, state.history[None], config.shrink)  # [C, T]
+    right = (log_t.argmax(axis=0) == state.meanings) & (jnp.arange(state.history.shape[0]) < filled)
+    return right.sum() / jnp.maximum(filled, 1)
+
+
+def _calibrate(config: SignalsConfig, signals, class_table, class_counts, order, decoders):
+    """The calibration baseline's decoder: ``config.calibration`` signals with their true meanings (in the
+    dispatcher's order) absorbed one by one into ``decoders = (stats [1, C], pooled, confusion [1, C, C])``;
+    returns them and the signals drawn of each meaning ``[C]``."""
+    count = class_table.shape[0]
+    meanings = jnp.asarray(_calibration_meanings(config, config.calibration))
+    rows = []
+    for meaning in range(count):  # the draws of each meaning, in the dispatcher's order
+        picks = jnp.cumsum(meanings == meaning) - 1
+        rows.append(class_table[meaning, order[meaning, picks % class_counts[meaning]]])
+    rows = jnp.stack(rows)[meanings, jnp.arange(config.calibration)]
+
+    def absorb_labelled(carry, meaning_and_row):
+        stats, pooled, confusion = carry
+        meaning, row = meaning_and_row
+        x = signals[row]
+        weights = jax.nn.one_hot(meaning, count, dtype=x.dtype)[None]  # [1, C]
+        prior = decoder.prior_of(config.prior, pooled, x.shape[0], x.dtype)
+        predicted = jax.nn.softmax(decoder.log_predictive(stats, prior, x[None, None], config.shrink)[..., 0], -1)
+        confusion = confusion + weights[:, :, None] * predicted[:, None, :]
+        return (decoder.absorb(stats, x, weights), decoder.absorb(pooled, x, jnp.ones((), x.dtype)), confusion), None
+
+    decoders, _ = jax.lax.scan(absorb_labelled, decoders, (meanings, rows))
+    return decoders, jnp.bincount(meanings, length=count).astype(jnp.int32)
+
+
+def _choose_action(config: SignalsConfig, keys, optimal_here, follow, confident, active):
+    """The robot's action ``[]``: greedy toward ``follow`` when identified, else by ``config.strategy`` (random
+    before ``init_steps``); ``keys``: (greedy, random, explore)."""
+    k_greedy, k_random, k_explore = keys
+    greedy = _uniform_among(k_greedy, optimal_here[follow])
+    random_action = jax.random.randint(k_random, (), 0, optimal_here.shape[1], jnp.int32)
+    explore = {"random": True, "greedy": False,
+               "egreedy": jax.random.uniform(k_explore) < config.greedy_epsilon}[config.strategy]
+    explore = (explore | ~active) & ~confident
+    return jnp.where(explore, random_action, greedy).astype(jnp.int32)
+
+
 def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype=jnp.float32):
     """``one_run(key_data [2], mixture) -> (metrics, log, info)`` for ``runner.runner_of`` (``mixture`` unused).
 
@@ -217,7 +294,7 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
     goals = jnp.asarray(world.goals)
     signals = jnp.asarray(data.signals, dtype)
     class_table, class_counts = (jnp.asarray(a) for a in data.class_indices(count_meanings))
-    num_hyp, num_actions = world.num_hypotheses, world.num_actions
+    num_hyp = world.num_hypotheses
     dim = data.dim
     calibrating = config.calibration > 0
     interaction_steps = config.steps - config.calibration
@@ -234,24 +311,6 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
             scores = scores + jnp.where(active, _power_term(state.stats), 0.0)
         return scores
 
-    def decoder_accuracy(state: SessionState, best, filled):
-        stats = jax.tree.map(lambda x: x[jnp.minimum(best, x.shape[0] - 1)], state.stats)
-        prior = decoder.prior_of(config.prior, state.pooled, dim, dtype)
-        log_t = decoder.log_predictive(stats, prior, state.history[None], config.shrink)  # [C, T]
-        right = (log_t.argmax(axis=0) == state.meanings) & (jnp.arange(state.history.shape[0]) < filled)
-        return right.sum() / jnp.maximum(filled, 1)
-
-    def absorb_labelled(carry, meaning_and_row):
-        """Calibration: one signal with its true meaning joins the single decoder."""
-        stats, pooled, confusion = carry
-        meaning, row = meaning_and_row
-        x = signals[row]
-        weights = jax.nn.one_hot(meaning, count_meanings, dtype=dtype)[None]  # [1, C]
-        prior = decoder.prior_of(config.prior, pooled, dim, dtype)
-        predicted = jax.nn.softmax(decoder.log_predictive(stats, prior, x[None, None], config.shrink)[..., 0], -1)
-        confusion = confusion + weights[:, :, None] * predicted[:, None, :]
-        return (decoder.absorb(stats, x, weights), decoder.absorb(pooled, x, jnp.ones((), dtype)), confusion), None
-
     def init(key) -> tuple[SessionState, jax.Array]:
         """The session before any step, and each meaning's dispatch order ``[C, n_max]``."""
         k_order, k_state, k_target, _ = jax.random.split(key, 4)  # 4: the streams of results/signals
@@ -263,15 +322,8 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
         confusion = jnp.full((leading, count_meanings, count_meanings), 1.0 / count_meanings, dtype)
         draws = jnp.zeros(count_meanings, jnp.int32)
         if calibrating:
-            meanings = jnp.asarray(_calibration_meanings(config, config.calibration))
-            rows = []
-            for meaning in range(count_meanings):  # the draws of each meaning, in the dispatcher's order
-                picks = jnp.cumsum(meanings == meaning) - 1
-                rows.append(class_table[meaning, order[meaning, picks % class_counts[meaning]]])
-            rows = jnp.stack(rows)[meanings, jnp.arange(config.calibration)]
-            (stats, pooled, confusion), _ = jax.lax.scan(absorb_labelled, (stats, pooled, confusion),
-                                                         (meanings, rows))
-            draws = jnp.bincount(meanings, length=count_meanings).astype(jnp.int32)
+            (stats, pooled, confusion), draws = _calibrate(config, signals, class_table, class_counts, order,
+                                                           (stats, pooled, confusion))
         state = SessionState(
             state=jax.random.randint(k_state, (), 0, world.num_states, jnp.int32),
             target=jax.random.randint(k_target, (), 0, num_hyp, jnp.int32),
@@ -294,12 +346,7 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
         # 1. the robot acts
         s = state.state
         optimal_here = optimal[:, s, :]  # [H, A]
-        greedy = _uniform_among(k_greedy, optimal_here[follow])
-        random_action = jax.random.randint(k_random, (), 0, num_actions, jnp.int32)
-        explore = {"random": True, "greedy": False,
-                   "egreedy": jax.random.uniform(k_explore) < config.greedy_epsilon}[config.strategy]
-        explore = (explore | ~active) & ~confident
-        action = jnp.where(explore, random_action, greedy).astype(jnp.int32)
+        action = _choose_action(config, (k_greedy, k_random, k_explore), optimal_here, follow, confident, active)
 
         # 2. the teacher's meaning and signal
         intended = meaning_probs(frame, optimal[state.target, s][None], action, config.teacher_alpha)[0]
@@ -319,25 +366,14 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
         prior = decoder.prior_of(config.prior, state.pooled, dim, dtype)
         log_t = decoder.log_predictive(state.stats, prior, x[None, None, None], config.shrink)[..., 0]  # [H|1, C]
         class_post = jax.nn.softmax(log_t, axis=-1)
-        if config.likelihood == "model":
-            increment = jax.nn.logsumexp(jnp.log(weights) + log_t, axis=-1)
-        elif config.likelihood == "simple":
-            increment = jnp.log(jnp.sum(weights * class_post, axis=-1) + 1e-300)
-        else:
-            corrected = jnp.einsum("hij,hj->hi", _tempering(state.confusion, config.tempering), class_post)
-            increment = jnp.log(jnp.sum(weights * corrected, axis=-1) + 1e-300)
+        increment = _increment(config, weights, log_t, class_post, state.confusion)
         log_lik = state.log_lik + jnp.where(active, increment, 0.0)
         if config.labels == "posterior":  # each signal's meaning under h given the signal: W[h, c] t_hc(x), normalised
             weights = jnp.where(active, jax.nn.softmax(jnp.log(weights) + log_t, axis=-1), weights)
-        if calibrating:
-            stats, pooled, confusion = state.stats, state.pooled, state.confusion
-        else:
-            confusion = state.confusion + weights[:, :, None] * class_post[:, None, :]
-            stats = decoder.absorb(state.stats, x, weights)
-            pooled = decoder.absorb(state.pooled, x, jnp.ones((), dtype))
-        agreement = state.agreement + weights[:, meaning]
+        if not calibrating:
+            state = _absorb(state, x, weights, class_post)
         state = state._replace(
-            stats=stats, pooled=pooled, confusion=confusion, log_lik=log_lik, agreement=agreement,
+            log_lik=log_lik, agreement=state.agreement + weights[:, meaning],
             history=state.history.at[t].set(x), meanings=state.meanings.at[t].set(meaning))
 
         # 4. confidence, and a target reached
@@ -350,16 +386,10 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
         target_before = state.target
         right = reached & (best == target_before)
         target_posterior = jax.nn.softmax(scores)[state.target]
-        accuracy = decoder_accuracy(state, best, t + 1)
+        accuracy = _decoder_accuracy(config, state, best, t + 1)
         labels_right = state.agreement[best] / (t + 1)
         new_target = (state.target + 1 + jax.random.randint(k_target, (), 0, max(num_hyp - 1, 1), jnp.int32)) % num_hyp
-        switched = state._replace(
-            target=new_target, log_lik=jnp.zeros_like(state.log_lik),
-            agreement=jnp.broadcast_to(state.agreement[best], state.agreement.shape))
-        if not calibrating:
-            switched = switched._replace(
-                stats=decoder.propagate(state.stats, best),
-                confusion=jnp.broadcast_to(state.confusion[best], state.confusion.shape))
+        switched = _task_done(state, best, new_target, propagate_decoders=not calibrating)
         state = jax.tree.map(lambda a, b: jnp.where(reached, a, b), switched, state)
         state = state._replace(state=moved_to, tasks_right=state.tasks_right + right,
                                tasks_wrong=state.tasks_wrong + (reached & ~right))
