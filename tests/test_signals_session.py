@@ -132,9 +132,14 @@ def test_run_and_sweep_commands(tmp_path, capsys):
     assert [(c["strategy"], c["calibration"], c["likelihood"]) for c in conditions] == \
         [("egreedy", 0, "matching"), ("egreedy", 0, "simple")]
     first = {name: metrics[name] for name in metrics.files}
-    for chunk in sorted((out / "chunks").iterdir())[-2:]:  # a sweep killed before its last chunks, resumed
+    for chunk in (out / "chunks").glob("*_r000002-000003.npz"):  # killed before its last run range, resumed
         chunk.unlink()
     (out / "metrics.npz").unlink()
+    capsys.readouterr()
+    assert main(["summary", str(out), "--json"]) == 0  # a sweep still running: its runs complete in every condition
+    captured = capsys.readouterr()
+    assert "still running: 2 of 3 runs" in captured.err
+    assert [row["runs"] for row in json.loads(captured.out)["conditions"]] == [2, 2]
     assert main(args) == 2 and "--resume" in capsys.readouterr().err
     assert main([*args, "--resume"]) == 0
     resumed = np.load(out / "metrics.npz")
