@@ -30,7 +30,9 @@ import dataclasses
 import json
 import os
 import re
+import sys
 import time
+import zipfile
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -118,13 +120,29 @@ def _chunk_path(out: str, condition: int, lo: int, hi: int) -> str:
     return os.path.join(out, "chunks", f"c{condition:03d}_r{lo:06d}-{hi:06d}.npz")
 
 
+def _readable_chunk(path: str) -> bool:
+    """Whether a chunk file opens and holds its run indices (a truncated or damaged one does not)."""
+    try:
+        with np.load(path) as chunk:
+            return chunk["run_indices"].ndim == 1 and chunk["condition"].ndim == 0
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return False
+
+
 def _finished_runs(out: str) -> dict[int, set[int]]:
-    """Run indices of each condition that have a chunk file."""
+    """Run indices of each condition that have a readable chunk file (a damaged one is set aside as
+    ``NAME.damaged``, kept, and its runs redone)."""
     done: dict[int, set[int]] = {}
     folder = os.path.join(out, "chunks")
     for name in sorted(os.listdir(folder)) if os.path.isdir(folder) else []:
         match = _CHUNK.fullmatch(name)
         if match:
+            if not _readable_chunk(os.path.join(folder, name)):
+                if jax.process_index() == 0:
+                    os.replace(os.path.join(folder, name), os.path.join(folder, f"{name}.damaged"))
+                    print(f"birl-jax sweep: {os.path.join(folder, name)} is damaged (it cannot be read): kept as "
+                          f"{name}.damaged, its runs redone", file=sys.stderr)
+                continue
             condition, lo, hi = map(int, match.groups())
             done.setdefault(condition, set()).update(range(lo, hi))
     return done
@@ -322,6 +340,8 @@ def read_chunks(out: str, num_conditions: int, first_run: int, runs: int, steps:
         match = _CHUNK.fullmatch(name)
         if not match:
             continue
+        if not _readable_chunk(os.path.join(folder, name)):
+            raise SweepError(f"{out}: chunk {name} is damaged (it cannot be read); rerun with --resume to redo it")
         with np.load(os.path.join(folder, name)) as chunk:
             c = int(chunk["condition"])
             rows = chunk["run_indices"] - first_run
@@ -393,7 +413,7 @@ def read_partial(folder: str, names: Sequence[str] = METRIC_NAMES) -> tuple[dict
     by_condition: list[dict[int, dict]] = [{} for _ in conditions]
     for name in sorted(os.listdir(os.path.join(folder, "chunks"))) if os.path.isdir(os.path.join(folder, "chunks")) \
             else []:
-        if _CHUNK.fullmatch(name):
+        if _CHUNK.fullmatch(name) and _readable_chunk(os.path.join(folder, "chunks", name)):  # one being written: not yet
             with np.load(os.path.join(folder, "chunks", name)) as chunk:
                 held = [key for key in names if key in chunk.files]
                 for i, run in enumerate(chunk["run_indices"]):
@@ -417,8 +437,8 @@ def read_sweep(folder: str, with_config: bool = True) -> tuple[dict[str, np.ndar
         if with_config:
             with open(os.path.join(folder, "config.json")) as f:
                 config = json.load(f)
-    except (OSError, ValueError) as err:
-        raise SweepError(f"cannot read a sweep in {folder}: not a finished sweep ({err})") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        raise SweepError(f"cannot read a sweep in {folder}: not a finished sweep, or a damaged file ({err})") from None
     return metrics, conditions, config
 
 

@@ -171,3 +171,23 @@ def test_a_logged_session_replays_to_the_run_s_posterior(tmp_path, capsys, easy)
     assert abs(sum(replayed["posterior"]) - 1) < 1e-5
     assert main(["run", "--task", "chain", "--steps", "5", "--log", str(log)]) == 2
     assert "--log: only a world task" in capsys.readouterr().err
+
+
+def test_a_damaged_chunk_is_set_aside_and_redone(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    args = ["sweep", "--task", "gridworld:3", "--signals", EASY, "--runs", "4", "--steps", "20", "--chunk-runs", "2",
+            "--out", str(out)]
+    assert main(args) == 0
+    first = dict(np.load(out / "metrics.npz"))
+    chunk = sorted((out / "chunks").glob("*.npz"))[0]
+    chunk.write_bytes(chunk.read_bytes()[:100])  # a truncated file (a disk full, a copy cut short)
+    (out / "metrics.npz").write_bytes(b"PK not a zip")
+    capsys.readouterr()
+    assert main(["summary", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "damaged" in err[0]
+    assert main([*args, "--resume"]) == 0
+    assert "is damaged" in capsys.readouterr().err
+    assert (out / "chunks" / f"{chunk.name}.damaged").exists()  # kept, not deleted
+    for name, value in np.load(out / "metrics.npz").items():
+        np.testing.assert_array_equal(value, first[name])
