@@ -71,3 +71,22 @@ def test_argparse_errors_exit_2(capsys):
         main(["simulate", "--profile", "9", "--out", "x"])
     assert info.value.code == 2
     assert "--profile" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["run", "--task", "chain", "--seed", "-1"],
+                                  ["run", "--task", "chain", "--seed", "4294967296"],
+                                  ["sweep", "--task", "chain", "--seed", "4294967296", "--out", "unused"],
+                                  ["simulate", "--task", "chain", "--seed", "4294967296", "--out", "unused"]])
+def test_seeds_outside_32_bits_are_refused(argv, capsys):
+    """JAX keys hold 32 bits of a seed: seed 2**32 would replay seed 0's numbers."""
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert "--seed: must be an integer in 0..4294967295" in capsys.readouterr().err
+
+
+def test_a_toml_seed_of_the_wrong_type_is_named(tmp_path, capsys):
+    config = tmp_path / "run.toml"
+    config.write_text("seed = 1.5\n")
+    assert main(["run", "--task", "chain", "--config", str(config)]) == 2
+    assert "--seed: must be an integer in 0..4294967295, got 1.5" in capsys.readouterr().err

@@ -14,6 +14,8 @@ from birl_jax.cli.options import (
     parse_list,
     positive_int,
     resolve,
+    seed_int,
+    seed_of,
     task_from,
 )
 from birl_jax.cli.runtime import start_distributed, use_cpu_devices
@@ -83,6 +85,7 @@ def _cmd_run(args) -> int:
     from birl_jax.teacher import pure_mixture
 
     options = resolve(args)
+    options["seed"] = seed_of(options)
     use_cpu_devices(args.cpu_devices)  # before anything starts JAX (the task's arrays do)
     if is_world_spec(options.get("task")):
         from birl_jax.cli.signals import run_signals
@@ -129,16 +132,16 @@ def _cmd_sweep(args) -> int:
     if is_world_spec(options.get("task")):
         from birl_jax.cli.signals import sweep_signals
 
-        for field in ("seed", "first_run"):
-            integer(options, field, low=0)
+        options["seed"] = seed_of(options)
+        integer(options, "first_run", low=0)
         use_cpu_devices(args.cpu_devices)
         start_distributed(args)
         return sweep_signals(args, options)
     profiles, strategies = _sweep_lists(options)
     runs, steps = integer(options, "runs"), integer(options, "steps")
     chunk = None if options.get("chunk_runs") is None else integer(options, "chunk_runs")
-    for field in ("seed", "first_run"):
-        integer(options, field, low=0)
+    options["seed"] = seed_of(options)
+    integer(options, "first_run", low=0)
     config = run_config(options, steps)
     use_cpu_devices(args.cpu_devices)
     start_distributed(args)
@@ -218,7 +221,7 @@ def _register_run(sub) -> None:
     run.add("--strategy", default="active", help="query states: active or random (a world task: random, greedy or "
             "egreedy, default egreedy)")
     run.add("--steps", type=int, default=200, help="interaction steps")
-    run.add("--seed", type=int, default=0, help="the run's seed (run 0 of a sweep with this seed)")
+    run.add("--seed", type=seed_int, default=0, help="the run's seed (run 0 of a sweep with this seed)")
     run.add("--print-every", type=int, default=20, help="print the metrics every this many steps")
     run.add("--plot", in_file=False, default_text="no plot", help="write the three panels to this PNG")
     run.add("--log", in_file=False, default_text="none",
@@ -237,7 +240,7 @@ def _register_sweep(sub) -> None:
               "world task: random, greedy, egreedy; default egreedy)")
     sweep.add("--runs", type=int, default=16, help="runs per condition")
     sweep.add("--steps", type=int, default=200, help="interaction steps per run")
-    sweep.add("--seed", type=int, default=0, help="the sweep's seed: run r's key is fold_in(key(seed), r)")
+    sweep.add("--seed", type=seed_int, default=0, help="the sweep's seed: run r's key is fold_in(key(seed), r)")
     sweep.add("--first-run", type=int, default=0,
               help="index of the first run: runs first-run .. first-run + runs - 1")
     sweep.add("--chunk-runs", type=int, default_text=">= 16, a multiple of batch-runs x devices",

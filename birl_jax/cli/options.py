@@ -17,8 +17,9 @@ from typing import Any
 from birl_jax.options import flag_of, flags_in, option_fields
 from birl_jax.validation import require_integer
 
-__all__ = ["Command", "UsageError", "add_task_options", "config_from", "dest_of", "integer", "non_negative_int",
-           "parse_list", "positive_int", "resolve", "task_from", "usage_error"]
+__all__ = ["MAX_SEED", "Command", "UsageError", "add_task_options", "config_from", "dest_of", "integer",
+           "non_negative_int", "parse_list", "positive_int", "resolve", "seed_int", "seed_of", "task_from",
+           "usage_error"]
 
 _BOOKKEEPING = ("handler", "command", "defaults", "config", "config_keys", "fields", "overrides")
 
@@ -48,6 +49,26 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
     return value
+
+
+MAX_SEED = 2**32 - 1  # JAX's keys hold 32 bits of a seed: a larger one would alias a smaller one
+
+
+def seed_int(text: str) -> int:
+    """A seed flag: an integer in 0..2**32 - 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer in 0..{MAX_SEED}, got {text}") from None
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be an integer in 0..{MAX_SEED} (JAX keys hold 32 bits of a seed), "
+                                         f"got {text}")
+    return value
+
+
+def seed_of(options: dict, field: str = "seed") -> int:
+    """The resolved seed (a flag or a TOML value) as an integer in 0..2**32 - 1."""
+    return require_integer(f"{flag_of(field)}:", options.get(field), low=0, high=MAX_SEED, error=UsageError)
 
 
 def non_negative_int(text: str) -> int:

@@ -14,6 +14,8 @@ from birl_jax.cli.options import (
     parse_list,
     positive_int,
     resolve,
+    seed_int,
+    seed_of,
     task_from,
     usage_error,
 )
@@ -40,7 +42,7 @@ def _cmd_solve(args) -> int:
     if options["hypothesis"] is not None:
         hypothesis = _hypothesis(task, options["hypothesis"])
     else:
-        hypothesis = jax.tree.map(lambda x: x[0], task.sample_hypotheses(jax.random.key(options["seed"]), 1))
+        hypothesis = jax.tree.map(lambda x: x[0], task.sample_hypotheses(jax.random.key(seed_of(options)), 1))
     R = task.reward(hypothesis)
     Q, residual = value_iteration(task.mdp, R, max_iters=options["max_iters"], tol=options["tol"])
     V, mask = np.asarray(Q.max(-1)), np.asarray(optimal_action_mask(Q))
@@ -99,7 +101,7 @@ def _cmd_simulate(args) -> int:
     hypothesis = None if options["hypothesis"] is None else _hypothesis(task, options["hypothesis"])
     vocabulary, true_table = default_vocabulary(task.action_names, options["unknown"])
     session = simulate_session(
-        task, vocabulary, true_table, mixture, steps=options["steps"], rng_key=jax.random.key(options["seed"]),
+        task, vocabulary, true_table, mixture, steps=options["steps"], rng_key=jax.random.key(seed_of(options)),
         epsilon=teacher.epsilon, eta=options["eta"], hypothesis=hypothesis, teacher_eta=teacher.eta,
     )
     write_session(options["out"], session)
@@ -143,7 +145,7 @@ def _read_log(args):
         raise UsageError(str(err)) from None
     taught = session.teach or {}
     options = resolve(args, {"n_reward": taught["n_reward"], **taught.get("learner", {})} if taught else {})
-    seed = options["seed"] if options["seed"] is not None else taught.get("seed", 0)
+    seed = seed_of(options) if options["seed"] is not None else taught.get("seed", 0)
     config = run_config(options, 1).learner if method == "particles" else None
     return session, options, config, seed
 
@@ -243,7 +245,7 @@ def _register_solve(sub) -> None:
     solve = Command(sub, "solve", "solve a task for one hypothesis, print its optimal values", _cmd_solve)
     add_task_options(solve)
     solve.add("--hypothesis", default_text="drawn from the prior", help="a hypothesis label")
-    solve.add("--seed", type=non_negative_int, default=0, help="the seed of the hypothesis drawn")
+    solve.add("--seed", type=seed_int, default=0, help="the seed of the hypothesis drawn")
     solve.add("--max-iters", type=positive_int, default=2000, help="value iteration's backups at most")
     solve.add("--tol", type=float, default=1e-4, help="value iteration's Bellman-residual tolerance")
     solve.add("--top", type=non_negative_int, default=5, help="states printed, by value")
@@ -263,7 +265,7 @@ def _register_simulate(sub) -> None:
     simulate.add("--eta", type=float, default_text="none: the hard model",
                  help="the learner's Boltzmann rationality, written in the header")
     simulate.add("--hypothesis", default_text="drawn from the prior", help="the true hypothesis label")
-    simulate.add("--seed", type=non_negative_int, default=0, help="the session's seed")
+    simulate.add("--seed", type=seed_int, default=0, help="the session's seed")
     simulate.add("--out", required=True, in_file=False,
                  help="the session log to write (JSON Lines)")
 
@@ -273,7 +275,7 @@ def _add_log_options(command: Command) -> None:
 
     command.parser.add_argument("log", help="a session log (JSON Lines)")
     command.flag("--json", help="print one JSON object")
-    command.add("--seed", type=non_negative_int, default_text="a taught session's own, else 0",
+    command.add("--seed", type=seed_int, default_text="a taught session's own, else 0",
                 help="the particle learner's seed")
     command.add_fields(FitConfig)
     add_learning_options(command)

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import os
 
-from birl_jax.cli.options import Command, UsageError, non_negative_int, positive_int, resolve, usage_error
+from birl_jax.cli.options import (
+    Command,
+    UsageError,
+    positive_int,
+    resolve,
+    seed_int,
+    usage_error,
+)
 from birl_jax.cli.runtime import use_compilation_cache
 
 __all__ = ["new_log_name", "register"]
@@ -96,7 +103,7 @@ def register(sub) -> None:
     teach.add("--strategy", default=defaults["strategy"], help="active or random query states")
     teach.add("--max-steps", type=positive_int, default=defaults["max_steps"],
               help="the learner's history capacity: the session ends when it is full")
-    teach.add("--seed", type=non_negative_int, default=defaults["seed"], help="the session's seed")
+    teach.add("--seed", type=seed_int, default=defaults["seed"], help="the session's seed")
     teach.add("--log", default_text="session-DATE-TIME.jsonl", help="the session log to write; never overwritten")
     teach.parser.add_argument("--resume", default=None, metavar="LOG",
                               help="continue the session of this log (its task, words and seed come from its "
