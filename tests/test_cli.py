@@ -90,3 +90,16 @@ def test_a_toml_seed_of_the_wrong_type_is_named(tmp_path, capsys):
     config.write_text("seed = 1.5\n")
     assert main(["run", "--task", "chain", "--config", str(config)]) == 2
     assert "--seed: must be an integer in 0..4294967295, got 1.5" in capsys.readouterr().err
+
+
+def test_output_paths_are_checked_before_any_work(tmp_path, capsys):
+    folder = tmp_path / "a_folder"
+    folder.mkdir()
+    for argv, message in ((["run", "--task", "chain", "--plot", str(folder)], "is a folder"),
+                          (["run", "--task", "chain", "--plot", str(tmp_path / "no" / "run.png")], "does not exist"),
+                          (["run", "--task", "chain", "--plot", str(tmp_path / "run")], "must end in .png"),
+                          (["sweep", "--task", "chain", "--out", __file__], "is a file, not a folder"),
+                          (["plot", str(tmp_path), "--out", str(folder)], "is a folder")):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], err

@@ -11,6 +11,8 @@ from birl_jax.cli.options import (
     config_from,
     integer,
     non_negative_int,
+    output_file,
+    output_folder,
     parse_list,
     positive_int,
     resolve,
@@ -86,6 +88,8 @@ def _cmd_run(args) -> int:
 
     options = resolve(args)
     options["seed"] = seed_of(options)
+    output_file("--plot", args.plot, ".png")
+    output_file("--log", args.log)
     use_cpu_devices(args.cpu_devices)  # before anything starts JAX (the task's arrays do)
     if is_world_spec(options.get("task")):
         from birl_jax.cli.signals import run_signals
@@ -129,6 +133,7 @@ def _cmd_sweep(args) -> int:
     options = resolve(args)
     if options.get("out") is None:
         raise UsageError("--out: the output folder is required")
+    output_folder("--out", options["out"])
     if is_world_spec(options.get("task")):
         from birl_jax.cli.signals import sweep_signals
 

@@ -18,7 +18,7 @@ from birl_jax.options import flag_of, flags_in, option_fields
 from birl_jax.validation import require_integer
 
 __all__ = ["MAX_SEED", "Command", "UsageError", "add_task_options", "config_from", "dest_of", "integer",
-           "non_negative_int", "parse_list", "positive_int", "resolve", "seed_int", "seed_of", "task_from",
+           "non_negative_int", "output_file", "output_folder", "parse_list", "positive_int", "resolve", "seed_int", "seed_of", "task_from",
            "usage_error"]
 
 _BOOKKEEPING = ("handler", "command", "defaults", "config", "config_keys", "fields", "overrides")
@@ -69,6 +69,39 @@ def seed_int(text: str) -> int:
 def seed_of(options: dict, field: str = "seed") -> int:
     """The resolved seed (a flag or a TOML value) as an integer in 0..2**32 - 1."""
     return require_integer(f"{flag_of(field)}:", options.get(field), low=0, high=MAX_SEED, error=UsageError)
+
+
+def output_file(flag: str, path: str | None, suffix: str | None = None) -> str | None:
+    """``path`` if a file can be written there: not a folder, its folder exists and is writable, and (with
+    ``suffix``) it ends so (a plot library adds ``.png`` to a name without it). Checked before any work."""
+    import os
+
+    if path is None:
+        return None
+    if os.path.isdir(path):
+        raise UsageError(f"{flag}: {path} is a folder; give a file name" + (f" ending in {suffix}" if suffix else ""))
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise UsageError(f"{flag}: the folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise UsageError(f"{flag}: the folder {folder} is not writable")
+    if suffix is not None and not path.lower().endswith(suffix):
+        raise UsageError(f"{flag}: {path} must end in {suffix}")
+    return path
+
+
+def output_folder(flag: str, path: str) -> str:
+    """``path`` if a folder can be made or used there: not a file, its parent exists and is writable."""
+    import os
+
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise UsageError(f"{flag}: {path} is a file, not a folder")
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(path) and not os.path.isdir(parent):
+        raise UsageError(f"{flag}: the folder {parent} does not exist")
+    if not os.access(path if os.path.isdir(path) else parent, os.W_OK):
+        raise UsageError(f"{flag}: {path if os.path.isdir(path) else parent} is not writable")
+    return path
 
 
 def non_negative_int(text: str) -> int:

@@ -6,7 +6,7 @@ import argparse
 import json
 import math
 
-from birl_jax.cli.options import UsageError, non_negative_int, parse_list
+from birl_jax.cli.options import UsageError, non_negative_int, output_file, parse_list
 
 __all__ = ["register"]
 
@@ -170,6 +170,7 @@ def _cmd_plot(args) -> int:
     for flag, value, allowed in (("--band", args.band, BANDS), ("--symbols", args.symbols, tuple(SYMBOL_PANELS))):
         if value not in allowed:
             raise UsageError(f"{flag}: {value!r} is not allowed; allowed: {', '.join(allowed)}")
+    output_file("--out", args.out, ".png")
     metrics, conditions = _read(args.dir)
     if "tasks_right" in metrics:  # a sweep of sessions with unlabelled signals
         from birl_jax.cli.signals import plot_signals_sweep

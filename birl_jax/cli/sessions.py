@@ -11,6 +11,7 @@ from birl_jax.cli.options import (
     add_task_options,
     config_from,
     non_negative_int,
+    output_file,
     parse_list,
     positive_int,
     resolve,
@@ -93,6 +94,7 @@ def _cmd_simulate(args) -> int:
     from birl_jax.teacher import TeacherConfig
 
     options = resolve(args)
+    output_file("--out", options["out"])
     task = task_from(options)
     mixture = _teacher_mixture(options)
     teacher = config_from(TeacherConfig, options)
