@@ -439,6 +439,11 @@ def read_sweep(folder: str, with_config: bool = True) -> tuple[dict[str, np.ndar
                 config = json.load(f)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
         raise SweepError(f"cannot read a sweep in {folder}: not a finished sweep, or a damaged file ({err})") from None
+    counts = {name: value.shape[0] for name, value in metrics.items()}
+    if not isinstance(conditions, list) or any(count != len(conditions) for count in counts.values()):
+        shown = sorted(set(counts.values()))
+        raise SweepError(f"{folder}: conditions.json lists {len(conditions) if isinstance(conditions, list) else '?'} "
+                         f"conditions but metrics.npz holds {', '.join(map(str, shown))}: the files disagree")
     return metrics, conditions, config
 
 
@@ -450,6 +455,11 @@ def merge_sweeps(folders: Sequence[str], out: str) -> tuple[dict[str, np.ndarray
     """
     if len(folders) < 2:
         raise SweepError("merge: give at least two sweep folders")
+    if any(os.path.abspath(out) == os.path.abspath(folder) for folder in folders):
+        raise SweepError(f"--out: {out} is one of the sweeps merged; write the merge to a new folder")
+    held = [name for name in ("config.json", "metrics.npz") if os.path.exists(os.path.join(out, name))]
+    if held:
+        raise SweepError(f"--out: {out} already holds a sweep ({', '.join(held)}); write the merge to a new folder")
     sweeps = sorted((read_sweep(folder) + (folder,) for folder in folders), key=lambda s: s[2].get("first_run", 0))
     reference = sweeps[0]
 
@@ -468,7 +478,7 @@ def merge_sweeps(folders: Sequence[str], out: str) -> tuple[dict[str, np.ndarray
             kind = "overlap" if first < expected else "leave a gap"
             raise SweepError(f"merge: run ranges {kind}: {folder} starts at run {first}, expected {expected}")
         expected = first + config["runs"]
-    metrics = {name: np.concatenate([s[0][name] for s in sweeps], axis=1) for name in METRIC_NAMES}
+    metrics = {name: np.concatenate([s[0][name] for s in sweeps], axis=1) for name in reference[0]}  # any family's
     config = {**reference[2], "runs": expected - reference[2].get("first_run", 0),
               "merged_from": [s[3] for s in sweeps]}
     config.pop("wall_time_s", None)

@@ -191,3 +191,22 @@ def test_a_damaged_chunk_is_set_aside_and_redone(tmp_path, capsys):
     assert (out / "chunks" / f"{chunk.name}.damaged").exists()  # kept, not deleted
     for name, value in np.load(out / "metrics.npz").items():
         np.testing.assert_array_equal(value, first[name])
+
+
+def test_merge_never_overwrites_and_disagreeing_files_are_named(tmp_path, capsys):
+    base = ["sweep", "--task", "gridworld:3", "--signals", EASY, "--runs", "2", "--steps", "10"]
+    assert main([*base, "--out", str(tmp_path / "a")]) == 0
+    assert main([*base, "--first-run", "2", "--out", str(tmp_path / "b")]) == 0
+    capsys.readouterr()
+    assert main(["merge", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "a")]) == 2
+    assert "is one of the sweeps merged" in capsys.readouterr().err
+    assert main(["merge", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "b")]) == 2
+    assert main(["merge", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "ab")]) == 0
+    assert main([*base, "--runs", "4", "--out", str(tmp_path / "whole")]) == 0
+    for name, value in np.load(tmp_path / "whole" / "metrics.npz").items():  # a merge is the sweep over both ranges
+        np.testing.assert_array_equal(np.load(tmp_path / "ab" / "metrics.npz")[name], value)
+    conditions = tmp_path / "a" / "conditions.json"
+    conditions.write_text(json.dumps(json.loads(conditions.read_text()) * 2))
+    capsys.readouterr()
+    assert main(["summary", str(tmp_path / "a")]) == 2
+    assert "conditions.json lists 2 conditions but metrics.npz holds 1" in capsys.readouterr().err
