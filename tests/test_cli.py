@@ -103,3 +103,21 @@ def test_output_paths_are_checked_before_any_work(tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err
+
+
+@pytest.mark.parametrize("argv", [["solve", "--task", "chain", "--tol", "nan"],
+                                  ["simulate", "--task", "chain", "--teacher-eta", "inf", "--out", "unused.jsonl"],
+                                  ["run", "--task", "chain", "--action-temperature", "inf"]])
+def test_non_finite_floats_are_refused_before_any_work(argv, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2 and "must be a finite number" in capsys.readouterr().err
+
+
+def test_non_finite_toml_values_and_mixtures_are_named(tmp_path, capsys):
+    config = tmp_path / "run.toml"
+    config.write_text("action_temperature = nan\n")
+    assert main(["run", "--task", "chain", "--config", str(config)]) == 2
+    assert "action_temperature must be a finite number" in capsys.readouterr().err
+    assert main(["simulate", "--task", "chain", "--mixture", "inf,1,1,1,1,1,1,1", "--out", str(tmp_path / "s")]) == 2
+    assert "8 finite non-negative" in capsys.readouterr().err

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from typing import Any
 
 from birl_jax.options import flag_of, flags_in, option_fields
 from birl_jax.validation import require_integer
 
-__all__ = ["MAX_SEED", "Command", "UsageError", "add_task_options", "config_from", "dest_of", "integer",
+__all__ = ["MAX_SEED", "Command", "UsageError", "add_task_options", "config_from", "dest_of", "finite_float", "integer",
            "non_negative_int", "output_file", "output_folder", "parse_list", "positive_int", "resolve", "seed_int", "seed_of", "task_from",
            "usage_error"]
 
@@ -104,6 +105,17 @@ def output_folder(flag: str, path: str) -> str:
     return path
 
 
+def finite_float(text: str) -> float:
+    """A float flag: a finite number (NaN and infinities are refused before any work)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return value
+
+
 def non_negative_int(text: str) -> int:
     value = int(text)
     if value < 0:
@@ -127,6 +139,7 @@ class Command:
             default_text: str | None = None, **kwargs) -> None:
         """A command option: argparse sees default None; ``default`` is its one default (``resolve``)."""
         dest = dest or flags[0].lstrip("-").replace("-", "_")
+        type = finite_float if type is float else type  # every float option finite, in one place
         self.defaults[dest] = default
         if in_file:
             self.config_keys.add(dest)
@@ -163,6 +176,9 @@ def _file_options(path, allowed: set[str]) -> dict:
     except tomllib.TOMLDecodeError as err:
         raise UsageError(f"--config: {path} is not valid TOML: {err}") from None
     options = {key.replace("-", "_"): value for key, value in raw.items()}
+    for key, value in options.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise UsageError(f"--config: {path}: {key} must be a finite number, got {value}")
     unknown = sorted(set(options) - allowed)
     if unknown:
         raise UsageError(f"--config: unknown option(s) {', '.join(unknown)} in {path}; "

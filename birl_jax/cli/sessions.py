@@ -71,8 +71,9 @@ def _parse_mixture(text: str):
         weights = np.asarray([float(w) for w in text.split(",")])
     except ValueError:
         raise UsageError(f"--mixture: expected 8 comma-separated weights, got {text!r}") from None
-    if weights.shape != (NUM_PROFILES,) or np.any(weights < 0) or weights.sum() <= 0:
-        raise UsageError(f"--mixture: expected 8 non-negative comma-separated weights, got {text!r}")
+    if weights.shape != (NUM_PROFILES,) or not np.all(np.isfinite(weights)) or np.any(weights < 0) \
+            or weights.sum() <= 0:
+        raise UsageError(f"--mixture: expected 8 finite non-negative comma-separated weights, got {text!r}")
     return weights / weights.sum()
 
 
