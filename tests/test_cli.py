@@ -121,3 +121,16 @@ def test_non_finite_toml_values_and_mixtures_are_named(tmp_path, capsys):
     assert "action_temperature must be a finite number" in capsys.readouterr().err
     assert main(["simulate", "--task", "chain", "--mixture", "inf,1,1,1,1,1,1,1", "--out", str(tmp_path / "s")]) == 2
     assert "8 finite non-negative" in capsys.readouterr().err
+
+
+def test_an_unexpected_error_is_one_line_and_debug_shows_it(tmp_path, capsys, monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("something deep\nwith a second line")
+
+    monkeypatch.setattr("birl_jax.session.write_session", broken)
+    argv = ["simulate", "--task", "chain", "--steps", "3", "--out", str(tmp_path / "s.jsonl")]
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "RuntimeError: something deep" in err[0] and "--debug" in err[0]
+    with pytest.raises(RuntimeError, match="something deep"):
+        main(["--debug", *argv])

@@ -19,6 +19,8 @@ options, each with its default."""
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="birl-jax", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--debug", action="store_true",
+                        help="show the traceback of an unexpected error (default: one line naming it)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for family in (sessions, learning, results, teach):
         family.register(sub)
@@ -33,3 +35,13 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as err:
         print(f"birl-jax {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"birl-jax {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # anything else that escapes: one line, the traceback behind --debug
+        if args.debug:
+            raise
+        message = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        print(f"birl-jax {args.command}: error: {type(err).__name__}{': ' + message if message else ''} "
+              f"(birl-jax --debug {args.command} ... shows the traceback)", file=sys.stderr)
+        return 1
