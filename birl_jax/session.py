@@ -239,6 +239,10 @@ def read_session(path) -> Session:
             lines = f.read().splitlines()
     except OSError as err:
         raise SessionLogError(path, 0, "file", err.strerror or str(err)) from None
+    except UnicodeDecodeError as err:
+        with open(path, "rb") as f:
+            line = f.read()[:err.start].count(b"\n") + 1
+        raise SessionLogError(path, line, "file", f"not UTF-8 text (byte {err.start})") from None
     header = None
     steps = []
     for number, text in enumerate(lines, start=1):
@@ -248,6 +252,8 @@ def read_session(path) -> Session:
             record = json.loads(text)
         except json.JSONDecodeError as err:
             raise SessionLogError(path, number, "json", f"bad JSON: {err.msg} at column {err.colno}") from None
+        except RecursionError:
+            raise SessionLogError(path, number, "json", "JSON nested too deep") from None
         if header is None:
             _require(number == 1, path, number, "header", "line 1 must be the header")
             header = _parse_header(path, record)

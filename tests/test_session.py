@@ -101,3 +101,16 @@ def test_empty_and_missing_files(tmp_path):
         read_session(empty)
     with pytest.raises(SessionLogError, match="file"):
         read_session(tmp_path / "missing.jsonl")
+
+
+def test_logs_that_are_not_utf8_or_nested_too_deep_are_named(tmp_path):
+    from birl_jax.session import SessionLogError, read_session
+
+    binary = tmp_path / "binary.jsonl"
+    binary.write_bytes(b'{"a": 1}\n\xff\xfe')
+    with pytest.raises(SessionLogError, match=r"binary.jsonl:2: file: not UTF-8"):
+        read_session(binary)
+    deep = tmp_path / "deep.jsonl"
+    deep.write_text("[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(SessionLogError, match=r"deep.jsonl:1: json: JSON nested too deep"):
+        read_session(deep)

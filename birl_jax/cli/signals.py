@@ -105,7 +105,7 @@ def is_signals_log(path: str) -> bool:
     try:
         with open(path) as f:
             return json.loads(f.readline()).get("format") == LOG_FORMAT
-    except (OSError, ValueError, AttributeError):
+    except (OSError, ValueError, AttributeError, RecursionError):
         return False
 
 
