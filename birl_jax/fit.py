@@ -365,6 +365,20 @@ class FitReport(NamedTuple):
     method: str
     converged: bool = False  # stopped by its tolerance before the step limit (FitConfig.steps)
 
+    @property
+    def warnings(self) -> list[str]:
+        """What says the fit failed or is suspect: an evidence lower at the end than at the start, a fitted
+        parameter at the edge of its range."""
+        out = []
+        if self.log_evidence < self.log_evidence_start - 1e-9:
+            out.append(f"the log evidence ended lower than it started ({self.log_evidence:.4f} < "
+                       f"{self.log_evidence_start:.4f}): the step is too large, try a smaller --lr")
+        if "epsilon" in self.params and not 1e-4 < self.epsilon < 1 - 1e-4:
+            out.append(f"epsilon = {self.epsilon:.3g} is at the edge of (0, 1): the log may not inform it")
+        if "eta" in self.params and self.eta is not None and not 1e-3 < self.eta < 1e3:
+            out.append(f"eta = {self.eta:.3g} is at the edge of its range: the log may not inform it")
+        return out
+
     def as_dict(self) -> dict:
         def finite(x):
             return None if x is None or not math.isfinite(x) else float(x)
@@ -375,7 +389,7 @@ class FitReport(NamedTuple):
                 "interval": {k: None if v is None or not all(map(math.isfinite, v)) else [float(x) for x in v]
                              for k, v in self.interval.items()},
                 "iterations": self.iterations, "params": list(self.params), "method": self.method,
-                "converged": self.converged, "stderr_space": STDERR_SPACE}
+                "converged": self.converged, "stderr_space": STDERR_SPACE, "warnings": self.warnings}
 
 
 def _intervals(raw: dict[str, jax.Array], hessian: np.ndarray):

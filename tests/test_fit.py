@@ -193,3 +193,21 @@ def test_exact_fit_refuses_a_task_it_cannot_enumerate(tmp_path, capsys):
     write_session(log, _session(object_collecting(size=3, n_classes=2), steps=5, unknown=10))
     assert main(["fit", str(log)]) == 2
     assert "use --method particles" in capsys.readouterr().err
+
+
+def test_a_failed_fit_says_so(tmp_path, capsys):
+    """An evidence lower at the end than at the start, and a parameter at its range's edge, are warnings
+    (on stderr, and a warnings list in the JSON); a sound fit has none."""
+    import json
+
+    from birl_jax.cli import main
+
+    log = tmp_path / "s.jsonl"
+    assert main(["simulate", "--task", "chain", "--steps", "30", "--out", str(log)]) == 0
+    capsys.readouterr()
+    assert main(["fit", str(log), "--lr", "10", "--json"]) == 0
+    captured = capsys.readouterr()
+    warnings = json.loads(captured.out)["warnings"]
+    assert any("ended lower than it started" in w for w in warnings) and "warning:" in captured.err
+    assert main(["fit", str(log), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["warnings"] == []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 from birl_jax.cli.learning import add_learning_options, run_config
 from birl_jax.cli.options import (
@@ -237,6 +238,8 @@ def _cmd_fit(args) -> int:
         raise UsageError(f"--method: {method!r} is not allowed; allowed: {', '.join(FIT_METHODS)}")
     session, options, config, seed = _read_log(args)
     report = _fit_of(options, session, method, options["params"], config, seed)
+    for warning in report.warnings:
+        print(f"birl-jax fit: warning: {warning}", file=sys.stderr)
     if args.json:
         print(json.dumps(report.as_dict(), allow_nan=False))
         return 0
