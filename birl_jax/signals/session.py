@@ -51,6 +51,7 @@ Axes: H hypotheses, C meanings, d signal dimensions, T steps.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -280,139 +281,150 @@ def _choose_action(config: SignalsConfig, keys, optimal_here, follow, confident,
     return jnp.where(explore, random_action, greedy).astype(jnp.int32)
 
 
+class _Tables(NamedTuple):
+    """A session's constant arrays."""
+
+    next_state: jax.Array  # [S, A] int32
+    optimal: jax.Array  # [H, S, A] bool
+    goals: jax.Array  # [H] int32
+    signals: jax.Array  # [n, d] the signal set
+    class_table: jax.Array  # [C, n_max] int32 each meaning's rows (padded)
+    class_counts: jax.Array  # [C] int32
+
+
+def _score(config: SignalsConfig, state: SessionState, active) -> jax.Array:
+    """The hypotheses' scores ``[H]``: log-likelihoods, plus the power prior where asked."""
+    if config.power_prior:
+        return state.log_lik + jnp.where(active, _power_term(state.stats), 0.0)
+    return state.log_lik
+
+
+def _init(tables: _Tables, config: SignalsConfig, key) -> tuple[SessionState, jax.Array]:
+    """The session before any step, and each meaning's dispatch order ``[C, n_max]``."""
+    num_hyp, num_states = tables.optimal.shape[:2]
+    count, dim, dtype = tables.class_table.shape[0], tables.signals.shape[1], tables.signals.dtype
+    steps = config.steps - config.calibration
+    k_order, k_state, k_target, _ = jax.random.split(key, 4)  # 4: the streams of results/signals
+    valid = jnp.arange(tables.class_table.shape[1])[None, :] < tables.class_counts[:, None]
+    order = jnp.argsort(jnp.where(valid, jax.random.uniform(k_order, tables.class_table.shape), 2.0), axis=1)
+    leading = 1 if config.calibration else num_hyp
+    stats = decoder.empty_stats((leading, count), dim, dtype)
+    pooled = decoder.empty_stats((), dim, dtype)
+    confusion = jnp.full((leading, count, count), 1.0 / count, dtype)
+    draws = jnp.zeros(count, jnp.int32)
+    if config.calibration:
+        (stats, pooled, confusion), draws = _calibrate(config, tables.signals, tables.class_table,
+                                                       tables.class_counts, order, (stats, pooled, confusion))
+    state = SessionState(
+        state=jax.random.randint(k_state, (), 0, num_states, jnp.int32),
+        target=jax.random.randint(k_target, (), 0, num_hyp, jnp.int32),
+        stats=stats, pooled=pooled, confusion=confusion,
+        log_lik=jnp.zeros(num_hyp, dtype), agreement=jnp.zeros(num_hyp, dtype), draws=draws,
+        history=jnp.zeros((steps, dim), dtype), meanings=jnp.full(steps, -1, jnp.int32),
+        tasks_right=jnp.zeros((), jnp.int32), tasks_wrong=jnp.zeros((), jnp.int32))
+    return state, order
+
+
+def _step(tables: _Tables, config: SignalsConfig, carry, t):
+    """One interaction step: the robot acts, the teacher sends a recorded signal, the learner learns it."""
+    state, order, run_key = carry
+    k_tie, k_greedy, k_random, k_explore, k_meaning, k_tie2, k_target = jax.random.split(
+        jax.random.fold_in(run_key, t), 7)
+    active = (config.calibration > 0) | (t >= config.init_steps)
+    scores = _score(config, state, active)
+    probs = confidence_probs(scores, config.confidence_rule)
+    follow = _argmax_random(k_tie, scores)
+    confident = probs[follow] > config.confidence
+
+    # 1. the robot acts
+    s = state.state
+    optimal_here = tables.optimal[:, s, :]  # [H, A]
+    action = _choose_action(config, (k_greedy, k_random, k_explore), optimal_here, follow, confident, active)
+
+    # 2. the teacher's meaning and a recorded signal of it (the dispatcher's next of that meaning)
+    count = tables.class_table.shape[0]
+    intended = meaning_probs(config.frame, tables.optimal[state.target, s][None], action, config.teacher_alpha)[0]
+    meaning = jax.random.choice(k_meaning, count, p=intended).astype(jnp.int32)
+    position = order[meaning, state.draws[meaning] % tables.class_counts[meaning]]
+    row, draws = tables.class_table[meaning, position], state.draws.at[meaning].add(1)
+    state, metrics, info = _learn(tables, config, state._replace(draws=draws), s, action, tables.signals[row],
+                                  meaning, t, active, (k_tie2, k_target))
+    return (state, order, run_key), (metrics, (s, action, row), info)
+
+
+def _learn(tables: _Tables, config: SignalsConfig, state: SessionState, s, action, x, meaning, t, active, keys):
+    """Steps 3 and 4: the signal ``x`` [d] of the teacher's ``meaning`` after ``action`` in ``s``, learned; returns
+    the state, the step's metrics and its info."""
+    k_tie2, k_target = keys
+    num_hyp, dim, dtype = tables.optimal.shape[0], x.shape[0], x.dtype
+    calibrating = config.calibration > 0
+    optimal_here = tables.optimal[:, s, :]  # [H, A]
+
+    # 3. every hypothesis's likelihood of it, then its decoder absorbs it
+    weights = meaning_probs(config.frame, optimal_here, action, config.learner_alpha).astype(dtype)  # [H, C]
+    prior = decoder.prior_of(config.prior, state.pooled, dim, dtype)
+    log_t = decoder.log_predictive(state.stats, prior, x[None, None, None], config.shrink)[..., 0]  # [H|1, C]
+    class_post = jax.nn.softmax(log_t, axis=-1)
+    increment = _increment(config, weights, log_t, class_post, state.confusion)
+    log_lik = state.log_lik + jnp.where(active, increment, 0.0)
+    if config.labels == "posterior":  # each signal's meaning under h given the signal: W[h, c] t_hc(x), normalised
+        weights = jnp.where(active, jax.nn.softmax(jnp.log(weights) + log_t, axis=-1), weights)
+    if not calibrating:
+        state = _absorb(state, x, weights, class_post)
+    state = state._replace(
+        log_lik=log_lik, agreement=state.agreement + weights[:, meaning],
+        history=state.history.at[t].set(x), meanings=state.meanings.at[t].set(meaning))
+
+    # 4. confidence, and a target reached
+    scores = _score(config, state, active)
+    probs = confidence_probs(scores, config.confidence_rule)
+    best = _argmax_random(k_tie2, scores)
+    confident = probs[best] > config.confidence
+    moved_to = tables.next_state[s, action]
+    reached = confident & (moved_to == tables.goals[best])
+    target_before = state.target
+    right = reached & (best == target_before)
+    target_posterior = jax.nn.softmax(scores)[state.target]
+    accuracy = _decoder_accuracy(config, state, best, t + 1)
+    labels_right = state.agreement[best] / (t + 1)
+    new_target = (state.target + 1 + jax.random.randint(k_target, (), 0, max(num_hyp - 1, 1), jnp.int32)) % num_hyp
+    switched = _task_done(state, best, new_target, propagate_decoders=not calibrating)
+    state = jax.tree.map(lambda a, b: jnp.where(reached, a, b), switched, state)
+    state = state._replace(state=moved_to, tasks_right=state.tasks_right + right,
+                           tasks_wrong=state.tasks_wrong + (reached & ~right))
+    metrics = {"tasks_right": state.tasks_right, "tasks_wrong": state.tasks_wrong,
+               "decoder_accuracy": accuracy, "labels_right": labels_right,
+               "target_posterior": target_posterior, "confident": confident}
+    info = {"meanings": meaning, "best": best, "reached": jnp.where(reached, jnp.where(right, 1, -1), 0),
+            "target": target_before}
+    return state, metrics, info
+
+
 def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype=jnp.float32):
     """``one_run(key_data [2], mixture) -> (metrics, log, info)`` for ``runner.runner_of`` (``mixture`` unused).
 
     ``metrics[name]`` ``[steps + 1]`` for ``SIGNAL_METRICS``; ``log = (states, actions, signal_rows)`` ``[steps]``
     (``signal_rows``: the row of ``data`` sent, -1 during calibration); ``info``: ``meanings``, ``best`` (the most
     probable hypothesis after the step), ``reached`` (+1 right, -1 wrong, 0), ``target`` (the teacher's, before
-    the step's switch) ``[steps]`` and ``final_log_lik`` ``[H]``.
+    the step's switch) ``[steps]`` and ``final_log_lik`` ``[H]``. ``one_run.replay`` reruns the learner over a
+    logged session.
     """
-    count_meanings = num_meanings(config.frame)
-    next_state = jnp.asarray(world.next_state)
-    optimal = jnp.asarray(world.optimal)
-    goals = jnp.asarray(world.goals)
-    signals = jnp.asarray(data.signals, dtype)
-    class_table, class_counts = (jnp.asarray(a) for a in data.class_indices(count_meanings))
-    num_hyp = world.num_hypotheses
-    dim = data.dim
-    calibrating = config.calibration > 0
-    interaction_steps = config.steps - config.calibration
-    frame, rule = config.frame, config.confidence_rule
-
-    def draw(order, draws, meaning):
-        """The row of the next signal of ``meaning`` and the updated counters."""
-        position = order[meaning, draws[meaning] % class_counts[meaning]]
-        return class_table[meaning, position], draws.at[meaning].add(1)
-
-    def score(state: SessionState, active):
-        scores = state.log_lik
-        if config.power_prior:
-            scores = scores + jnp.where(active, _power_term(state.stats), 0.0)
-        return scores
-
-    def init(key) -> tuple[SessionState, jax.Array]:
-        """The session before any step, and each meaning's dispatch order ``[C, n_max]``."""
-        k_order, k_state, k_target, _ = jax.random.split(key, 4)  # 4: the streams of results/signals
-        valid = jnp.arange(class_table.shape[1])[None, :] < class_counts[:, None]
-        order = jnp.argsort(jnp.where(valid, jax.random.uniform(k_order, class_table.shape), 2.0), axis=1)
-        leading = 1 if calibrating else num_hyp
-        stats = decoder.empty_stats((leading, count_meanings), dim, dtype)
-        pooled = decoder.empty_stats((), dim, dtype)
-        confusion = jnp.full((leading, count_meanings, count_meanings), 1.0 / count_meanings, dtype)
-        draws = jnp.zeros(count_meanings, jnp.int32)
-        if calibrating:
-            (stats, pooled, confusion), draws = _calibrate(config, signals, class_table, class_counts, order,
-                                                           (stats, pooled, confusion))
-        state = SessionState(
-            state=jax.random.randint(k_state, (), 0, world.num_states, jnp.int32),
-            target=jax.random.randint(k_target, (), 0, num_hyp, jnp.int32),
-            stats=stats, pooled=pooled, confusion=confusion,
-            log_lik=jnp.zeros(num_hyp, dtype), agreement=jnp.zeros(num_hyp, dtype), draws=draws,
-            history=jnp.zeros((interaction_steps, dim), dtype), meanings=jnp.full(interaction_steps, -1, jnp.int32),
-            tasks_right=jnp.zeros((), jnp.int32), tasks_wrong=jnp.zeros((), jnp.int32))
-        return state, order
-
-    def step(carry, t):
-        state, order, run_key = carry
-        k_tie, k_greedy, k_random, k_explore, k_meaning, k_tie2, k_target = jax.random.split(
-            jax.random.fold_in(run_key, t), 7)
-        active = calibrating | (t >= config.init_steps)
-        scores = score(state, active)
-        probs = confidence_probs(scores, rule)
-        follow = _argmax_random(k_tie, scores)
-        confident = probs[follow] > config.confidence
-
-        # 1. the robot acts
-        s = state.state
-        optimal_here = optimal[:, s, :]  # [H, A]
-        action = _choose_action(config, (k_greedy, k_random, k_explore), optimal_here, follow, confident, active)
-
-        # 2. the teacher's meaning and signal
-        intended = meaning_probs(frame, optimal[state.target, s][None], action, config.teacher_alpha)[0]
-        meaning = jax.random.choice(k_meaning, count_meanings, p=intended).astype(jnp.int32)
-        row, draws = draw(order, state.draws, meaning)
-        state, metrics, info = learn(state._replace(draws=draws), s, action, signals[row], meaning, t, active,
-                                     (k_tie2, k_target))
-        return (state, order, run_key), (metrics, (s, action, row), info)
-
-    def learn(state: SessionState, s, action, x, meaning, t, active, keys):
-        """Steps 3 and 4: the signal ``x`` [d] of the teacher's ``meaning`` after ``action`` in ``s``, learned."""
-        k_tie2, k_target = keys
-        optimal_here = optimal[:, s, :]  # [H, A]
-
-        # 3. every hypothesis's likelihood of it, then its decoder absorbs it
-        weights = meaning_probs(frame, optimal_here, action, config.learner_alpha).astype(dtype)  # [H, C]
-        prior = decoder.prior_of(config.prior, state.pooled, dim, dtype)
-        log_t = decoder.log_predictive(state.stats, prior, x[None, None, None], config.shrink)[..., 0]  # [H|1, C]
-        class_post = jax.nn.softmax(log_t, axis=-1)
-        increment = _increment(config, weights, log_t, class_post, state.confusion)
-        log_lik = state.log_lik + jnp.where(active, increment, 0.0)
-        if config.labels == "posterior":  # each signal's meaning under h given the signal: W[h, c] t_hc(x), normalised
-            weights = jnp.where(active, jax.nn.softmax(jnp.log(weights) + log_t, axis=-1), weights)
-        if not calibrating:
-            state = _absorb(state, x, weights, class_post)
-        state = state._replace(
-            log_lik=log_lik, agreement=state.agreement + weights[:, meaning],
-            history=state.history.at[t].set(x), meanings=state.meanings.at[t].set(meaning))
-
-        # 4. confidence, and a target reached
-        scores = score(state, active)
-        probs = confidence_probs(scores, rule)
-        best = _argmax_random(k_tie2, scores)
-        confident = probs[best] > config.confidence
-        moved_to = next_state[s, action]
-        reached = confident & (moved_to == goals[best])
-        target_before = state.target
-        right = reached & (best == target_before)
-        target_posterior = jax.nn.softmax(scores)[state.target]
-        accuracy = _decoder_accuracy(config, state, best, t + 1)
-        labels_right = state.agreement[best] / (t + 1)
-        new_target = (state.target + 1 + jax.random.randint(k_target, (), 0, max(num_hyp - 1, 1), jnp.int32)) % num_hyp
-        switched = _task_done(state, best, new_target, propagate_decoders=not calibrating)
-        state = jax.tree.map(lambda a, b: jnp.where(reached, a, b), switched, state)
-        state = state._replace(state=moved_to, tasks_right=state.tasks_right + right,
-                               tasks_wrong=state.tasks_wrong + (reached & ~right))
-        metrics = {"tasks_right": state.tasks_right, "tasks_wrong": state.tasks_wrong,
-                   "decoder_accuracy": accuracy, "labels_right": labels_right,
-                   "target_posterior": target_posterior, "confident": confident}
-        info = {"meanings": meaning, "best": best, "reached": jnp.where(reached, jnp.where(right, 1, -1), 0),
-                "target": target_before}
-        return state, metrics, info
+    class_table, class_counts = (jnp.asarray(a) for a in data.class_indices(num_meanings(config.frame)))
+    tables = _Tables(jnp.asarray(world.next_state), jnp.asarray(world.optimal), jnp.asarray(world.goals),
+                     jnp.asarray(data.signals, dtype), class_table, class_counts)
+    num_hyp, pad = world.num_hypotheses, config.calibration
 
     def one_run(key_data, mixture=None):
         del mixture
         run_key = jax.random.wrap_key_data(key_data)
-        state, order = init(jax.random.fold_in(run_key, 2**31 - 1))
-        (state, _, _), (metrics, log, info) = jax.lax.scan(step, (state, order, run_key),
-                                                           jnp.arange(interaction_steps))
+        state, order = _init(tables, config, jax.random.fold_in(run_key, 2**31 - 1))
+        (state, _, _), (metrics, log, info) = jax.lax.scan(functools.partial(_step, tables, config),
+                                                           (state, order, run_key), jnp.arange(config.steps - pad))
         start = {"tasks_right": 0, "tasks_wrong": 0, "decoder_accuracy": jnp.nan, "labels_right": jnp.nan,
                  "target_posterior": 1.0 / num_hyp, "confident": 0}
-        lead = 1 + config.calibration
-        metrics = {name: jnp.concatenate([jnp.full(lead, start[name], jnp.float32),
+        metrics = {name: jnp.concatenate([jnp.full(1 + pad, start[name], jnp.float32),
                                           metrics[name].astype(jnp.float32)]) for name in SIGNAL_METRICS}
-        if calibrating:  # during calibration the robot stands still and sends labelled signals
-            pad = config.calibration
+        if pad:  # during calibration the robot stands still and sends labelled signals
             log = tuple(jnp.concatenate([jnp.full(pad, -1, part.dtype), part]) for part in log)
             info = {name: jnp.concatenate([jnp.full(pad, -1 if name != "reached" else 0, value.dtype), value])
                     for name, value in info.items()}
@@ -423,13 +435,13 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
         """The learner over a logged session (``[T]`` states, actions and meanings, ``[T, d]`` signals) with the
         run's key: its final ``SessionState`` and the per-step ``metrics`` and ``info`` of ``one_run``."""
         run_key = jax.random.wrap_key_data(key_data)
-        state, _ = init(jax.random.fold_in(run_key, 2**31 - 1))
+        state, _ = _init(tables, config, jax.random.fold_in(run_key, 2**31 - 1))
 
         def one(state, inputs):
             t, s, action, x, meaning = inputs
             keys = jax.random.split(jax.random.fold_in(run_key, t), 7)
-            state, metrics, info = learn(state._replace(state=s), s, action, x, meaning, t,
-                                         t >= config.init_steps, (keys[5], keys[6]))
+            state, metrics, info = _learn(tables, config, state._replace(state=s), s, action, x, meaning, t,
+                                          t >= config.init_steps, (keys[5], keys[6]))
             return state, (metrics, info)
 
         steps = jnp.arange(states.shape[0])
