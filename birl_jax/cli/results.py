@@ -75,7 +75,9 @@ def _cmd_summary(args) -> int:
     if args.compare is not None and len(parse_list(args.compare, "compare", str)) != 2:
         raise UsageError(f"--compare: two comma-separated strategies (e.g. active,random), got {args.compare!r}")
     metrics, conditions = _read_running(args.dir)
-    if "tasks_right" in metrics:  # a sweep of sessions with unlabelled signals
+    from birl_jax.signals.report import is_signals_sweep
+
+    if is_signals_sweep(metrics):
         from birl_jax.cli.signals import summary_signals
 
         return summary_signals(args, metrics, conditions)
@@ -172,7 +174,9 @@ def _cmd_plot(args) -> int:
             raise UsageError(f"{flag}: {value!r} is not allowed; allowed: {', '.join(allowed)}")
     output_file("--out", args.out, ".png")
     metrics, conditions = _read(args.dir)
-    if "tasks_right" in metrics:  # a sweep of sessions with unlabelled signals
+    from birl_jax.signals.report import is_signals_sweep
+
+    if is_signals_sweep(metrics):
         from birl_jax.cli.signals import plot_signals_sweep
 
         return plot_signals_sweep(args, metrics, conditions)

@@ -30,7 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["PRIORS", "Prior", "Stats", "absorb", "cholesky", "class_log_probs", "empty_stats", "fit_stats",
+__all__ = ["PRIORS", "Prior", "Stats", "absorb", "cholesky", "empty_stats", "fit_stats",
            "forward_solve", "log_predictive", "prior_of", "propagate"]
 
 PRIORS = ("pooled", "fixed")
@@ -161,8 +161,3 @@ def log_predictive(stats: Stats, prior: Prior, signals: jax.Array, shrink: float
     dof = dof[..., None]
     return (jax.scipy.special.gammaln((dof + dim) / 2) - jax.scipy.special.gammaln(dof / 2)
             - dim / 2 * jnp.log(dof * jnp.pi) - log_det[..., None] - (dof + dim) / 2 * jnp.log1p(maha / dof))
-
-
-def class_log_probs(log_densities: jax.Array) -> jax.Array:
-    """``log p(c | signal)`` from the meanings' predictive log densities ``[..., C]`` (equal class priors)."""
-    return jax.nn.log_softmax(log_densities, axis=-1)
