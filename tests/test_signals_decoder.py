@@ -116,7 +116,7 @@ def test_session_posterior_is_the_closed_form_marginal_likelihood(num_hyp, seed)
     signals = np.concatenate([rng.normal(size=(30, 2)), rng.normal(size=(30, 2)) + [2.0, -1.0]])
     data = check_signals(signals, np.repeat([1, 2], 30), 2, "oracle")
     config = SignalsConfig(signals="oracle", likelihood="model", prior="fixed", shrink=0.0, learner_alpha=0.0,
-                           teacher_alpha=0.0, init_steps=0, confidence=1.0, strategy="random", steps=24)
+                           teacher_alpha=0.0, init_steps=0, confidence=1.0, planner="random", steps=24)
     with jax.enable_x64(True):
         data = data._replace(signals=signals)  # float64 features
         run = jax.jit(make_signals_run(world, data, config, dtype=jnp.float64))

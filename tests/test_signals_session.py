@@ -51,7 +51,7 @@ def test_bad_signal_files_are_refused_in_one_line(tmp_path, capsys, arrays, mess
 def test_signals_are_drawn_without_replacement_then_cycled():
     rng = np.random.default_rng(0)
     data = datasets.check_signals(rng.normal(size=(10, 2)), np.repeat([1, 2], 5), 2, "five each")
-    config = SignalsConfig(signals="x", steps=40, strategy="random", confidence=1.0)
+    config = SignalsConfig(signals="x", steps=40, planner="random", confidence=1.0)
     _, (_, _, rows), info = jax.jit(make_signals_run(gridworld(3), data, config))(
         jax.random.key_data(jax.random.key(3)))
     rows, meanings = np.asarray(rows), np.asarray(info["meanings"])
@@ -119,7 +119,9 @@ def test_run_and_sweep_commands(tmp_path, capsys):
     assert [int(line.split()[0]) for line in out.splitlines() if line.strip()[:1].isdigit()] == [0, 20, 40]
     assert (tmp_path / "run.png").stat().st_size > 1000
     assert main(["run", "--task", "gridworld:3", "--signals", EASY, "--strategy", "active"]) == 2
-    assert "allowed: random, greedy, egreedy" in capsys.readouterr().err
+    assert "--strategy: a world task's robot is driven by --planner" in capsys.readouterr().err
+    assert main(["run", "--task", "gridworld:3", "--signals", EASY, "--planner", "teleport"]) == 2
+    assert "planner must be one of random, greedy, epsilon-greedy" in capsys.readouterr().err
 
     out = tmp_path / "sweep"
     args = ["sweep", "--task", "gridworld:3", "--signals", EASY, "--runs", "3", "--steps", "30", "--chunk-runs", "2",
@@ -129,8 +131,8 @@ def test_run_and_sweep_commands(tmp_path, capsys):
     for name in ("tasks_right", "tasks_wrong", "decoder_accuracy"):
         assert metrics[name].shape == (2, 3, 31)
     conditions = json.loads((out / "conditions.json").read_text())
-    assert [(c["strategy"], c["calibration"], c["likelihood"]) for c in conditions] == \
-        [("egreedy", 0, "matching"), ("egreedy", 0, "simple")]
+    assert [(c["planner"], c["calibration"], c["likelihood"]) for c in conditions] == \
+        [("epsilon-greedy", 0, "matching"), ("epsilon-greedy", 0, "simple")]
     first = {name: metrics[name] for name in metrics.files}
     for chunk in (out / "chunks").glob("*_r000002-000003.npz"):  # killed before its last run range, resumed
         chunk.unlink()

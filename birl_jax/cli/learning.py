@@ -223,8 +223,7 @@ def _register_run(sub) -> None:
     run = Command(sub, "run", "one learning run; prints its metrics every --print-every steps", _cmd_run)
     add_task_options(run)
     run.add("--profile", type=int, default=3, help="the teacher's Table I profile, 1..8")
-    run.add("--strategy", default="active", help="query states: active or random (a world task: random, greedy or "
-            "egreedy, default egreedy)")
+    run.add("--strategy", default="active", help="query states: active or random (a world task: see --planner)")
     run.add("--steps", type=int, default=200, help="interaction steps")
     run.add("--seed", type=seed_int, default=0, help="the run's seed (run 0 of a sweep with this seed)")
     run.add("--print-every", type=int, default=20, help="print the metrics every this many steps")
@@ -242,7 +241,7 @@ def _register_sweep(sub) -> None:
     add_task_options(sweep)
     sweep.add("--profiles", default="1,2,3,4,5,6,7,8", help="comma-separated Table I profiles 1..8")
     sweep.add("--strategies", default="active,random", help="comma-separated query strategies: active, random (a "
-              "world task: random, greedy, egreedy; default egreedy)")
+              "world task: see --planners)")
     sweep.add("--runs", type=int, default=16, help="runs per condition")
     sweep.add("--steps", type=int, default=200, help="interaction steps per run")
     sweep.add("--seed", type=seed_int, default=0, help="the sweep's seed: run r's key is fold_in(key(seed), r)")
@@ -264,6 +263,9 @@ def _register_sweep(sub) -> None:
     _add_signal_options(sweep)
     sweep.add("--calibrations", default_text="--calibration's value",
               help="world tasks: comma-separated calibration lengths, one condition each (0: self-calibrating)")
+    sweep.add("--planners", default_text="--planner's value",
+              help="world tasks: comma-separated planners (random, greedy, epsilon-greedy, task-uncertainty, "
+                   "signal-uncertainty, signal-and-goal), one condition each")
     sweep.add("--likelihoods", default_text="--likelihood's value",
               help="world tasks: comma-separated likelihoods (matching, simple, model), one condition each")
 

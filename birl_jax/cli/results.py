@@ -73,7 +73,8 @@ def _cmd_summary(args) -> int:
     from birl_jax.report import SUMMARY_METRICS, comparison_table, markdown_table
 
     if args.compare is not None and len(parse_list(args.compare, "compare", str)) != 2:
-        raise UsageError(f"--compare: two comma-separated strategies (e.g. active,random), got {args.compare!r}")
+        raise UsageError("--compare: two comma-separated strategies (e.g. active,random; a signal sweep: planners, "
+                         f"e.g. signal-and-goal,greedy), got {args.compare!r}")
     metrics, conditions = _read_running(args.dir)
     from birl_jax.signals.report import is_signals_sweep
 
@@ -222,8 +223,9 @@ def _register_summary(sub) -> None:
                               "last step)")
     summary.add_argument("--compare", default=None,
                          help="two strategies, e.g. active,random: paired comparison of their steps to solve "
-                              "(median difference, 95 %% bootstrap interval, Wilcoxon p), per profile and pooled "
-                              "(default: none)")
+                              "(median difference, 95 %% bootstrap interval, Wilcoxon p), per profile and pooled; "
+                              "a signal sweep: two planners (e.g. signal-and-goal,greedy, epsilon-greedy:0.5), their "
+                              "steps to the first target (default: none)")
     summary.add_argument("--json", action="store_true",
                          help="print one JSON object: conditions (and comparison with --compare)")
     summary.set_defaults(handler=_cmd_summary)

@@ -18,24 +18,24 @@ _COLUMNS = (("tasks_right", "right", "5.0f"), ("tasks_wrong", "wrong", "5.0f"),
             ("target_posterior", "target posterior", "16.3f"), ("confident", "confident", "9.0f"))
 
 
-def _setup(options: dict, steps: int, strategy: str, explicit_strategy: bool):
-    """``(world, signal set, SignalsConfig)`` of the resolved options; every error names its flag."""
+def _setup(options: dict, steps: int, strategy_flag: str | None):
+    """``(world, signal set, SignalsConfig)`` of the resolved options; every error names its flag.
+    ``strategy_flag``: the particle learner's ``--strategy``/``--strategies`` if given, which a world task refuses
+    (its robot is driven by ``--planner``)."""
     from birl_jax.signals.datasets import SignalsError, load_signals
     from birl_jax.signals.frames import num_meanings
-    from birl_jax.signals.session import SIGNAL_STRATEGIES, SignalsConfig
+    from birl_jax.signals.planners import PLANNERS
+    from birl_jax.signals.session import SignalsConfig
     from birl_jax.signals.worlds import WorldError, parse_world
 
     if options.get("signals") is None:
         raise UsageError("--signals: a world task needs the teacher's signals: an .npz with X [n, d] and Y [n] "
                          "(labels 1..C), or synthetic:d=2,quality=0.9-1.0")
-    if not explicit_strategy:
-        strategy = "egreedy"
-    if strategy not in SIGNAL_STRATEGIES:
-        raise UsageError(f"--strategy: {strategy!r} is not allowed on a world task; allowed: "
-                         f"{', '.join(SIGNAL_STRATEGIES)}")
+    if strategy_flag is not None:
+        raise UsageError(f"{strategy_flag}: a world task's robot is driven by --planner (sweep: --planners); "
+                         f"allowed: {', '.join(PLANNERS)}")
     batch = options.get("batch_runs")
-    config = config_from(SignalsConfig, options, steps=steps, strategy=strategy,
-                         batch_runs=1 if batch is None else batch)
+    config = config_from(SignalsConfig, options, steps=steps, batch_runs=1 if batch is None else batch)
     try:
         world = parse_world(options["task"])
         data = load_signals(options["signals"], num_meanings(config.frame))
@@ -57,12 +57,12 @@ def run_signals(args, options: dict) -> int:
     from birl_jax.signals.sweep import signals_runner
 
     steps, every = integer(options, "steps"), integer(options, "print_every")
-    world, data, config = _setup(options, steps, options["strategy"], args.strategy is not None)
+    world, data, config = _setup(options, steps, "--strategy" if args.strategy is not None else None)
     start = time.perf_counter()
     result = run_batch(signals_runner(world, data, config), options["seed"], [0], np.zeros(8))
     metrics = result.metrics
     print(f"birl-jax run: {world.spec} ({world.num_hypotheses} hypotheses), signals {data.spec} "
-          f"({data.signals.shape[0]} x {data.dim}), {config.frame} frame, {config.strategy}, {config.likelihood} "
+          f"({data.signals.shape[0]} x {data.dim}), {config.frame} frame, {config.planner} planner, {config.likelihood} "
           f"likelihood, calibration {config.calibration}, {steps} steps, seed {options['seed']} "
           f"({time.perf_counter() - start:.1f} s with compilation)")
     print("columns: right / wrong = identified targets reached so far; decoder accuracy = the identified (or most "
@@ -77,7 +77,7 @@ def run_signals(args, options: dict) -> int:
     if args.plot:
         from birl_jax.signals.report import plot_signals
 
-        condition = {"strategy": config.strategy, "calibration": config.calibration, "likelihood": config.likelihood}
+        condition = {"planner": config.planner, "calibration": config.calibration, "likelihood": config.likelihood}
         plot_signals({name: value[None] for name, value in metrics.items()}, [condition], args.plot, title=f"{world.spec}, {data.spec}, seed {options['seed']}")
         print(f"wrote {args.plot}")
     return 0
@@ -124,7 +124,7 @@ def replay_signals(args) -> int:
         lines = [json.loads(line) for line in f if line.strip()]
     header, steps = lines[0], lines[1:]
     try:
-        config = SignalsConfig(**header["config"])
+        config = SignalsConfig.from_dict(header["config"])
         world = parse_world(header["task"])
     except (KeyError, TypeError, ValueError, WorldError) as err:
         raise UsageError(f"LOG: {args.log}: not a readable signal session header ({err})") from None
@@ -159,25 +159,33 @@ def replay_signals(args) -> int:
 
 
 def sweep_signals(args, options: dict) -> int:
-    """``birl-jax sweep --task gridworld:5 --signals ...``: strategies x calibrations x likelihoods, chunked."""
+    """``birl-jax sweep --task gridworld:5 --signals ...``: planners x calibrations x likelihoods, chunked."""
     from birl_jax.progress import Progress
-    from birl_jax.signals.session import LIKELIHOODS, SIGNAL_STRATEGIES
+    from birl_jax.signals.planners import PLANNERS
+    from birl_jax.signals.session import LIKELIHOODS
     from birl_jax.signals.sweep import make_conditions, run_signals_sweep
     from birl_jax.sweep import SweepError
 
     runs, steps = integer(options, "runs"), integer(options, "steps")
     explicit = options.get("strategies") not in (None, "active,random") or args.strategies is not None
-    strategies = parse_list(options["strategies"], "strategies", str, SIGNAL_STRATEGIES) if explicit \
-        else ["egreedy"]
+    planners = parse_list(options.get("planners") or options.get("planner") or "epsilon-greedy", "planners", str)
+    for token in planners:
+        if token.partition(":")[0] not in PLANNERS:
+            raise UsageError(f"--planners: {token!r} is not a planner; allowed: {', '.join(PLANNERS)} "
+                             "(epsilon-greedy:E sets its epsilon)")
     calibrations = parse_list(options.get("calibrations") or str(options.get("calibration") or 0), "calibrations",
                               int)
     likelihoods = parse_list(options.get("likelihoods") or options.get("likelihood") or "matching", "likelihoods",
                              str, LIKELIHOODS)
-    for field, values in (("strategies", strategies), ("calibrations", calibrations), ("likelihoods", likelihoods)):
+    for field, values in (("planners", planners), ("calibrations", calibrations), ("likelihoods", likelihoods)):
         if len(set(values)) != len(values):
             raise UsageError(f"--{field}: each value at most once, got {values}")
-    world, data, config = _setup({**options, "calibration": max(calibrations)}, steps, strategies[0], True)
-    conditions = make_conditions(strategies, calibrations, likelihoods)
+    world, data, config = _setup({**options, "calibration": max(calibrations)}, steps,
+                                 "--strategies" if explicit else None)
+    try:
+        conditions = make_conditions(planners, calibrations, likelihoods)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
     try:
         for condition in conditions:
             type(config)(**{**config.describe(), **condition})  # every condition valid before any work
@@ -200,19 +208,30 @@ def _default_steps(last: int) -> list[int]:
 
 
 def summary_signals(args, metrics: dict, conditions: list[dict]) -> int:
-    """``summary`` of a signal sweep: first targets and right / wrong tasks per N steps, with intervals."""
-    from birl_jax.signals.report import summarize_signals, summary_markdown
+    """``summary`` of a signal sweep: first targets and right / wrong tasks per N steps, with intervals;
+    ``--compare A,B``: two planners' steps to the first target, paired."""
+    from birl_jax.signals import report
 
     last = metrics["tasks_right"].shape[2] - 1
     steps = _default_steps(last) if args.steps is None else parse_list(args.steps, "steps", int)
     try:
-        rows = summarize_signals(metrics, conditions, steps)
+        rows = report.summarize_signals(metrics, conditions, steps)
     except ValueError as err:
         raise UsageError(f"--steps: {err}") from None
+    planners = None if args.compare is None else tuple(parse_list(args.compare, "compare", str))
+    try:
+        comparison = None if planners is None else report.compare_planners(metrics, conditions, planners)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
     if args.json:
-        print(json.dumps({"conditions": rows}, allow_nan=False))
+        document = {"conditions": rows}
+        if comparison is not None:
+            document["comparison"] = {"planners": list(planners), "rows": comparison}
+        print(json.dumps(document, allow_nan=False))
     else:
-        print(summary_markdown(rows, steps))
+        print(report.summary_markdown(rows, steps))
+        if comparison is not None:
+            print(f"\n{report.comparison_markdown(comparison, planners, last + 1)}")
     return 0
 
 

@@ -2,9 +2,10 @@
 
 Each step (one run; runs are vmapped and sharded by ``birl_jax.runner``):
 
-1. The robot acts: before ``init_steps`` signals, at random; once a hypothesis is identified, greedily
-   toward its goal; otherwise by ``strategy``: ``random``, ``greedy`` (an optimal action of the most
-   probable hypothesis) or ``egreedy`` (greedy, random with probability ``greedy_epsilon``).
+1. The robot acts where it stands: before ``init_steps`` signals, at random; once a hypothesis is identified,
+   greedily toward its goal; otherwise by ``planner`` (``planners``: ``random``, ``greedy``, ``epsilon-greedy``
+   with ``planner_epsilon``, ``task-uncertainty``, ``signal-uncertainty`` with ``planner_samples`` signals,
+   ``signal-and-goal`` with ``planner_goal_weight``).
 2. The teacher means something about that action under its target task (``frames``; error rate
    ``teacher_alpha``) and sends a recorded signal of that meaning, drawn without replacement: each
    meaning's recordings in a random order, per run; once a meaning's recordings are all used they are
@@ -59,20 +60,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from birl_jax.options import option
-from birl_jax.signals import decoder
+from birl_jax.signals import decoder, planners
 from birl_jax.signals.datasets import SignalSet
 from birl_jax.signals.frames import FRAMES, meaning_probs, num_meanings
-from birl_jax.signals.worlds import World
+from birl_jax.signals.worlds import GAMMA, World
 from birl_jax.validation import require_choice, require_integer, require_interval
 
-__all__ = ["CONFIDENCE_RULES", "LABELS", "LIKELIHOODS", "TEMPERINGS", "SIGNAL_METRICS", "SIGNAL_STRATEGIES", "SessionState",
-           "SignalsConfig", "confidence_probs", "make_signals_run"]
+__all__ = ["CONFIDENCE_RULES", "LABELS", "LIKELIHOODS", "TEMPERINGS", "SIGNAL_METRICS",
+           "SessionState", "SignalsConfig", "confidence_probs", "make_signals_run"]
 
 LIKELIHOODS = ("matching", "simple", "model")
 CONFIDENCE_RULES = ("normalized", "pairwise")
 LABELS = ("prior", "posterior")
 TEMPERINGS = ("balanced", "thesis")
-SIGNAL_STRATEGIES = ("random", "greedy", "egreedy")
 # What a run records per step ([steps + 1]; index 0 before any signal).
 SIGNAL_METRICS = ("tasks_right", "tasks_wrong", "decoder_accuracy", "labels_right", "target_posterior", "confident")
 
@@ -89,8 +89,8 @@ def _on_off(text) -> bool:
 
 @dataclasses.dataclass(frozen=True)
 class SignalsConfig:
-    """Static configuration of a session with unlabelled signals (``steps``, ``strategy`` and ``batch_runs`` are
-    set by the command; the rest are its flags)."""
+    """Static configuration of a session with unlabelled signals (``steps`` and ``batch_runs`` are set by the
+    command; the rest are its flags)."""
 
     signals: str | None = option(None, "world tasks: the teacher's signals, an .npz with X [n, d] and Y [n] "
                                  "(labels 1..C) or synthetic:d=2,quality=0.9-1.0", str, shown="none")
@@ -110,9 +110,13 @@ class SignalsConfig:
     tempering: str = option("balanced", "world tasks: the matching likelihood's confusion, balanced or thesis", str)
     labels: str = option("prior", "world tasks: the decoders learn each signal with its label probabilities "
                          "before it (prior: the frame's, the thesis's) or after it (posterior)", str)
-    greedy_epsilon: float = option(0.1, "world tasks: exploration of the egreedy strategy", float)
+    planner: str = option("epsilon-greedy", "world tasks: how the robot chooses where to go: random, greedy, "
+                          "epsilon-greedy, task-uncertainty, signal-uncertainty or signal-and-goal", str)
+    planner_epsilon: float = option(0.1, "world tasks: the random actions' share under epsilon-greedy", float)
+    planner_samples: int = option(20, "world tasks: signals sampled from those received for the signal bonus", int)
+    planner_goal_weight: float = option(3.0, "world tasks: signal-and-goal's weight of the probable goals' values",
+                                        float)
     steps: int = 500
-    strategy: str = "egreedy"
     batch_runs: int = 1
 
     def __post_init__(self):
@@ -122,14 +126,16 @@ class SignalsConfig:
         """Raise ValueError naming the first bad field and what is allowed."""
         name = "SignalsConfig.{}".format
         for field, allowed in (("frame", FRAMES), ("likelihood", LIKELIHOODS), ("prior", decoder.PRIORS),
-                               ("confidence_rule", CONFIDENCE_RULES), ("strategy", SIGNAL_STRATEGIES),
+                               ("confidence_rule", CONFIDENCE_RULES), ("planner", planners.PLANNERS),
                                ("labels", LABELS), ("tempering", TEMPERINGS)):
             require_choice(name(field), getattr(self, field), allowed)
-        for field in ("teacher_alpha", "learner_alpha", "shrink", "calibration_correct", "greedy_epsilon"):
+        for field in ("teacher_alpha", "learner_alpha", "shrink", "calibration_correct", "planner_epsilon"):
             require_interval(name(field), getattr(self, field), 0.0, 1.0)
         require_interval(name("confidence"), self.confidence, 0.5, 1.0)
         require_integer(name("steps"), self.steps, low=1)
         require_integer(name("init_steps"), self.init_steps, low=0)
+        require_integer(name("planner_samples"), self.planner_samples, low=1)
+        require_interval(name("planner_goal_weight"), self.planner_goal_weight, 0.0, 1e6)
         require_integer(name("batch_runs"), self.batch_runs, low=1)
         require_integer(name("calibration"), self.calibration, low=0, high=self.steps - 1,
                         bounds=f"in 0..{self.steps - 1} (below --steps)")
@@ -139,6 +145,18 @@ class SignalsConfig:
 
     def describe(self) -> dict:
         return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, fields: dict) -> SignalsConfig:
+        """The configuration a log header or ``config.json`` describes, the first sweeps' ``strategy`` and
+        ``greedy_epsilon`` read as ``planner`` and ``planner_epsilon``."""
+        fields = dict(fields)
+        if "strategy" in fields:
+            strategy = fields.pop("strategy")
+            fields.setdefault("planner", planners.LEGACY_PLANNERS.get(strategy, strategy))
+        if "greedy_epsilon" in fields:
+            fields.setdefault("planner_epsilon", fields.pop("greedy_epsilon"))
+        return cls(**fields)
 
 
 class SessionState(NamedTuple):
@@ -269,16 +287,51 @@ def _calibrate(config: SignalsConfig, signals, class_table, class_counts, order,
     return decoders, jnp.bincount(meanings, length=count).astype(jnp.int32)
 
 
-def _choose_action(config: SignalsConfig, keys, optimal_here, follow, confident, active):
-    """The robot's action ``[]``: greedy toward ``follow`` when identified, else by ``config.strategy`` (random
-    before ``init_steps``); ``keys``: (greedy, random, explore)."""
+def _choose_action(config: SignalsConfig, keys, optimal_here, follow, confident, active, q_here):
+    """The robot's action ``[]``: greedy toward ``follow`` when identified, else by ``config.planner`` (random
+    before ``init_steps``); ``keys``: (greedy, random, explore); ``q_here [A]`` the bonus planners' values."""
     k_greedy, k_random, k_explore = keys
     greedy = _uniform_among(k_greedy, optimal_here[follow])
     random_action = jax.random.randint(k_random, (), 0, optimal_here.shape[1], jnp.int32)
+    if config.planner in planners.BONUS_PLANNERS:
+        planned = planners.best_action(k_explore, q_here)
+        return jnp.where(confident, greedy, jnp.where(active, planned, random_action)).astype(jnp.int32)
     explore = {"random": True, "greedy": False,
-               "egreedy": jax.random.uniform(k_explore) < config.greedy_epsilon}[config.strategy]
+               "epsilon-greedy": jax.random.uniform(k_explore) < config.planner_epsilon}[config.planner]
     explore = (explore | ~active) & ~confident
     return jnp.where(explore, random_action, greedy).astype(jnp.int32)
+
+
+def _predicted_meanings(config: SignalsConfig, state: SessionState, samples) -> jax.Array:
+    """Each decoder's meaning probabilities ``[N, H, C]`` of ``samples [N, d]``, tempered by its confusion as the
+    likelihood is (``matching``), else its class posterior."""
+    dim, dtype = samples.shape[1], samples.dtype
+    prior = decoder.prior_of(config.prior, state.pooled, dim, dtype)
+    log_t = decoder.log_predictive(state.stats, prior, samples[None, None], config.shrink)  # [H|1, C, N]
+    class_post = jax.nn.softmax(log_t, axis=-2)
+    if config.likelihood == "matching":
+        class_post = jnp.einsum("hij,hjn->hin", _tempering(state.confusion, config.tempering), class_post)
+    return jnp.moveaxis(class_post, -1, 0)
+
+
+def _plan(tables: _Tables, config: SignalsConfig, state: SessionState, scores, t, key) -> jax.Array:
+    """The bonus planner's values ``Q [S, A]`` from the hypotheses' probabilities (the softmax of ``scores``)."""
+    num_states, num_actions = tables.next_state.shape
+    probs = jax.nn.softmax(scores)
+    if config.planner == "task-uncertainty":
+        bonus = planners.task_uncertainty(tables.plan, probs)
+    else:  # N of the t signals received so far, without replacement (all of them while t <= N)
+        steps = state.history.shape[0]
+        order = jnp.argsort(jnp.where(jnp.arange(steps) < t, jax.random.uniform(key, (steps,)), 2.0))
+        picks = order[:min(config.planner_samples, steps)]
+        predicted = _predicted_meanings(config, state, state.history[picks])
+        predicted = jnp.broadcast_to(predicted, (predicted.shape[0], probs.shape[0], predicted.shape[2]))
+        bonus = planners.signal_uncertainty(tables.plan, probs, predicted, (picks < t).astype(probs.dtype))
+    bonus = bonus.reshape(num_states, num_actions)
+    if config.planner != "signal-and-goal":
+        return planners.plan_values(bonus, tables.next_state, GAMMA)
+    values = planners.plan_values(bonus / jnp.maximum(bonus.max(), 1e-30), tables.next_state, GAMMA)
+    return values + config.planner_goal_weight * planners.goal_values(tables.plan, probs).reshape(values.shape)
 
 
 class _Tables(NamedTuple):
@@ -290,6 +343,7 @@ class _Tables(NamedTuple):
     signals: jax.Array  # [n, d] the signal set
     class_table: jax.Array  # [C, n_max] int32 each meaning's rows (padded)
     class_counts: jax.Array  # [C] int32
+    plan: planners.PlanTables | None  # the bonus planners' tables (None for the others)
 
 
 def _score(config: SignalsConfig, state: SessionState, active) -> jax.Array:
@@ -339,7 +393,11 @@ def _step(tables: _Tables, config: SignalsConfig, carry, t):
     # 1. the robot acts
     s = state.state
     optimal_here = tables.optimal[:, s, :]  # [H, A]
-    action = _choose_action(config, (k_greedy, k_random, k_explore), optimal_here, follow, confident, active)
+    q_here = None
+    if config.planner in planners.BONUS_PLANNERS:
+        q_here = _plan(tables, config, state, scores, t, jax.random.fold_in(k_explore, 1))[s]
+    action = _choose_action(config, (k_greedy, k_random, k_explore), optimal_here, follow, confident, active,
+                            q_here)
 
     # 2. the teacher's meaning and a recorded signal of it (the dispatcher's next of that meaning)
     count = tables.class_table.shape[0]
@@ -410,8 +468,12 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
     logged session.
     """
     class_table, class_counts = (jnp.asarray(a) for a in data.class_indices(num_meanings(config.frame)))
+    plan = None
+    if config.planner in planners.BONUS_PLANNERS:
+        plan = planners.plan_tables(config.frame, world.optimal, config.learner_alpha,
+                                    world.q_values if config.planner == "signal-and-goal" else None, dtype)
     tables = _Tables(jnp.asarray(world.next_state), jnp.asarray(world.optimal), jnp.asarray(world.goals),
-                     jnp.asarray(data.signals, dtype), class_table, class_counts)
+                     jnp.asarray(data.signals, dtype), class_table, class_counts, plan)
     num_hyp, pad = world.num_hypotheses, config.calibration
 
     def one_run(key_data, mixture=None):

@@ -1,6 +1,6 @@
 """Sweeps of signal sessions through the particle learner's sweep machinery: chunks, ``--resume``, ``metrics.npz``.
 
-A condition is a ``(strategy, calibration, likelihood)`` triple; the folder layout is ``birl_jax.sweep``'s
+A condition is a ``(planner, calibration, likelihood)`` triple; the folder layout is ``birl_jax.sweep``'s
 (``config.json`` with ``"kind": "signals"`` and its ``conditions``, ``chunks/``, ``metrics.npz`` with
 ``SIGNAL_METRICS`` ``[conditions, runs, steps + 1]``, ``conditions.json``), so a killed sweep resumes
 and a finished one reads back the same way. Each chunk also keeps the runs' logs (``log_states``,
@@ -24,15 +24,32 @@ from birl_jax.signals.datasets import SignalSet
 from birl_jax.signals.session import SIGNAL_METRICS, SignalsConfig, make_signals_run
 from birl_jax.signals.worlds import World
 
-__all__ = ["SIGNAL_LOG_NAMES", "make_conditions", "run_signals_sweep", "signals_runner"]
+__all__ = ["SIGNAL_LOG_NAMES", "make_conditions", "planner_condition", "run_signals_sweep", "signals_runner"]
 
 SIGNAL_LOG_NAMES = ("log_states", "log_actions", "log_signals")
 
 
-def make_conditions(strategies: Sequence[str], calibrations: Sequence[int], likelihoods: Sequence[str]) -> list[dict]:
-    """Every ``(strategy, calibration, likelihood)``, strategies outermost."""
-    return [{"strategy": s, "calibration": int(c), "likelihood": lik}
-            for s, c, lik in itertools.product(strategies, calibrations, likelihoods)]
+def make_conditions(planners: Sequence[str], calibrations: Sequence[int], likelihoods: Sequence[str]) -> list[dict]:
+    """Every ``(planner, calibration, likelihood)``, planners outermost. A planner ``epsilon-greedy:0.5`` is the
+    condition's ``planner`` with its ``planner_epsilon``."""
+    return [{**planner_condition(p), "calibration": int(c), "likelihood": lik}
+            for p, c, lik in itertools.product(planners, calibrations, likelihoods)]
+
+
+def planner_condition(token: str) -> dict:
+    """``{"planner": name}`` of a ``--planners`` entry, with ``planner_epsilon`` for ``epsilon-greedy:E``."""
+    name, _, value = token.partition(":")
+    if not value:
+        return {"planner": name}
+    if name != "epsilon-greedy":
+        raise ValueError(f"--planners: only epsilon-greedy takes a value (epsilon-greedy:0.5), got {token!r}")
+    try:
+        epsilon = float(value)
+    except ValueError:
+        raise ValueError(f"--planners: {token!r}: the epsilon must be a number in [0, 1]") from None
+    if not 0.0 <= epsilon <= 1.0:
+        raise ValueError(f"--planners: {token!r}: the epsilon must be a number in [0, 1]")
+    return {"planner": name, "planner_epsilon": epsilon}
 
 
 def signals_runner(world: World, data: SignalSet, config: SignalsConfig, devices=None) -> Runner:

@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = ["GAMMA", "GRID_ACTIONS", "PICK_AND_PLACE_ACTIONS", "World", "WorldError", "gridworld", "load_world",
-           "optimal_actions", "parse_world", "pick_and_place", "world_from_arrays", "is_world_spec"]
+           "optimal_actions", "parse_world", "pick_and_place", "q_values", "world_from_arrays", "is_world_spec"]
 
 GAMMA = 0.95
 GRID_ACTIONS = ("N", "S", "E", "W", "noop")
@@ -35,14 +35,15 @@ class WorldError(ValueError):
 
 class World(NamedTuple):
     """``next_state[S, A]`` int32, ``optimal[H, S, A]`` bool, ``goals[H]`` int32 (the state where hypothesis
-    h's reward is highest: where the robot goes once it believes h), ``action_names`` and a ``spec``
-    string (what ``--task`` said)."""
+    h's reward is highest: where the robot goes once it believes h), ``action_names``, a ``spec``
+    string (what ``--task`` said) and ``q_values[H, S, A]`` float32, each hypothesis's optimal values."""
 
     next_state: np.ndarray
     optimal: np.ndarray
     goals: np.ndarray
     action_names: tuple[str, ...]
     spec: str
+    q_values: np.ndarray | None = None
 
     @property
     def num_states(self) -> int:
@@ -65,13 +66,21 @@ def optimal_actions(next_state: np.ndarray, rewards: np.ndarray, gamma: float = 
     ``rewards`` is ``[H, S]`` (a reward for being in a state, whatever the action) or ``[H, S, A]``.
     Jitted (the 625-hypothesis worlds take about 1.5 s, NumPy took 12 s).
     """
+    return _optimal_of(q_values(next_state, rewards, gamma, tol))
+
+
+def q_values(next_state: np.ndarray, rewards: np.ndarray, gamma: float = GAMMA, tol: float = 1e-10) -> np.ndarray:
+    """``Q[H, S, A]`` float64 of ``rewards`` (``[H, S]`` or ``[H, S, A]``), by value iteration to ``tol``."""
     import jax
 
     rewards = np.asarray(rewards, np.float64)
     if rewards.ndim == 2:
         rewards = np.broadcast_to(rewards[:, :, None], (*rewards.shape, next_state.shape[1]))
     with jax.enable_x64(True):
-        q = np.asarray(_q_values(rewards, np.asarray(next_state), gamma, tol))
+        return np.asarray(_q_values(rewards, np.asarray(next_state), gamma, tol))
+
+
+def _optimal_of(q: np.ndarray) -> np.ndarray:
     best = q.max(axis=2, keepdims=True)
     return q >= best - 1e-6 * np.maximum(np.abs(best), 1e-12)
 
@@ -131,8 +140,9 @@ def world_from_arrays(next_state, goals=None, rewards=None, *, action_names=None
     names = tuple(action_names) if action_names is not None else tuple(f"a{a}" for a in range(num_actions))
     if len(names) != num_actions:
         raise WorldError(f"action_names: {len(names)} names for {num_actions} actions")
-    return World(next_state.astype(np.int32), optimal_actions(next_state, rewards, gamma),
-                 np.asarray(goals, np.int32), names, spec)
+    q = q_values(next_state, rewards, gamma)
+    return World(next_state.astype(np.int32), _optimal_of(q), np.asarray(goals, np.int32), names, spec,
+                 q.astype(np.float32))
 
 
 def grid_next_state(n: int) -> np.ndarray:
