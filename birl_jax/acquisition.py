@@ -15,6 +15,13 @@ random strategy uniformly. A new criterion is one function added to ``CRITERIA``
 The learner keeps each slot's ``QueryCache`` rows with its Q values and
 updates them only where a move writes a slot, so a step's criterion is two
 weighted sums over the slots (``birl_jax.learner``).
+
+Teleporting strategies (``active``, ``random``) place the robot anywhere before
+each question. Walking ones act where the robot stands, and the MDP moves it:
+``plan`` takes the criterion's scores as a reward per state, plans by value
+iteration on the task's dynamics and takes a best action of the plan where it
+stands (``plan_action``; Grizou's thesis, chapter ``planning``); ``walk`` takes
+a uniform action (a random walk).
 """
 
 from __future__ import annotations
@@ -24,10 +31,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from birl_jax.mdp import DEFAULT_TIE_TOL, optimal_action_mask, sum_over_actions
+from birl_jax.mdp import DEFAULT_TIE_TOL, FiniteMDP, optimal_action_mask, sum_over_actions, value_iteration
 
-__all__ = ["ACTION_CHOICES", "CRITERIA", "STRATEGIES", "QueryCache", "choose_action", "choose_query", "entropy",
-           "mutual_information", "query_cache"]
+__all__ = ["ACTION_CHOICES", "CRITERIA", "STRATEGIES", "TELEPORT_STRATEGIES", "WALKING_OF", "WALKING_STRATEGIES",
+           "QueryCache", "choose_action", "choose_query", "entropy", "move", "mutual_information", "plan_action",
+           "plan_values", "query_cache"]
 
 
 class QueryCache(NamedTuple):
@@ -78,7 +86,11 @@ def mutual_information(masks: jax.Array, slot_weights: jax.Array) -> jax.Array:
 
 
 CRITERIA = {"mi": cached_mutual_information, "entropy": cached_entropy}
-STRATEGIES = ("active", "random")
+TELEPORT_STRATEGIES = ("active", "random")
+WALKING_STRATEGIES = ("plan", "walk")
+STRATEGIES = TELEPORT_STRATEGIES + WALKING_STRATEGIES
+# --query plan: the walking counterpart of each teleporting strategy.
+WALKING_OF = {"active": "plan", "random": "walk"}
 ACTION_CHOICES = ("boltzmann", "greedy", "epsilon_greedy")
 
 
@@ -120,3 +132,27 @@ def choose_action(rng_key, choice: str, q_at_x, slot_weights, *, temperature: fl
     explore_key, action_key = jax.random.split(rng_key)
     uniform = jax.random.randint(action_key, (), 0, q_at_x.shape[-1])
     return jnp.where(jax.random.bernoulli(explore_key, epsilon), uniform, greedy).astype(jnp.int32)
+
+
+def plan_values(mdp: FiniteMDP, bonus: jax.Array, *, rel_tol: float = 1e-4, max_iters: int = 2000) -> jax.Array:
+    """``Q [S, A]`` of the reward ``bonus [S]`` for being in a state, by value iteration on ``mdp`` until the
+    values move by less than ``rel_tol`` times the largest bonus."""
+    rewards = jnp.broadcast_to(bonus[:, None], (mdp.num_states, mdp.num_actions))
+    tol = rel_tol * jnp.maximum(jnp.max(jnp.abs(bonus)), 1e-12)
+    return value_iteration(mdp, rewards, max_iters=max_iters, tol=tol)[0]
+
+
+def plan_action(rng_key, mdp: FiniteMDP, query_states, cache: QueryCache, slot_weights, position, *,
+                criterion: str = "mi") -> jax.Array:
+    """The walking robot's action at ``position`` (int32 ``[]``): the criterion's scores at the query states as a
+    reward per state (0 elsewhere), planned by ``plan_values``; a best action there, uniform among ties."""
+    bonus = jnp.zeros(mdp.num_states, jnp.float32).at[query_states].set(CRITERIA[criterion](cache, slot_weights))
+    q_here = plan_values(mdp, bonus)[position]
+    best = q_here >= jnp.max(q_here) - 1e-6 * jnp.maximum(jnp.abs(jnp.max(q_here)), 1e-12)
+    return jax.random.categorical(rng_key, jnp.where(best, 0.0, -jnp.inf)).astype(jnp.int32)
+
+
+def move(rng_key, mdp: FiniteMDP, state, action) -> jax.Array:
+    """A successor of ``(state, action)`` drawn from ``mdp``'s dynamics (int32 ``[]``)."""
+    k = jax.random.categorical(rng_key, jnp.log(mdp.next_prob[state, action]))
+    return mdp.next_state[state, action, k].astype(jnp.int32)

@@ -9,7 +9,9 @@ devices, and how results come back to the host is ``birl_jax.runner``'s.
 The key of run r is ``fold_in(key(seed), r)``; it splits into the true
 task's, the learner's initial and the steps' keys, and step t uses
 ``fold_in(steps_key, t)``. The same run index gets the same true task in
-every condition (paired comparisons).
+every condition (paired comparisons). A walking strategy (``plan``, ``walk``)
+starts the robot at a query state drawn with ``fold_in(steps_key, 2**31 - 1)``,
+asks where it stands and moves by the task's dynamics.
 
 Per run: the true hypothesis is drawn from the task's prior; the teacher's
 unknown words truly mean ``i mod F`` (``language.default_vocabulary``).
@@ -26,7 +28,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from birl_jax.acquisition import ACTION_CHOICES, CRITERIA, STRATEGIES, choose_action, choose_query
+from birl_jax.acquisition import (
+    ACTION_CHOICES,
+    CRITERIA,
+    STRATEGIES,
+    WALKING_STRATEGIES,
+    choose_action,
+    choose_query,
+    move,
+    plan_action,
+)
 from birl_jax.language import Vocabulary
 from birl_jax.learner import Learner, LearnerConfig, LearnerState
 from birl_jax.learner.config import resolve
@@ -44,7 +55,7 @@ from birl_jax.teacher import Teacher
 from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
 
 __all__ = ["KNOWN", "RunCarry", "RunConfig", "RunContext", "RunSteps", "config_from_description", "describe",
-           "final_belief", "make_ask", "make_run", "make_run_steps", "resolve_run_config", "run_key", "true_hypothesis",
+           "final_belief", "make_ask", "make_run", "make_walk", "make_run_steps", "resolve_run_config", "run_key", "true_hypothesis",
            "true_meaning_table", "upgrade_description"]
 
 _RUNNER_NAMES = ("Runner", "RunResult", "default_batch_runs", "make_runner", "program_inputs", "run_batch",
@@ -70,7 +81,8 @@ class RunConfig:
     Attributes:
       learner: the learner's configuration (its ``max_steps`` is set to ``steps``).
       steps: interaction steps per run.
-      strategy: ``"active"`` or ``"random"`` query states.
+      strategy: ``"active"`` or ``"random"`` query states (teleporting), or ``"plan"`` / ``"walk"`` (walking:
+        the MI criterion planned from where the robot stands, or a random walk; ``acquisition``).
       criterion: the active criterion (``"mi"`` or ``"entropy"``).
       action_choice: ``"boltzmann"``, ``"greedy"`` or ``"epsilon_greedy"``.
       action_temperature: the Boltzmann temperature of the robot's action choice.
@@ -151,6 +163,7 @@ class RunCarry(NamedTuple):
     state: LearnerState
     metric_values: MetricValues
     heard_counts: jax.Array  # [n_unknown] int32, steps each unknown word was heard with its true meaning
+    position: jax.Array  # [] int32 where a walking robot stands (unused by teleporting strategies)
 
 
 class RunSteps(NamedTuple):
@@ -186,6 +199,19 @@ def make_ask(task, learner: Learner, config: RunConfig) -> Callable:
     return ask
 
 
+def make_walk(task, learner: Learner, config: RunConfig) -> Callable:
+    """The walking robot's action: ``walk(plan_key, random_key, state, position) -> a`` (int32 ``[]``): ``plan``
+    plans the MI criterion (``config.criterion``) from ``position``, ``walk`` takes a uniform action."""
+
+    def walk(plan_key, random_key, state, position):
+        if config.strategy == "walk":
+            return jax.random.randint(random_key, (), 0, task.num_actions, jnp.int32)
+        return plan_action(plan_key, task.mdp, task.query_states, state.rewards.queries, learner.slot_weights(state),
+                           position, criterion=config.criterion)
+
+    return walk
+
+
 def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
     """The pieces of one run: draw its truth, then per step query, act, hear the teacher, learn, measure.
 
@@ -197,6 +223,7 @@ def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
     true_meanings = vocabulary.full_meanings(true_table)
     tie_tol = learner.config.tie_tol
     ask = make_ask(task, learner, config)
+    walk = make_walk(task, learner, config)
 
     def metrics_of(context, carry):
         state = carry.state
@@ -217,14 +244,20 @@ def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
         teacher = Teacher(truth.optimal_mask, truth.mixture, true_meanings, jnp.float32(config.teacher_epsilon))
         context = RunContext(truth, teacher, steps_key)
         profiles = mixture > 0 if "profile" in config.known else None
+        start_key = jax.random.fold_in(steps_key, 2**31 - 1)
+        position = task.query_states[jax.random.randint(start_key, (), 0, task.query_states.shape[0])]
         carry = RunCarry(learner.init(init_key, profiles), initial_metric_values(task),
-                         jnp.zeros(vocabulary.num_unknown, jnp.int32))
+                         jnp.zeros(vocabulary.num_unknown, jnp.int32), position.astype(jnp.int32))
         first, values = metrics_of(context, carry)
         return context, carry._replace(metric_values=values), first
 
     def step(context, carry, t):
         query_key, action_key, teacher_key, learner_key = jax.random.split(jax.random.fold_in(context.steps_key, t), 4)
-        x, a = ask(query_key, action_key, carry.state)
+        if config.strategy in WALKING_STRATEGIES:
+            x, a = carry.position, walk(query_key, action_key, carry.state, carry.position)
+            carry = carry._replace(position=move(jax.random.fold_in(action_key, 1), task.mdp, x, a))
+        else:
+            x, a = ask(query_key, action_key, carry.state)
         g = context.teacher.respond(teacher_key, x, a)
         state, info = learner.step(learner_key, carry.state, x, a, g)
         due = ((t + 1) % config.metric_every == 0) | (t + 1 == config.steps)

@@ -167,3 +167,68 @@ def test_heard_symbols_by_hand_on_a_logged_run():
         seen_values.add((len(heard), len(heard & correct)))
     assert noise_excluded > 0  # the noise said some words with a meaning that did not fit
     assert kinds >= 2 and len(seen_values) >= 3  # the counts moved along the run
+
+
+def _stochastic_mdp(seed: int, states: int = 5, actions: int = 3, successors: int = 2):
+    from birl_jax.mdp import FiniteMDP
+
+    rng = np.random.default_rng(seed)
+    next_state = rng.integers(0, states, size=(states, actions, successors))
+    next_prob = rng.dirichlet(np.ones(successors), size=(states, actions))
+    return FiniteMDP(next_state, next_prob, 0.9), next_state, next_prob
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_walking_plan_s_value_iteration_equals_loops_in_numpy(seed):
+    from birl_jax.acquisition import plan_values
+
+    mdp, next_state, next_prob = _stochastic_mdp(seed)
+    bonus = np.random.default_rng(seed + 10).random(5)
+    q = np.zeros((5, 3))
+    for _ in range(3000):  # Q[s, a] = b[s] + gamma sum_k p_k max_a' Q[next_k, a']
+        q = np.asarray([[bonus[s] + 0.9 * sum(next_prob[s, a, k] * q[next_state[s, a, k]].max() for k in range(2))
+                         for a in range(3)] for s in range(5)])
+    np.testing.assert_allclose(np.asarray(plan_values(mdp, jnp.asarray(bonus, jnp.float32), rel_tol=1e-7)), q,
+                               rtol=1e-4)
+
+
+def test_a_walking_robot_plans_toward_where_the_particles_disagree():
+    from birl_jax.acquisition import move, plan_action, policy_cache
+
+    task = chain(6)
+    # Two particles agree everywhere but at state 5 (the far end): the MI bonus is there only.
+    masks = np.zeros((2, 6, task.num_actions), bool)
+    masks[:, :, 0] = True
+    masks[1, 5] = False
+    masks[1, 5, 1] = True
+    cache = policy_cache(jnp.asarray(masks))
+    weights = jnp.asarray([0.5, 0.5])
+    toward = {int(task.mdp.next_state[2, a, 0]): a for a in range(task.num_actions)}
+    action = plan_action(jax.random.key(0), task.mdp, task.query_states, cache, weights, 2)
+    assert int(task.mdp.next_state[2, int(action), 0]) == 3, toward  # one step closer to state 5
+    keys = jax.random.split(jax.random.key(1), 2000)
+    mdp, next_state, next_prob = _stochastic_mdp(3)
+    drawn = np.asarray(jax.vmap(lambda k: move(k, mdp, 1, 2))(keys))
+    for k in range(2):  # successors at their probabilities
+        share = np.mean(drawn == next_state[1, 2, k]) if next_state[1, 2, 0] != next_state[1, 2, 1] else 1.0
+        expected = next_prob[1, 2, k] if next_state[1, 2, 0] != next_state[1, 2, 1] else 1.0
+        assert abs(share - expected) < 0.04
+
+
+@pytest.mark.parametrize("strategy", ["plan", "walk"])
+def test_a_walking_run_is_a_trajectory_of_the_task(strategy):
+    from birl_jax.experiment import RunConfig
+    from birl_jax.learner import LearnerConfig
+    from birl_jax.runner import make_runner, run_batch
+    from birl_jax.tasks import object_collecting
+
+    task = object_collecting(size=3)
+    config = RunConfig(learner=LearnerConfig(n_reward=64), steps=30, strategy=strategy, batch_runs=1)
+    result = run_batch(make_runner(task, config), 0, [0, 1], pure_mixture(3))
+    states, actions, _ = (np.asarray(part) for part in result.log)
+    next_state, next_prob = np.asarray(task.mdp.next_state), np.asarray(task.mdp.next_prob)
+    for run in range(2):
+        for t in range(29):
+            possible = next_state[states[run, t], actions[run, t]][next_prob[states[run, t], actions[run, t]] > 0]
+            assert states[run, t + 1] in possible
+    assert len(set(actions[0])) > 1

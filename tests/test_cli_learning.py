@@ -111,3 +111,17 @@ def test_bad_config_file(tmp_path, capsys):
     config.write_text("n_rewards = 3\n")
     assert main(["sweep", "--config", str(config), "--out", str(tmp_path / "o")]) == 2
     assert "unknown option(s) n_rewards" in capsys.readouterr().err
+
+
+def test_query_plan_walks_and_compares_paired(tmp_path, capsys):
+    out = tmp_path / "walking"
+    assert main(["sweep", "--task", "chain", "--profiles", "3", "--strategies", "active,random", "--query", "plan",
+                 "--runs", "3", "--steps", "6", "--out", str(out), *TINY]) == 0
+    conditions = json.loads((out / "conditions.json").read_text())
+    assert [c["strategy"] for c in conditions] == ["plan", "walk"]
+    capsys.readouterr()
+    assert main(["summary", str(out), "--compare", "plan,walk", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["comparison"]["rows"]
+    assert rows[-1]["profile"] == "pooled" and rows[-1]["pairs"] == 3
+    assert main(["run", "--task", "chain", "--query", "teleports", "--steps", "3", *TINY]) == 2
+    assert "--query: 'teleports' is not allowed; allowed: teleport, plan" in capsys.readouterr().err

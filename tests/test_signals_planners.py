@@ -109,17 +109,20 @@ def test_the_planner_s_value_iteration_equals_a_reference_solver(seed):
     np.testing.assert_allclose(q32, _value_iteration_by_hand(bonus, next_state, GAMMA), rtol=2e-4, atol=1e-5)
 
 
-def test_the_goal_values_are_the_posterior_mean_of_the_hypotheses_values():
+def test_goal_proximity_is_the_discount_to_the_power_of_the_distance():
     world = gridworld(3)
     by_hand = np.zeros((world.num_hypotheses, world.num_states, world.num_actions))
-    for h in range(world.num_hypotheses):  # reward 1 a step in the goal state
+    for h in range(world.num_hypotheses):  # the hypotheses' values: reward 1 a step in the goal state
         reward = (np.arange(world.num_states) == h).astype(float)
         by_hand[h] = _value_iteration_by_hand(np.repeat(reward[:, None], 5, 1), world.next_state, GAMMA)
     np.testing.assert_allclose(world.q_values, by_hand, rtol=1e-5)
+    rows, cols = np.arange(9) % 3, np.arange(9) // 3  # Manhattan distances on the open grid
+    distance = np.abs(rows[:, None] - rows[None, :]) + np.abs(cols[:, None] - cols[None, :])
     probs = np.random.default_rng(0).dirichlet(np.ones(world.num_hypotheses))
     tables = planners.plan_tables("feedback", world.optimal, 0.1, world.q_values)
-    np.testing.assert_allclose(np.asarray(planners.goal_values(tables, jnp.asarray(probs, jnp.float32))),
-                               np.einsum("h,hsa->sa", probs, by_hand).ravel(), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(tables.proximity), GAMMA ** distance, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(planners.goal_proximity(tables, jnp.asarray(probs, jnp.float32))),
+                               probs @ GAMMA ** distance, rtol=1e-5)
 
 
 def test_best_action_breaks_ties_uniformly():

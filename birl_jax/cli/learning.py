@@ -79,6 +79,11 @@ def _print_run(metrics: dict, steps: int, every: int) -> None:
         print(f"{t:5d}  {row}  {heard:>18s}")
 
 
+QUERIES = ("teleport", "plan")
+QUERY_HELP = ("teleport (the robot is placed at each query state) or plan (it walks: acts where it stands and the "
+              "task's dynamics move it; active becomes plan, the MI criterion planned by value iteration, random "
+              "becomes walk, a random walk)")
+
 def _cmd_run(args) -> int:
     import time
 
@@ -102,6 +107,7 @@ def _cmd_run(args) -> int:
         raise UsageError(f"--profile: must be in 1..8, got {options['profile']!r}")
     if options["strategy"] not in STRATEGIES:
         raise UsageError(f"--strategy: {options['strategy']!r} is not allowed; allowed: {', '.join(STRATEGIES)}")
+    options["strategy"] = _walking(options, [options["strategy"]])[0]
     steps, every = integer(options, "steps"), integer(options, "print_every")
     config = run_config(options, steps, strategy=options["strategy"])
     start = time.perf_counter()
@@ -118,11 +124,22 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _walking(options: dict, strategies: list[str]) -> list[str]:
+    """The strategies ``--query`` asks for: as given (teleport), or each teleporting one's walking counterpart
+    (plan: active -> plan, random -> walk)."""
+    from birl_jax.acquisition import WALKING_OF
+
+    query = options.get("query") or "teleport"
+    if query not in QUERIES:
+        raise UsageError(f"--query: {query!r} is not allowed; allowed: {', '.join(QUERIES)}")
+    return strategies if query == "teleport" else [WALKING_OF.get(s, s) for s in strategies]
+
+
 def _sweep_lists(options: dict) -> tuple[list[int], list[str]]:
     from birl_jax.acquisition import STRATEGIES
 
     profiles = parse_list(options["profiles"], "profiles", int, range(1, NUM_PROFILES + 1))
-    strategies = parse_list(options["strategies"], "strategies", str, STRATEGIES)
+    strategies = _walking(options, parse_list(options["strategies"], "strategies", str, STRATEGIES))
     for field, values in (("profiles", profiles), ("strategies", strategies)):
         if len(set(values)) != len(values):
             raise UsageError(f"--{field}: each value at most once, got {options[field]!r}")
@@ -223,7 +240,9 @@ def _register_run(sub) -> None:
     run = Command(sub, "run", "one learning run; prints its metrics every --print-every steps", _cmd_run)
     add_task_options(run)
     run.add("--profile", type=int, default=3, help="the teacher's Table I profile, 1..8")
-    run.add("--strategy", default="active", help="query states: active or random (a world task: see --planner)")
+    run.add("--strategy", default="active", help="query states: active or random, or walking: plan or walk (a world "
+            "task: see --planner)")
+    run.add("--query", default="teleport", help=QUERY_HELP)
     run.add("--steps", type=int, default=200, help="interaction steps")
     run.add("--seed", type=seed_int, default=0, help="the run's seed (run 0 of a sweep with this seed)")
     run.add("--print-every", type=int, default=20, help="print the metrics every this many steps")
@@ -240,8 +259,9 @@ def _register_sweep(sub) -> None:
                     _cmd_sweep)
     add_task_options(sweep)
     sweep.add("--profiles", default="1,2,3,4,5,6,7,8", help="comma-separated Table I profiles 1..8")
-    sweep.add("--strategies", default="active,random", help="comma-separated query strategies: active, random (a "
-              "world task: see --planners)")
+    sweep.add("--strategies", default="active,random", help="comma-separated query strategies: active, random, "
+              "plan, walk (a world task: see --planners)")
+    sweep.add("--query", default="teleport", help=QUERY_HELP)
     sweep.add("--runs", type=int, default=16, help="runs per condition")
     sweep.add("--steps", type=int, default=200, help="interaction steps per run")
     sweep.add("--seed", type=seed_int, default=0, help="the sweep's seed: run r's key is fold_in(key(seed), r)")

@@ -18,10 +18,12 @@ planner chooses:
   ``n`` would match what ``h`` expects after ``a`` in ``s``; the bonus is how much the hypotheses, weighted
   by their probability, disagree on it: ``sum_n var_p(m[:, s, a, n])`` (lfui's
   ``signal_uncertainty_discrete_policies_sample_based``); planned by value iteration.
-- ``signal-and-goal`` (beyond the thesis): the signal bonus's values, scaled to at most one a step,
-  plus ``planner_goal_weight`` times the posterior mean of the hypotheses' own values,
-  ``sum_h p_h Q*_h[s, a]`` (each ``Q*_h`` the value of reaching ``h``'s goal, one a step there).
-  See ``docs/planning.md`` for why.
+- ``signal-and-goal`` (beyond the thesis): the signal bonus weighed by how near the probable goals it
+  is collected, ``B[s, a] (1 + planner_goal_weight near[s] / max near)`` with
+  ``near[s] = sum_h p_h gamma^{d(s, goal_h)}`` (``(1 - gamma) max_a Q*_h[s, a]``, ``Q*_h`` the value of
+  ``h``'s goal, one a step there), planned by value iteration: once the robot is confident it is then
+  near the goal, and where no signal would tell the hypotheses apart nothing draws it. See
+  ``docs/planning.md`` for why.
 
 Value iteration on a bonus ``B[s, a]``: ``Q[s, a] = B[s, a] + gamma max_a' Q[next(s, a), a']``, discount
 ``worlds.GAMMA``, to a relative tolerance; the robot takes a best action of ``Q`` at its state, uniform
@@ -44,7 +46,7 @@ import numpy as np
 
 from birl_jax.signals.frames import meaning_probs
 
-__all__ = ["BONUS_PLANNERS", "LEGACY_PLANNERS", "PLANNERS", "PlanTables", "best_action", "goal_values", "plan_tables", "plan_values",
+__all__ = ["BONUS_PLANNERS", "LEGACY_PLANNERS", "PLANNERS", "PlanTables", "best_action", "goal_proximity", "plan_tables", "plan_values",
            "signal_uncertainty", "task_uncertainty"]
 
 PLANNERS = ("random", "greedy", "epsilon-greedy", "task-uncertainty", "signal-uncertainty", "signal-and-goal")
@@ -58,7 +60,7 @@ class PlanTables(NamedTuple):
 
     labels: jax.Array  # [H, K, C] the learner's meaning probabilities W
     label_pairs: jax.Array  # [H, K, P] W_c W_c' for c <= c', off-diagonal pairs doubled
-    q_goal: jax.Array  # [H, K] each hypothesis's optimal values (signal-and-goal; else [H, 0])
+    proximity: jax.Array  # [H, S] gamma^{d(s, goal_h)}, (1 - gamma) max_a Q*_h (signal-and-goal; else [H, 0])
 
 
 def _pairs(count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -66,8 +68,9 @@ def _pairs(count: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plan_tables(frame: str, optimal: np.ndarray, alpha: float, q_values: np.ndarray | None,
-                dtype=jnp.float32) -> PlanTables:
-    """The tables of ``plan_values``' bonuses from ``optimal [H, S, A]`` (and ``q_values [H, S, A]``, or None)."""
+                dtype=jnp.float32, gamma: float = 0.95) -> PlanTables:
+    """The tables of ``plan_values``' bonuses from ``optimal [H, S, A]`` (and ``q_values [H, S, A]``, the
+    hypotheses' optimal values of discount ``gamma``, or None)."""
     optimal = jnp.asarray(optimal)
     num_hyp, num_states, num_actions = optimal.shape
     per_action = jax.vmap(lambda here: jax.vmap(lambda a: meaning_probs(frame, here, a, alpha))(
@@ -76,9 +79,9 @@ def plan_tables(frame: str, optimal: np.ndarray, alpha: float, q_values: np.ndar
     first, second = _pairs(labels.shape[-1])
     doubled = jnp.where(first == second, 1.0, 2.0).astype(dtype)
     pairs = labels[..., first] * labels[..., second] * doubled
-    q_goal = jnp.zeros((num_hyp, 0), dtype) if q_values is None else \
-        jnp.asarray(q_values, dtype).reshape(num_hyp, -1)
-    return PlanTables(labels, pairs, q_goal)
+    proximity = jnp.zeros((num_hyp, 0), dtype) if q_values is None else \
+        jnp.asarray((1.0 - gamma) * np.asarray(q_values).max(axis=2), dtype)
+    return PlanTables(labels, pairs, proximity)
 
 
 def task_uncertainty(tables: PlanTables, probs: jax.Array) -> jax.Array:
@@ -101,9 +104,9 @@ def signal_uncertainty(tables: PlanTables, probs: jax.Array, predicted: jax.Arra
     return jnp.sum(jnp.maximum(square - mean**2, 0.0) * mask, axis=-1)
 
 
-def goal_values(tables: PlanTables, probs: jax.Array) -> jax.Array:
-    """``[K]``: the posterior mean of the hypotheses' optimal values, ``sum_h p_h Q*_h``."""
-    return probs @ tables.q_goal
+def goal_proximity(tables: PlanTables, probs: jax.Array) -> jax.Array:
+    """``near [S]``: how near each state is to the probable goals, ``sum_h p_h gamma^{d(s, goal_h)}``."""
+    return probs @ tables.proximity
 
 
 def plan_values(bonus: jax.Array, next_state: jax.Array, gamma: float, tol: float = 1e-5,

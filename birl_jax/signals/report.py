@@ -151,18 +151,25 @@ def summary_markdown(rows: list[dict], steps: list[int]) -> str:
 
 
 def plot_signals(metrics: dict, conditions: list[dict], path: str, *, title: str = "") -> None:
-    """Right and wrong tasks against steps (mean and a ± std band over runs) per condition, and the decoder's
-    accuracy, to a PNG."""
+    """Per condition against steps: the share of runs whose first (confident) target is reached by then, right
+    (solid) or wrong (dashed); right and wrong tasks (mean and a ± std band over runs); the decoder's accuracy.
+    To a PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (tasks, accuracy) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (first, tasks, accuracy) = plt.subplots(1, 3, figsize=(15, 4))
     steps = np.arange(metrics["tasks_right"].shape[2])
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for c, condition in enumerate(conditions):
         color = colors[c % len(colors)]
+        reached_at, right = first_targets(metrics["tasks_right"][c], metrics["tasks_wrong"][c])
+        for chosen, style in ((right, "-"), ((reached_at >= 0) & ~right, "--")):
+            by_step = ((reached_at[chosen][None, :] >= 0) & (reached_at[chosen][None, :] <= steps[:, None])).sum(1)
+            if style == "-" or chosen.any():
+                first.plot(steps, by_step / reached_at.shape[0], style, color=color, label=_label(condition)
+                           if style == "-" else None)
         for name, style in (("tasks_right", "-"), ("tasks_wrong", "--")):
             values = metrics[name][c]
             mean, std = values.mean(0), values.std(0)
@@ -173,9 +180,11 @@ def plot_signals(metrics: dict, conditions: list[dict], path: str, *, title: str
         with warnings.catch_warnings():  # step 0 (and calibration) has no signal yet: NaN, not plotted
             warnings.simplefilter("ignore", RuntimeWarning)
             accuracy.plot(steps, np.nanmean(values, 0), color=color, label=_label(condition))
+    first.set(xlabel="step", ylabel="share of runs", ylim=(0, 1.02),
+              title="first confident target reached: right (solid), wrong (dashed)")
     tasks.set(xlabel="step", ylabel="tasks reached (cumulative)", title="right (solid) and wrong (dashed) tasks")
     accuracy.set(xlabel="step", ylabel="accuracy", ylim=(0, 1), title="decoder of the identified task")
-    tasks.legend(fontsize=7)
+    first.legend(fontsize=7)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

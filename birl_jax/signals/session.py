@@ -114,8 +114,8 @@ class SignalsConfig:
                           "epsilon-greedy, task-uncertainty, signal-uncertainty or signal-and-goal", str)
     planner_epsilon: float = option(0.1, "world tasks: the random actions' share under epsilon-greedy", float)
     planner_samples: int = option(20, "world tasks: signals sampled from those received for the signal bonus", int)
-    planner_goal_weight: float = option(3.0, "world tasks: signal-and-goal's weight of the probable goals' values",
-                                        float)
+    planner_goal_weight: float = option(10.0, "world tasks: signal-and-goal's extra weight of the signal bonus "
+                                        "near the probable goals", float)
     steps: int = 500
     batch_runs: int = 1
 
@@ -328,10 +328,10 @@ def _plan(tables: _Tables, config: SignalsConfig, state: SessionState, scores, t
         predicted = jnp.broadcast_to(predicted, (predicted.shape[0], probs.shape[0], predicted.shape[2]))
         bonus = planners.signal_uncertainty(tables.plan, probs, predicted, (picks < t).astype(probs.dtype))
     bonus = bonus.reshape(num_states, num_actions)
-    if config.planner != "signal-and-goal":
-        return planners.plan_values(bonus, tables.next_state, GAMMA)
-    values = planners.plan_values(bonus / jnp.maximum(bonus.max(), 1e-30), tables.next_state, GAMMA)
-    return values + config.planner_goal_weight * planners.goal_values(tables.plan, probs).reshape(values.shape)
+    if config.planner == "signal-and-goal":  # information near the probable goals weighs more
+        near = planners.goal_proximity(tables.plan, probs)
+        bonus = bonus * (1.0 + config.planner_goal_weight * near / jnp.maximum(near.max(), 1e-30))[:, None]
+    return planners.plan_values(bonus, tables.next_state, GAMMA)
 
 
 class _Tables(NamedTuple):
@@ -471,7 +471,7 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
     plan = None
     if config.planner in planners.BONUS_PLANNERS:
         plan = planners.plan_tables(config.frame, world.optimal, config.learner_alpha,
-                                    world.q_values if config.planner == "signal-and-goal" else None, dtype)
+                                    world.q_values if config.planner == "signal-and-goal" else None, dtype, GAMMA)
     tables = _Tables(jnp.asarray(world.next_state), jnp.asarray(world.optimal), jnp.asarray(world.goals),
                      jnp.asarray(data.signals, dtype), class_table, class_counts, plan)
     num_hyp, pad = world.num_hypotheses, config.calibration

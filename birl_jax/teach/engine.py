@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from birl_jax.acquisition import STRATEGIES
+from birl_jax.acquisition import TELEPORT_STRATEGIES
 from birl_jax.experiment import RunConfig, make_ask
 from birl_jax.feedback import PROFILE_TABLE, RESPONSES
 from birl_jax.language import Vocabulary, default_vocabulary
@@ -99,7 +99,7 @@ class TeachOptions:
     learner: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
-        require_choice("TeachOptions.strategy", self.strategy, STRATEGIES)
+        require_choice("TeachOptions.strategy", self.strategy, TELEPORT_STRATEGIES)
         require_integer("TeachOptions.n_reward", self.n_reward, low=1)
         require_integer("TeachOptions.max_steps", self.max_steps, low=1)
         require_integer("TeachOptions.seed", self.seed, low=0)
