@@ -18,10 +18,14 @@ weighted sums over the slots (``birl_jax.learner``).
 
 Teleporting strategies (``active``, ``random``) place the robot anywhere before
 each question. Walking ones act where the robot stands, and the MDP moves it:
-``plan`` takes the criterion's scores as a reward per state, plans by value
-iteration on the task's dynamics and takes a best action of the plan where it
-stands (``plan_action``; Grizou's thesis, chapter ``planning``); ``walk`` takes
-a uniform action (a random walk).
+``plan`` takes the MI criterion of the one question it can ask, an action
+where it stands (``action_information``: is that action optimal there?), as a
+reward per state and action, plans it by value iteration on the task's
+dynamics and takes a best action of the plan (``plan_action``; Grizou's thesis,
+chapter ``planning``); ``walk`` takes a uniform action (a random walk). The
+state criterion as the reward failed: a robot that reached the most
+informative state stayed there, repeating the one action that kept it there
+(docs/planning.md).
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ import jax.numpy as jnp
 from birl_jax.mdp import DEFAULT_TIE_TOL, FiniteMDP, optimal_action_mask, sum_over_actions, value_iteration
 
 __all__ = ["ACTION_CHOICES", "CRITERIA", "STRATEGIES", "TELEPORT_STRATEGIES", "WALKING_OF", "WALKING_STRATEGIES",
-           "QueryCache", "choose_action", "choose_query", "entropy", "move", "mutual_information", "plan_action",
+           "QueryCache", "action_information", "choose_action", "choose_query", "entropy", "move", "mutual_information", "plan_action",
            "plan_values", "query_cache"]
 
 
@@ -134,19 +138,28 @@ def choose_action(rng_key, choice: str, q_at_x, slot_weights, *, temperature: fl
     return jnp.where(jax.random.bernoulli(explore_key, epsilon), uniform, greedy).astype(jnp.int32)
 
 
+def action_information(cache: QueryCache, slot_weights: jax.Array) -> jax.Array:
+    """``[Q, A]``: the mutual information between "action a is optimal at query state q" and the reward
+    particle, ``H_b(sum_i w_i [a in A*_i(q)])`` (each particle's answer is certain): the MI criterion for the
+    question a walking robot can ask, one action where it stands."""
+    optimal = jnp.einsum("n,nqa->qa", slot_weights, (cache.policies > 0).astype(jnp.float32))
+    optimal = jnp.clip(optimal, 0.0, 1.0)
+    return _entropy(jnp.stack([optimal, 1.0 - optimal], axis=-1))
+
+
 def plan_values(mdp: FiniteMDP, bonus: jax.Array, *, rel_tol: float = 1e-4, max_iters: int = 2000) -> jax.Array:
-    """``Q [S, A]`` of the reward ``bonus [S]`` for being in a state, by value iteration on ``mdp`` until the
-    values move by less than ``rel_tol`` times the largest bonus."""
-    rewards = jnp.broadcast_to(bonus[:, None], (mdp.num_states, mdp.num_actions))
+    """``Q [S, A]`` of the reward ``bonus [S, A]``, by value iteration on ``mdp`` until the values move by less
+    than ``rel_tol`` times the largest bonus."""
     tol = rel_tol * jnp.maximum(jnp.max(jnp.abs(bonus)), 1e-12)
-    return value_iteration(mdp, rewards, max_iters=max_iters, tol=tol)[0]
+    return value_iteration(mdp, bonus, max_iters=max_iters, tol=tol)[0]
 
 
-def plan_action(rng_key, mdp: FiniteMDP, query_states, cache: QueryCache, slot_weights, position, *,
-                criterion: str = "mi") -> jax.Array:
-    """The walking robot's action at ``position`` (int32 ``[]``): the criterion's scores at the query states as a
-    reward per state (0 elsewhere), planned by ``plan_values``; a best action there, uniform among ties."""
-    bonus = jnp.zeros(mdp.num_states, jnp.float32).at[query_states].set(CRITERIA[criterion](cache, slot_weights))
+def plan_action(rng_key, mdp: FiniteMDP, query_states, cache: QueryCache, slot_weights, position) -> jax.Array:
+    """The walking robot's action at ``position`` (int32 ``[]``): ``action_information`` at the query states as a
+    reward per state and action (0 elsewhere), planned by ``plan_values``; a best action there, uniform among
+    ties."""
+    bonus = jnp.zeros((mdp.num_states, mdp.num_actions), jnp.float32).at[query_states].set(
+        action_information(cache, slot_weights))
     q_here = plan_values(mdp, bonus)[position]
     best = q_here >= jnp.max(q_here) - 1e-6 * jnp.maximum(jnp.abs(jnp.max(q_here)), 1e-12)
     return jax.random.categorical(rng_key, jnp.where(best, 0.0, -jnp.inf)).astype(jnp.int32)

@@ -201,13 +201,14 @@ def make_ask(task, learner: Learner, config: RunConfig) -> Callable:
 
 def make_walk(task, learner: Learner, config: RunConfig) -> Callable:
     """The walking robot's action: ``walk(plan_key, random_key, state, position) -> a`` (int32 ``[]``): ``plan``
-    plans the MI criterion (``config.criterion``) from ``position``, ``walk`` takes a uniform action."""
+    plans the actions' information from ``position`` (``acquisition.plan_action``), ``walk`` takes a uniform
+    action."""
 
     def walk(plan_key, random_key, state, position):
         if config.strategy == "walk":
             return jax.random.randint(random_key, (), 0, task.num_actions, jnp.int32)
         return plan_action(plan_key, task.mdp, task.query_states, state.rewards.queries, learner.slot_weights(state),
-                           position, criterion=config.criterion)
+                           position)
 
     return walk
 

@@ -183,13 +183,23 @@ def test_the_walking_plan_s_value_iteration_equals_loops_in_numpy(seed):
     from birl_jax.acquisition import plan_values
 
     mdp, next_state, next_prob = _stochastic_mdp(seed)
-    bonus = np.random.default_rng(seed + 10).random(5)
+    bonus = np.random.default_rng(seed + 10).random((5, 3))
     q = np.zeros((5, 3))
-    for _ in range(3000):  # Q[s, a] = b[s] + gamma sum_k p_k max_a' Q[next_k, a']
-        q = np.asarray([[bonus[s] + 0.9 * sum(next_prob[s, a, k] * q[next_state[s, a, k]].max() for k in range(2))
+    for _ in range(3000):  # Q[s, a] = b[s, a] + gamma sum_k p_k max_a' Q[next_k, a']
+        q = np.asarray([[bonus[s, a] + 0.9 * sum(next_prob[s, a, k] * q[next_state[s, a, k]].max() for k in range(2))
                          for a in range(3)] for s in range(5)])
     np.testing.assert_allclose(np.asarray(plan_values(mdp, jnp.asarray(bonus, jnp.float32), rel_tol=1e-7)), q,
                                rtol=1e-4)
+
+
+def test_the_information_of_one_action_by_hand():
+    from birl_jax.acquisition import action_information, policy_cache
+
+    # state 0: action 0 optimal for particle 1 only (weight 1/2), actions 1 and 2 for particles 2 and 3 (1/2);
+    # state 1: every particle has the tie {0, 1}: nothing to learn there; state 2: action 0 with weight 3/4.
+    info = np.asarray(action_information(policy_cache(jnp.asarray(MASKS)), jnp.asarray([0.5, 0.25, 0.25])))
+    h = lambda p: -(p * math.log(p) + (1 - p) * math.log(1 - p))  # noqa: E731
+    np.testing.assert_allclose(info, [[LN2, LN2, LN2], [0.0, 0.0, 0.0], [h(0.75), 0.0, h(0.75)]], atol=1e-6)
 
 
 def test_a_walking_robot_plans_toward_where_the_particles_disagree():

@@ -18,8 +18,9 @@ _COLUMNS = (("tasks_right", "right", "5.0f"), ("tasks_wrong", "wrong", "5.0f"),
             ("target_posterior", "target posterior", "16.3f"), ("confident", "confident", "9.0f"))
 
 
-def _setup(options: dict, steps: int, strategy_flag: str | None):
-    """``(world, signal set, SignalsConfig)`` of the resolved options; every error names its flag.
+def _setup(options: dict, steps: int, strategy_flag: str | None, many_worlds: bool = False):
+    """``(world, signal set, SignalsConfig)`` of the resolved options (``many_worlds``: a list of the worlds
+    ``--task`` names, comma-separated); every error names its flag.
     ``strategy_flag``: the particle learner's ``--strategy``/``--strategies`` if given, which a world task refuses
     (its robot is driven by ``--planner``)."""
     from birl_jax.signals.datasets import SignalsError, load_signals
@@ -36,15 +37,21 @@ def _setup(options: dict, steps: int, strategy_flag: str | None):
                          f"allowed: {', '.join(PLANNERS)}")
     batch = options.get("batch_runs")
     config = config_from(SignalsConfig, options, steps=steps, batch_runs=1 if batch is None else batch)
+    specs = [part.strip() for part in str(options["task"]).split(",")]
+    if len(specs) > 1 and not many_worlds:
+        raise UsageError(f"--task: one world here (a sweep takes several, comma-separated), got {options['task']!r}")
+    if len(set(specs)) != len(specs):
+        raise UsageError(f"--task: each world at most once, got {options['task']!r}")
     try:
-        world = parse_world(options["task"])
+        worlds = [parse_world(spec) for spec in specs]
         data = load_signals(options["signals"], num_meanings(config.frame))
     except (WorldError, SignalsError) as err:
         raise UsageError(str(err)) from None
-    if config.frame == "guidance" and world.num_actions < 4:
-        raise UsageError(f"--frame: guidance means one of the world's first 4 actions; {world.spec} has "
-                         f"{world.num_actions}")
-    return world, data, config
+    for world in worlds:
+        if config.frame == "guidance" and world.num_actions < 4:
+            raise UsageError(f"--frame: guidance means one of the world's first 4 actions; {world.spec} has "
+                             f"{world.num_actions}")
+    return (worlds if many_worlds else worlds[0]), data, config
 
 
 def run_signals(args, options: dict) -> int:
@@ -180,20 +187,22 @@ def sweep_signals(args, options: dict) -> int:
     for field, values in (("planners", planners), ("calibrations", calibrations), ("likelihoods", likelihoods)):
         if len(set(values)) != len(values):
             raise UsageError(f"--{field}: each value at most once, got {values}")
-    world, data, config = _setup({**options, "calibration": max(calibrations)}, steps,
-                                 "--strategies" if explicit else None)
+    worlds, data, config = _setup({**options, "calibration": max(calibrations)}, steps,
+                                  "--strategies" if explicit else None, many_worlds=True)
     try:
-        conditions = make_conditions(planners, calibrations, likelihoods)
+        conditions = make_conditions(planners, calibrations, likelihoods,
+                                     [w.spec for w in worlds] if len(worlds) > 1 else None)
     except ValueError as err:
         raise UsageError(str(err)) from None
     try:
-        for condition in conditions:
-            type(config)(**{**config.describe(), **condition})  # every condition valid before any work
+        for condition in conditions:  # every condition valid before any work
+            type(config)(**{**config.describe(), **{k: v for k, v in condition.items() if k != "task"}})
     except ValueError as err:
         raise usage_error(err, (type(config),)) from None
     chunk = None if options.get("chunk_runs") is None else integer(options, "chunk_runs")
     try:
-        metrics = run_signals_sweep(world, data, config, conditions, runs=runs, seed=options["seed"],
+        metrics = run_signals_sweep(worlds if len(worlds) > 1 else worlds[0], data, config, conditions, runs=runs,
+                                    seed=options["seed"],
                                     out=options["out"], first_run=options["first_run"], chunk_runs=chunk,
                                     resume=args.resume, progress=Progress(steps))
     except SweepError as err:

@@ -74,13 +74,14 @@ def planner_token(condition: dict) -> str:
 
 def _label(condition: dict) -> str:
     calibration = f"calibration {condition['calibration']}" if condition.get("calibration") else "self-calibrating"
-    return f"{planner_token(condition).replace(':', ' ')}, {calibration}, {condition.get('likelihood', '?')}"
+    label = f"{planner_token(condition).replace(':', ' ')}, {calibration}, {condition.get('likelihood', '?')}"
+    return f"{condition['task']}: {label}" if "task" in condition else label
 
 
 def compare_planners(metrics: dict, conditions: list[dict], planners: tuple[str, str], *, n_resamples: int = 10_000,
                      seed: int = 0) -> list[dict]:
-    """Paired comparisons of two planners' steps to the first target, one row per (calibration, likelihood) that
-    has both. Run r of every condition has the same teacher (first target, start state, signal order), so the
+    """Paired comparisons of two planners' steps to the first target, one row per (task, calibration, likelihood)
+    that has both (``task`` None in a one-world sweep). Run r of every condition has the same teacher (first target, start state, signal order), so the
     pairs are runs; a run with no target counts as ``steps + 1``. Rows: ``{"calibration", "likelihood",
     "unreached": [first, second], **stats.paired_comparison}`` (differences first - second)."""
     first, second = planners
@@ -89,17 +90,19 @@ def compare_planners(metrics: dict, conditions: list[dict], planners: tuple[str,
         raise ValueError(f"--compare: two different planners of the sweep ({', '.join(dict.fromkeys(present))}), "
                          f"got {first},{second}")
     horizon = metrics["tasks_right"].shape[2]  # steps + 1
-    index = {(planner_token(c), c.get("calibration", 0), c.get("likelihood")): i for i, c in enumerate(conditions)}
-    rows = []
-    for _, calibration, likelihood in dict.fromkeys(index):
-        pair = [index.get((p, calibration, likelihood)) for p in planners]
-        if None in pair or any(r["calibration"] == calibration and r["likelihood"] == likelihood for r in rows):
+    index = {(c.get("task"), planner_token(c), c.get("calibration", 0), c.get("likelihood")): i
+             for i, c in enumerate(conditions)}
+    rows, seen = [], set()
+    for task, _, calibration, likelihood in index:
+        pair = [index.get((task, p, calibration, likelihood)) for p in planners]
+        if None in pair or (task, calibration, likelihood) in seen:
             continue
+        seen.add((task, calibration, likelihood))
         steps = []
         for c in pair:
             reached_at, _ = first_targets(metrics["tasks_right"][c], metrics["tasks_wrong"][c])
             steps.append(np.where(reached_at >= 0, reached_at, horizon))
-        rows.append({"calibration": calibration, "likelihood": likelihood,
+        rows.append({"task": task, "calibration": calibration, "likelihood": likelihood,
                      "unreached": [int(np.sum(s == horizon)) for s in steps],
                      **paired_comparison(*steps, n_resamples=n_resamples, seed=seed)})
     if not rows:
@@ -113,13 +116,14 @@ def comparison_markdown(rows: list[dict], planners: tuple[str, str], horizon: in
     lines = [f"paired comparison of the steps to the first target, {first} - {second} (run r of each condition has "
              f"the same teacher; a run with no target counts as {horizon}): median difference with a 95 % "
              "percentile-bootstrap interval (10,000 resamples), Wilcoxon signed-rank p-value", "",
-             f"| calibration, likelihood | pairs | median steps, {first} | median steps, {second} | median difference "
+             f"| condition | pairs | median steps, {first} | median steps, {second} | median difference "
              f"[95 % CI] | Wilcoxon p | no target ({first}, {second}) |", "|---|---|---|---|---|---|---|"]
     for row in rows:
         p = "n/a (all equal)" if row["p_value"] is None else f"{row['p_value']:.3g}"
         low, high = row["interval"]
         calibration = f"calibration {row['calibration']}" if row["calibration"] else "self-calibrating"
-        lines.append(f"| {calibration}, {row['likelihood']} | {row['pairs']} | {row['first_median']:.1f} | "
+        task = f"{row['task']}: " if row.get("task") else ""
+        lines.append(f"| {task}{calibration}, {row['likelihood']} | {row['pairs']} | {row['first_median']:.1f} | "
                      f"{row['second_median']:.1f} | {row['median_difference']:+.1f} [{low:+.1f}, {high:+.1f}] | {p} | "
                      f"{row['unreached'][0]}, {row['unreached'][1]} |")
     return "\n".join(lines)

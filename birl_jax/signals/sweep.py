@@ -1,6 +1,7 @@
 """Sweeps of signal sessions through the particle learner's sweep machinery: chunks, ``--resume``, ``metrics.npz``.
 
-A condition is a ``(planner, calibration, likelihood)`` triple; the folder layout is ``birl_jax.sweep``'s
+A condition is a ``(planner, calibration, likelihood)`` triple (with ``task`` first when the sweep has several
+worlds); the folder layout is ``birl_jax.sweep``'s
 (``config.json`` with ``"kind": "signals"`` and its ``conditions``, ``chunks/``, ``metrics.npz`` with
 ``SIGNAL_METRICS`` ``[conditions, runs, steps + 1]``, ``conditions.json``), so a killed sweep resumes
 and a finished one reads back the same way. Each chunk also keeps the runs' logs (``log_states``,
@@ -29,11 +30,14 @@ __all__ = ["SIGNAL_LOG_NAMES", "make_conditions", "planner_condition", "run_sign
 SIGNAL_LOG_NAMES = ("log_states", "log_actions", "log_signals")
 
 
-def make_conditions(planners: Sequence[str], calibrations: Sequence[int], likelihoods: Sequence[str]) -> list[dict]:
-    """Every ``(planner, calibration, likelihood)``, planners outermost. A planner ``epsilon-greedy:0.5`` is the
+def make_conditions(planners: Sequence[str], calibrations: Sequence[int], likelihoods: Sequence[str],
+                    tasks: Sequence[str] | None = None) -> list[dict]:
+    """Every ``(planner, calibration, likelihood)``, planners outermost, or with ``tasks`` (several worlds) every
+    ``(task, planner, calibration, likelihood)``, worlds outermost. A planner ``epsilon-greedy:0.5`` is the
     condition's ``planner`` with its ``planner_epsilon``."""
-    return [{**planner_condition(p), "calibration": int(c), "likelihood": lik}
+    rows = [{**planner_condition(p), "calibration": int(c), "likelihood": lik}
             for p, c, lik in itertools.product(planners, calibrations, likelihoods)]
+    return rows if tasks is None else [{"task": task, **row} for task in tasks for row in rows]
 
 
 def planner_condition(token: str) -> dict:
@@ -57,17 +61,22 @@ def signals_runner(world: World, data: SignalSet, config: SignalsConfig, devices
     return runner_of(make_signals_run(world, data, config), config, config.batch_runs, devices)
 
 
-def run_signals_sweep(world: World, data: SignalSet, config: SignalsConfig, conditions: list[dict], *, runs: int,
+def run_signals_sweep(world: World | Sequence[World], data: SignalSet, config: SignalsConfig, conditions: list[dict],
+                      *, runs: int,
                       seed: int, out: str, first_run: int = 0, chunk_runs: int | None = None, resume: bool = False,
                       progress: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
-    """Run (or resume) the sweep into ``out``; return its metrics ``[conditions, runs, steps + 1]``.
+    """Run (or resume) the sweep into ``out``; return its metrics ``[conditions, runs, steps + 1]``. ``world``: one
+    world, or several (each condition then names its ``task``).
 
     Raises ``birl_jax.sweep.SweepError`` before any work if ``out`` holds a sweep and ``resume`` is off, or
     one of another configuration (the differing fields named).
     """
-    configs = [dataclasses.replace(config, **condition) for condition in conditions]
-    runners = [signals_runner(world, data, c) for c in configs]
-    identity = {"kind": "signals", "task": world.spec, "signals": data.spec, "conditions": conditions,
+    worlds = {w.spec: w for w in ([world] if isinstance(world, World) else world)}
+    configs = [dataclasses.replace(config, **{k: v for k, v in condition.items() if k != "task"})
+               for condition in conditions]
+    runners = [signals_runner(worlds[condition.get("task", next(iter(worlds)))], data, c)
+               for condition, c in zip(conditions, configs)]
+    identity = {"kind": "signals", "task": ",".join(worlds), "signals": data.spec, "conditions": conditions,
                 "first_run": first_run, "runs": runs, "steps": config.steps, "seed": seed,
                 "signals_config": {k: v for k, v in config.describe().items() if k not in conditions[0]}}
     stored, chunk_runs = base._check_folder(out, identity, resume, chunk_runs, runners[0].multiple)

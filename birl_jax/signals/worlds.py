@@ -224,8 +224,12 @@ def load_world(path: str) -> World:
 
 
 def is_world_spec(spec: str | None) -> bool:
-    """Whether ``--task`` names a world of this module (``gridworld:N``, ``pick_and_place``, a ``.npz`` file)."""
-    return spec is not None and (spec.startswith("gridworld:") or spec == "pick_and_place" or spec.endswith(".npz"))
+    """Whether ``--task`` names worlds of this module (``gridworld:N``, ``pick_and_place``, a ``.npz`` file, or a
+    comma-separated list of them: a sweep's worlds)."""
+    if not isinstance(spec, str):
+        return False
+    return all(part.startswith("gridworld:") or part == "pick_and_place" or part.endswith(".npz")
+               for part in (p.strip() for p in spec.split(",")))
 
 
 def parse_world(spec: str) -> World:
