@@ -14,29 +14,22 @@ from __future__ import annotations
 
 import argparse
 import platform
-import time
 
 import jax
 import jax.numpy as jnp
+from bench_signals import time_program  # the same directory: the benchmarks run as scripts
 
 from birl_jax import __version__
 from birl_jax.bench import median_time
-from birl_jax.experiment import run_key
 from birl_jax.signals import datasets, planners
-from birl_jax.signals.session import SignalsConfig, make_signals_run
+from birl_jax.signals.session import SignalsConfig
 from birl_jax.signals.worlds import GAMMA, gridworld
 
 
 def time_planner(world, data, config, runs: int, repeats: int) -> tuple[float, float]:
-    """``(compile seconds, steady milliseconds per run-step)``."""
-    program = jax.jit(jax.vmap(make_signals_run(world, data, config)))
-    keys = jax.vmap(lambda r: jax.random.key_data(run_key(0, r)))(jnp.arange(runs))
-    mixtures = jnp.zeros((runs, 8))
-    start = time.perf_counter()
-    compiled = program.lower(keys, mixtures).compile()
-    compile_s = time.perf_counter() - start
-    jax.block_until_ready(compiled(keys, mixtures))
-    return compile_s, 1e3 * median_time(lambda: compiled(keys, mixtures), repeats) / (config.steps * runs)
+    """``(compile seconds, steady milliseconds per run-step)`` (``bench_signals.time_program``'s timing)."""
+    compile_s, step_s = time_program(world, data, config, runs, repeats)
+    return compile_s, 1e3 * step_s / runs
 
 
 def time_pieces(world, repeats: int, samples: int = 20) -> tuple[float, float]:

@@ -30,3 +30,11 @@ def test_bench_signals_small_runs():
                           "--dim", "3", "--steps", "3", "--repeats", "1"], capture_output=True, text=True, timeout=600,
                          check=True).stdout
     assert "| decoder factor |" in out and "LAPACK Cholesky (baseline)" in out
+
+
+@pytest.mark.slow
+def test_bench_planners_small_runs():
+    out = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_planners.py"), "--runs", "2", "--size",
+                          "3", "--steps", "3", "--repeats", "1"], capture_output=True, text=True, timeout=600,
+                         check=True).stdout
+    assert "| signal-and-goal |" in out and "value iteration on it" in out
