@@ -55,8 +55,9 @@ from birl_jax.teacher import Teacher
 from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
 
 __all__ = ["KNOWN", "RunCarry", "RunConfig", "RunContext", "RunSteps", "config_from_description", "describe",
-           "final_belief", "make_ask", "make_run", "make_walk", "make_run_steps", "resolve_run_config", "run_key", "true_hypothesis",
-           "true_meaning_table", "upgrade_description"]
+           "final_belief", "make_ask", "make_question", "make_run", "make_run_steps", "make_walk",
+           "resolve_run_config", "run_key", "start_position", "true_hypothesis", "true_meaning_table",
+           "upgrade_description"]
 
 _RUNNER_NAMES = ("Runner", "RunResult", "default_batch_runs", "make_runner", "program_inputs", "run_batch",
                  "run_local", "run_state_bytes")
@@ -213,6 +214,28 @@ def make_walk(task, learner: Learner, config: RunConfig) -> Callable:
     return walk
 
 
+def start_position(task, steps_key) -> jax.Array:
+    """Where a walking robot starts (int32 ``[]``): a query state drawn with ``fold_in(steps_key, 2**31 - 1)``."""
+    pick = jax.random.randint(jax.random.fold_in(steps_key, 2**31 - 1), (), 0, task.query_states.shape[0])
+    return task.query_states[pick].astype(jnp.int32)
+
+
+def make_question(task, learner: Learner, config: RunConfig) -> Callable:
+    """A step's question by ``config.strategy``: ``question(query_key, action_key, state, position) -> (x, a,
+    position')``; a teleporting robot asks at ``x`` (``make_ask``) and ``position`` is unused, a walking one asks
+    where it stands (``make_walk``) and the task's dynamics move it."""
+    if config.strategy not in WALKING_STRATEGIES:
+        ask = make_ask(task, learner, config)
+        return lambda query_key, action_key, state, position: (*ask(query_key, action_key, state), position)
+    walk = make_walk(task, learner, config)
+
+    def question(query_key, action_key, state, position):
+        a = walk(query_key, action_key, state, position)
+        return position, a, move(jax.random.fold_in(action_key, 1), task.mdp, position, a)
+
+    return question
+
+
 def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
     """The pieces of one run: draw its truth, then per step query, act, hear the teacher, learn, measure.
 
@@ -223,8 +246,7 @@ def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
     true_table = jnp.asarray(true_meaning_table(vocabulary))
     true_meanings = vocabulary.full_meanings(true_table)
     tie_tol = learner.config.tie_tol
-    ask = make_ask(task, learner, config)
-    walk = make_walk(task, learner, config)
+    question = make_question(task, learner, config)
 
     def metrics_of(context, carry):
         state = carry.state
@@ -245,25 +267,19 @@ def make_run_steps(task, learner: Learner, config: RunConfig) -> RunSteps:
         teacher = Teacher(truth.optimal_mask, truth.mixture, true_meanings, jnp.float32(config.teacher_epsilon))
         context = RunContext(truth, teacher, steps_key)
         profiles = mixture > 0 if "profile" in config.known else None
-        start_key = jax.random.fold_in(steps_key, 2**31 - 1)
-        position = task.query_states[jax.random.randint(start_key, (), 0, task.query_states.shape[0])]
         carry = RunCarry(learner.init(init_key, profiles), initial_metric_values(task),
-                         jnp.zeros(vocabulary.num_unknown, jnp.int32), position.astype(jnp.int32))
+                         jnp.zeros(vocabulary.num_unknown, jnp.int32), start_position(task, steps_key))
         first, values = metrics_of(context, carry)
         return context, carry._replace(metric_values=values), first
 
     def step(context, carry, t):
         query_key, action_key, teacher_key, learner_key = jax.random.split(jax.random.fold_in(context.steps_key, t), 4)
-        if config.strategy in WALKING_STRATEGIES:
-            x, a = carry.position, walk(query_key, action_key, carry.state, carry.position)
-            carry = carry._replace(position=move(jax.random.fold_in(action_key, 1), task.mdp, x, a))
-        else:
-            x, a = ask(query_key, action_key, carry.state)
+        x, a, position = question(query_key, action_key, carry.state, carry.position)
         g = context.teacher.respond(teacher_key, x, a)
         state, info = learner.step(learner_key, carry.state, x, a, g)
         due = ((t + 1) % config.metric_every == 0) | (t + 1 == config.steps)
         heard = carry.heard_counts + heard_increment(context.truth, vocabulary.unknown_indices, x, a, g)
-        carry = carry._replace(state=state, heard_counts=heard)
+        carry = carry._replace(state=state, heard_counts=heard, position=position)
         metrics, values = jax.lax.cond(due, metrics_of, nan_metrics, context, carry)
         return carry._replace(metric_values=values), (metrics, (x, a, g), info)
 

@@ -458,6 +458,17 @@ def _learn(tables: _Tables, config: SignalsConfig, state: SessionState, s, actio
     return state, metrics, info
 
 
+def _tables(world: World, data: SignalSet, config: SignalsConfig, dtype) -> _Tables:
+    """A session's constant arrays (the planner's tables only for a bonus planner)."""
+    class_table, class_counts = (jnp.asarray(a) for a in data.class_indices(num_meanings(config.frame)))
+    plan = None
+    if config.planner in planners.BONUS_PLANNERS:
+        plan = planners.plan_tables(config.frame, world.optimal, config.learner_alpha,
+                                    world.q_values if config.planner == "signal-and-goal" else None, dtype, GAMMA)
+    return _Tables(jnp.asarray(world.next_state), jnp.asarray(world.optimal), jnp.asarray(world.goals),
+                   jnp.asarray(data.signals, dtype), class_table, class_counts, plan)
+
+
 def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype=jnp.float32):
     """``one_run(key_data [2], mixture) -> (metrics, log, info)`` for ``runner.runner_of`` (``mixture`` unused).
 
@@ -467,13 +478,7 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
     the step's switch) ``[steps]`` and ``final_log_lik`` ``[H]``. ``one_run.replay`` reruns the learner over a
     logged session.
     """
-    class_table, class_counts = (jnp.asarray(a) for a in data.class_indices(num_meanings(config.frame)))
-    plan = None
-    if config.planner in planners.BONUS_PLANNERS:
-        plan = planners.plan_tables(config.frame, world.optimal, config.learner_alpha,
-                                    world.q_values if config.planner == "signal-and-goal" else None, dtype, GAMMA)
-    tables = _Tables(jnp.asarray(world.next_state), jnp.asarray(world.optimal), jnp.asarray(world.goals),
-                     jnp.asarray(data.signals, dtype), class_table, class_counts, plan)
+    tables = _tables(world, data, config, dtype)
     num_hyp, pad = world.num_hypotheses, config.calibration
 
     def one_run(key_data, mixture=None):
