@@ -400,3 +400,25 @@ def test_default_log_names_never_collide(tmp_path, monkeypatch):
     (tmp_path / "session-x.jsonl").write_text("")
     (tmp_path / "session-x-2.jsonl").write_text("")
     assert _new_log_name("session-x") == "session-x-3.jsonl"
+
+
+def test_a_resumed_session_reads_its_log_s_vocabulary_in_the_header_s_order(tmp_path, mask):
+    log, shuffled = tmp_path / "s.jsonl", tmp_path / "shuffled.jsonl"
+    a = TeachSession.start(small_options(seed=2), str(log))
+    a.prepare()
+    teach(a, mask, 6)
+    lines = log.read_text().splitlines(keepends=True)
+    header = json.loads(lines[0])
+    header["vocabulary"] = header["vocabulary"][::-1]  # the same words and meanings, in another order
+    shuffled.write_text(json.dumps(header) + "\n" + "".join(lines[1:]))
+    b = TeachSession.resume(str(shuffled))
+    b.prepare()
+    assert b.state()["step"] == 6
+    assert_same_posterior(b.state()["beliefs"], replayed(shuffled))  # "ok" is still "ok"
+    state = teach(b, mask, 2)  # and it goes on, logged by utterance
+    assert state["step"] == 8 and [s["utterance"] for s in log_steps(shuffled)[:6]] == \
+        [s["utterance"] for s in log_steps(log)]
+    header["vocabulary"][0]["meaning"] = "WRONG" if header["vocabulary"][0]["meaning"] != "WRONG" else "CORRECT"
+    shuffled.write_text(json.dumps(header) + "\n" + "".join(lines[1:]))
+    with pytest.raises(ValueError, match="the header's vocabulary .* is not teach's"):
+        TeachSession.resume(str(shuffled))

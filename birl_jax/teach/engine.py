@@ -136,7 +136,8 @@ class TeachSession:
     def __init__(self, options: TeachOptions, log_path: str, session: Session | None = None):
         self.options = options
         self.task = make_task(options.task)
-        self.vocabulary = teach_vocabulary(self.task, options.words)
+        # a resumed session speaks its log's vocabulary in the header's order, as replay does
+        self.vocabulary = teach_vocabulary(self.task, options.words) if session is None else session.vocabulary
         self.log_path = os.path.abspath(log_path)
         self._resumed = session
         self._lock = threading.Lock()
@@ -196,6 +197,11 @@ class TeachSession:
                   if value is not None and (tuple(value) if name == "words" else value) != recorded[name]]
         if differ:
             raise ValueError(f"--resume {log_path}: these flags differ from the log's header: {'; '.join(differ)}")
+        expected = teach_vocabulary(make_task(options.task), options.words)
+        if sorted(session.vocabulary.pairs(), key=str) != sorted(expected.pairs(), key=str):
+            theirs = ", ".join(f"{u}={m}" for u, m in session.vocabulary.pairs())
+            raise ValueError(f"--resume {log_path}: the header's vocabulary ({theirs}) is not teach's for its words; "
+                             f"teach's: {', '.join(f'{u}={m}' for u, m in expected.pairs())}")
         if session.num_steps > options.max_steps:
             raise ValueError(f"--resume {log_path}: the log holds {session.num_steps} steps, more than its "
                              f"max_steps {options.max_steps}")
