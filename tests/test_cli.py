@@ -134,3 +134,16 @@ def test_an_unexpected_error_is_one_line_and_debug_shows_it(tmp_path, capsys, mo
     assert len(err) == 1 and "RuntimeError: something deep" in err[0] and "--debug" in err[0]
     with pytest.raises(RuntimeError, match="something deep"):
         main(["--debug", *argv])
+
+
+def test_a_reader_that_leaves_early_ends_the_command_quietly():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    walking = Path(__file__).resolve().parents[1] / "results" / "walking"  # a committed sweep: a long summary
+    process = subprocess.Popen([sys.executable, "-m", "birl_jax.cli", "summary", str(walking), "--steps", "50,100,300"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    process.stdout.close()  # the reader gone before the first line is written (as `| head -0` would be)
+    err = process.stderr.read().decode()
+    assert process.wait(timeout=120) == 141 and err == ""
