@@ -20,6 +20,13 @@ def test_run_prints_metrics_and_writes_a_plot(tmp_path, capsys):
     lines = [line.split() for line in out.splitlines() if line.strip()[:1].isdigit()]
     assert [int(line[0]) for line in lines] == [0, 2, 4]
     assert plot.exists() and plot.stat().st_size > 1000
+    assert "impossible steps" not in out
+
+
+def test_run_says_how_many_steps_no_particle_explained(capsys):
+    assert main(["run", "--task", "chain", "--epsilon", "0", "--steps", "6", "--print-every", "6"]) == 0
+    line = [line for line in capsys.readouterr().out.splitlines() if line.startswith("impossible steps:")]
+    assert len(line) == 1 and " of 6: no particle could explain them" in line[0] and "(epsilon 0)" in line[0]
 
 
 def test_sweep_writes_the_contract_files(tmp_path, capsys):

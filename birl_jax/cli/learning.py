@@ -81,11 +81,14 @@ def _print_run(metrics: dict, steps: int, every: int) -> None:
 
 QUERIES = ("teleport", "plan")
 QUERY_HELP = ("teleport (the robot is placed at each query state) or plan (it walks: acts where it stands and the "
-              "task's dynamics move it; active becomes plan, the MI criterion planned by value iteration, random "
-              "becomes walk, a random walk)")
+              "task's dynamics move it; active becomes plan, the information of each action planned by value "
+              "iteration, random becomes walk, a random walk)")
+
 
 def _cmd_run(args) -> int:
     import time
+
+    import numpy as np
 
     from birl_jax.acquisition import STRATEGIES
     from birl_jax.runner import make_runner, run_batch
@@ -111,10 +114,16 @@ def _cmd_run(args) -> int:
     steps, every = integer(options, "steps"), integer(options, "print_every")
     config = run_config(options, steps, strategy=options["strategy"])
     start = time.perf_counter()
-    metrics = run_batch(make_runner(task, config), options["seed"], [0], pure_mixture(options["profile"])).metrics
+    result = run_batch(make_runner(task, config), options["seed"], [0], pure_mixture(options["profile"]))
+    metrics = result.metrics
     print(f"birl-jax run: {task!r}, profile {options['profile']}, {options['strategy']} queries, "
           f"{steps} steps, seed {options['seed']} ({time.perf_counter() - start:.1f} s with compilation)")
     _print_run(metrics, steps, every)
+    impossible = int(np.asarray(result.info["impossible"][0]).sum())
+    if impossible:
+        print(f"impossible steps: {impossible} of {steps}: no particle could explain them under the learner's "
+              f"model (epsilon {config.learner.epsilon:g}), so they were dropped, not learned from; a noiseless "
+              "model (epsilon 0) needs particles that already agree with every answer (try --epsilon 0.01)")
     if args.plot:
         from birl_jax.plotting import plot_run
 
