@@ -227,6 +227,21 @@ def test_api_contract_token_and_errors(tmp_path):
     stale = client.post("/api/answer?token=secret", json={"utterance": "ok", "step": 0})
     assert stale.status_code == 409 and len(log_steps(tmp_path / "s.jsonl")) == 1
     assert client.post("/api/answer?token=secret", json={"utterance": WRONG_WORD}).json()["step"] == 2
+    # bodies that are not an answer: 413 past the cap, 400 for the rest, values cut short, nothing recorded
+    huge = client.post("/api/answer?token=secret", json={"utterance": "x" * 50_000})
+    assert huge.status_code == 413 and "4096 bytes" in huge.json()["error"]
+    for body, status, message in ((b'{"utterance": "ok", "step": ' + b"9" * 5000 + b"}", 413, "4096 bytes"),
+                                  (b'{"utterance": "ok", "step": ' + b"9" * 4000 + b"}", 409, "is not the current"),
+                                  (b'{"utterance": "ok", "step": 1e99999}', 400, "step must be an integer, got inf"),
+                                  (b"[" * 2000 + b"]" * 2000, 400, "must be JSON"),
+                                  (b'{"utterance": "ok", "step": "two"}', 400, "step must be an integer, got 'two'"),
+                                  (b'{"utterance": "ok", "step": 1.5}', 400, "step must be an integer"),
+                                  (b'{"utterance": ["ok"]}', 400, "is not an utterance"),
+                                  (json.dumps({"utterance": "y" * 2000}).encode(), 400, "(2002 characters)")):
+        response = client.post("/api/answer?token=secret", content=body)
+        assert response.status_code == status and message in response.json()["error"], (body[:40], response.text)
+        assert len(response.text) < 1000
+    assert len(log_steps(tmp_path / "s.jsonl")) == 2
     ended = client.post("/api/done", headers={"X-Token": "secret"}).json()
     assert ended["log"] == str(tmp_path / "s.jsonl") and ended["summary"]["steps"] == 2 and done
     assert client.post("/api/answer?token=secret", json={"utterance": "ok"}).status_code == 409
@@ -422,3 +437,10 @@ def test_a_resumed_session_reads_its_log_s_vocabulary_in_the_header_s_order(tmp_
     shuffled.write_text(json.dumps(header) + "\n" + "".join(lines[1:]))
     with pytest.raises(ValueError, match="the header's vocabulary .* is not teach's"):
         TeachSession.resume(str(shuffled))
+
+
+def test_a_host_beyond_this_machine_is_warned_about():
+    from birl_jax.teach.web import is_loopback
+
+    assert is_loopback("127.0.0.1") and is_loopback("localhost") and is_loopback("::1") and is_loopback("127.0.0.2")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.4") and not is_loopback("example.org")

@@ -297,7 +297,8 @@ class TeachSession:
             if self.is_done:
                 raise StaleAnswer(f"the session has ended ({self.reason}); nothing was recorded")
             if step is not None and step != self.step:
-                raise StaleAnswer(f"step {step} is not the current step ({self.step}): it was answered already; "
+                shown = str(step) if abs(step) < 10**12 else f"{str(step)[:12]}... ({len(str(step))} digits)"
+                raise StaleAnswer(f"step {shown} is not the current step ({self.step}): it was answered already; "
                                   "nothing was recorded")
             start = time.perf_counter()
             x, a = self.query

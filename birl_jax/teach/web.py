@@ -6,7 +6,8 @@ without it). The API (a contract: scripts drive it too):
 - ``GET /api/state`` -> the engine's ``TeachSession.state()`` (waits while the learner compiles);
 - ``GET /api/status`` -> ``{"ready": bool, "step": int | null, "done": bool}`` (never waits);
 - ``POST /api/answer`` ``{"utterance": "ok", "step": N}`` -> the new state; 400 (an utterance not
-  in the vocabulary, nothing recorded), 409 (``step`` no longer current, or the session over);
+  in the vocabulary, a body that is not that object, nothing recorded), 409 (``step`` no longer
+  current, or the session over), 413 (a body over 4096 bytes);
 - ``POST /api/done`` -> ``{"log": path, "summary": {...}}``; the server stops ``STOP_DELAY_S`` later.
 
 One session per server; every tab sees it. The engine's lock orders the answers; the
@@ -30,9 +31,11 @@ from starlette.routing import Route
 
 from birl_jax.teach.engine import PROFILE_NAMES, AnswerError, StaleAnswer, TeachSession
 
-__all__ = ["make_app", "new_token", "serve"]
+__all__ = ["is_loopback", "make_app", "new_token", "serve"]
 
 STOP_DELAY_S = 1.5  # the server stops this long after ``POST /api/done``
+MAX_BODY_BYTES = 4096  # an answer is a few dozen bytes
+SHOWN_CHARS = 80  # a value the client sent is echoed in an error message at most this long
 
 
 def new_token() -> str:
@@ -62,21 +65,55 @@ def _guarded(token: str):
     return guard
 
 
+def _error(message: str, status: int, **extra) -> Response:
+    return JSONResponse({"error": message, **extra}, status_code=status)
+
+
+def _shown(value) -> str:
+    """A value the client sent, as an error message shows it: its repr, cut to ``SHOWN_CHARS``."""
+    text = repr(value)
+    return text if len(text) <= SHOWN_CHARS else f"{text[:SHOWN_CHARS]}... ({len(text)} characters)"
+
+
+async def _body(request: Request) -> bytes | None:
+    """The request's body, or None once it passes ``MAX_BODY_BYTES`` (read no further)."""
+    declared = request.headers.get("content-length", "")
+    if declared.isdigit() and int(declared) > MAX_BODY_BYTES:
+        return None
+    body = b""
+    async for chunk in request.stream():
+        body += chunk
+        if len(body) > MAX_BODY_BYTES:
+            return None
+    return body
+
+
 async def _answer(session: TeachSession, request: Request) -> Response:
-    """``POST /api/answer``: ``{"utterance": "...", "step": N}`` recorded, then learned from."""
+    """``POST /api/answer``: ``{"utterance": "...", "step": N}`` recorded, then learned from. A body over
+    ``MAX_BODY_BYTES`` is 413; one that is not that object (bad JSON, nesting or numbers past Python's limits,
+    a ``step`` that is not an integer, an ``utterance`` that is not a string) is 400, its values cut short."""
+    usage = '{"utterance": "...", "step": N} ("" is silence)'
+    raw = await _body(request)
+    if raw is None:
+        return _error(f"the body is larger than {MAX_BODY_BYTES} bytes; an answer is {usage}", 413)
     try:
-        body = await request.json()
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        return JSONResponse({"error": 'the body must be JSON: {"utterance": "...", "step": N}'}, status_code=400)
+        body = json.loads(raw)
+    except (ValueError, UnicodeDecodeError, RecursionError):  # bad JSON, too deep, or a number too long
+        return _error(f"the body must be JSON: {usage}", 400)
     if not isinstance(body, dict) or "utterance" not in body:
-        return JSONResponse({"error": 'the body must be {"utterance": "...", "step": N} ("" is silence)'},
-                            status_code=400)
+        return _error(f"the body must be {usage}", 400)
+    step, utterance = body.get("step"), body["utterance"]
+    if step is not None and (isinstance(step, bool) or not isinstance(step, int)):
+        return _error(f"step must be an integer, got {_shown(step)}", 400)
+    if not isinstance(utterance, str) or len(utterance) > SHOWN_CHARS:
+        return _error(f"{_shown(utterance)} is not an utterance of this session", 400,
+                      allowed=list(session.vocabulary.utterances))
     try:
         return JSONResponse(await run_in_threadpool(session.answer, body["utterance"], body.get("step")))
     except AnswerError as err:
         return JSONResponse({"error": str(err), "allowed": list(session.vocabulary.utterances)}, status_code=400)
     except StaleAnswer as err:
-        return JSONResponse({"error": str(err), "step": session.step}, status_code=409)
+        return _error(str(err), 409, step=session.step)
 
 
 def make_app(session: TeachSession, token: str, on_done=None) -> Starlette:
@@ -116,6 +153,18 @@ def make_app(session: TeachSession, token: str, on_done=None) -> Starlette:
     return Starlette(routes=routes, exception_handlers={404: guarded(on_404), 405: guarded(on_405)})
 
 
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is this machine only (``localhost``, ``127.x``, ``::1``)."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def serve(session: TeachSession, host: str = "127.0.0.1", port: int = 8765, token: str | None = None,
           announce=print) -> dict | None:
     """Serve the session until ``POST /api/done`` (or Ctrl-C); returns the done result (None if interrupted).
@@ -147,6 +196,10 @@ def serve(session: TeachSession, host: str = "127.0.0.1", port: int = 8765, toke
 
     app = make_app(session, token, on_done)
     server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
+    if not is_loopback(host):
+        announce(f"birl-jax teach: warning: --host {host} listens beyond this machine; the page and its token travel "
+                 "in clear (plain HTTP): anyone on the network path can read the token and answer. Use it on a "
+                 "network you trust, or keep the default 127.0.0.1 and forward the port over SSH")
     announce(f"birl-jax teach: open http://{shown_host}:{actual}/?token={token}")
     announce(f"birl-jax teach: logging to {session.log_path}; compiling the learner...")
     threading.Thread(target=_prepare_quietly, args=(session, announce), daemon=True).start()
