@@ -444,3 +444,22 @@ def test_a_host_beyond_this_machine_is_warned_about():
 
     assert is_loopback("127.0.0.1") and is_loopback("localhost") and is_loopback("::1") and is_loopback("127.0.0.2")
     assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.4") and not is_loopback("example.org")
+
+
+def test_a_busy_port_leaves_no_log_to_block_the_retry(tmp_path, capsys):
+    import socket
+
+    from birl_jax.cli import main
+
+    busy = socket.socket()
+    busy.bind(("127.0.0.1", 0))
+    busy.listen(1)
+    log = tmp_path / "s.jsonl"
+    try:
+        port = busy.getsockname()[1]
+        assert main(["teach", *SMALL, "--log", str(log), "--port", str(port)]) == 2
+    finally:
+        busy.close()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"--port {port}: cannot listen" in err[0] and "which held no step" in err[0]
+    assert not log.exists()

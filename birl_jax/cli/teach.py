@@ -59,8 +59,9 @@ def _serve(session, args) -> int:
 
     try:
         result = serve(session, host=args.host, port=args.port, announce=lambda text: print(text, flush=True))
-    except OSError as err:
-        raise UsageError(str(err)) from None
+    except OSError as err:  # a busy port: the new session's header-only log would block the retry
+        removed = session.discard()
+        raise UsageError(f"{err}{f' (removed {session.log_path}, which held no step)' if removed else ''}") from None
     if result is None:  # interrupted (Ctrl-C): every answered step is in the log already
         result = session.done("the server was interrupted") if session.ready else {"log": session.log_path}
     if "summary" in result:

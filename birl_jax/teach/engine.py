@@ -207,6 +207,17 @@ class TeachSession:
                              f"max_steps {options.max_steps}")
         return cls(options, log_path, session)
 
+    def discard(self) -> bool:
+        """Remove the log of a session that never began (new, no step answered: its header only), so that a failed
+        start leaves nothing to block a retry; whether it was removed."""
+        if self._resumed is not None or self.step or not os.path.exists(self.log_path):
+            return False
+        with open(self.log_path, encoding="utf-8") as f:
+            if len(f.read().splitlines()) > 1:
+                return False
+        os.remove(self.log_path)
+        return True
+
     def _build_programs(self) -> None:
         learner, task = self.learner, self.task
         # run's question (RunConfig's criterion and Boltzmann actions), the session's strategy
