@@ -38,8 +38,8 @@ import jax.numpy as jnp
 from birl_jax.mdp import DEFAULT_TIE_TOL, FiniteMDP, optimal_action_mask, sum_over_actions, value_iteration
 
 __all__ = ["ACTION_CHOICES", "CRITERIA", "STRATEGIES", "TELEPORT_STRATEGIES", "WALKING_OF", "WALKING_STRATEGIES",
-           "QueryCache", "action_information", "choose_action", "choose_query", "entropy", "move", "mutual_information", "plan_action",
-           "plan_values", "query_cache"]
+           "QueryCache", "action_information", "choose_action", "choose_query", "entropy", "move",
+           "mutual_information", "plan_action", "plan_values", "query_cache"]
 
 
 class QueryCache(NamedTuple):

@@ -69,8 +69,8 @@ def run_signals(args, options: dict) -> int:
     result = run_batch(signals_runner(world, data, config), options["seed"], [0], np.zeros(8))
     metrics = result.metrics
     print(f"birl-jax run: {world.spec} ({world.num_hypotheses} hypotheses), signals {data.spec} "
-          f"({data.signals.shape[0]} x {data.dim}), {config.frame} frame, {config.planner} planner, {config.likelihood} "
-          f"likelihood, calibration {config.calibration}, {steps} steps, seed {options['seed']} "
+          f"({data.signals.shape[0]} x {data.dim}), {config.frame} frame, {config.planner} planner, "
+          f"{config.likelihood} likelihood, calibration {config.calibration}, {steps} steps, seed {options['seed']} "
           f"({time.perf_counter() - start:.1f} s with compilation)")
     print("columns: right / wrong = identified targets reached so far; decoder accuracy = the identified (or most "
           "probable) task's decoder on the signals received; labels right = its labels' agreement with the true "

@@ -45,9 +45,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from birl_jax.signals.frames import meaning_probs
+from birl_jax.signals.worlds import GAMMA
 
-__all__ = ["BONUS_PLANNERS", "LEGACY_PLANNERS", "PLANNERS", "PlanTables", "best_action", "goal_proximity", "plan_tables", "plan_values",
-           "signal_uncertainty", "task_uncertainty"]
+__all__ = ["BONUS_PLANNERS", "LEGACY_PLANNERS", "PLANNERS", "PlanTables", "best_action", "goal_proximity",
+           "plan_tables", "plan_values", "signal_uncertainty", "task_uncertainty"]
 
 PLANNERS = ("random", "greedy", "epsilon-greedy", "task-uncertainty", "signal-uncertainty", "signal-and-goal")
 BONUS_PLANNERS = ("task-uncertainty", "signal-uncertainty", "signal-and-goal")
@@ -68,7 +69,7 @@ def _pairs(count: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def plan_tables(frame: str, optimal: np.ndarray, alpha: float, q_values: np.ndarray | None,
-                dtype=jnp.float32, gamma: float = 0.95) -> PlanTables:
+                dtype=jnp.float32, gamma: float = GAMMA) -> PlanTables:
     """The tables of ``plan_values``' bonuses from ``optimal [H, S, A]`` (and ``q_values [H, S, A]``, the
     hypotheses' optimal values of discount ``gamma``, or None)."""
     optimal = jnp.asarray(optimal)
@@ -98,9 +99,10 @@ def signal_uncertainty(tables: PlanTables, probs: jax.Array, predicted: jax.Arra
     moment one matrix product.
     """
     first, second = _pairs(predicted.shape[-1])
-    weighted = probs[:, None, None] * jnp.swapaxes(predicted, 0, 1)  # [H, N, C]
+    by_hypothesis = jnp.swapaxes(predicted, 0, 1)  # [H, N, C]
+    weighted = probs[:, None, None] * by_hypothesis
     mean = jnp.einsum("hkc,hnc->kn", tables.labels, weighted)
-    square = jnp.einsum("hkp,hnp->kn", tables.label_pairs, weighted[..., first] * jnp.swapaxes(predicted, 0, 1)[..., second])
+    square = jnp.einsum("hkp,hnp->kn", tables.label_pairs, weighted[..., first] * by_hypothesis[..., second])
     return jnp.sum(jnp.maximum(square - mean**2, 0.0) * mask, axis=-1)
 
 

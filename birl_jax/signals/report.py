@@ -80,10 +80,11 @@ def _label(condition: dict) -> str:
 
 def compare_planners(metrics: dict, conditions: list[dict], planners: tuple[str, str], *, n_resamples: int = 10_000,
                      seed: int = 0) -> list[dict]:
-    """Paired comparisons of two planners' steps to the first target, one row per (task, calibration, likelihood)
-    that has both (``task`` None in a one-world sweep). Run r of every condition has the same teacher (first target, start state, signal order), so the
-    pairs are runs; a run with no target counts as ``steps + 1``. Rows: ``{"calibration", "likelihood",
-    "unreached": [first, second], **stats.paired_comparison}`` (differences first - second)."""
+    """Paired comparisons of two planners' steps to the first target, one row per (task, calibration,
+    likelihood) that has both (``task`` None in a one-world sweep). Run r of every condition has the same
+    teacher (first target, start state, signal order), so the pairs are runs; a run with no target counts as
+    ``steps + 1``. Rows: ``{"task", "calibration", "likelihood", "unreached": [first, second],
+    **stats.paired_comparison}`` (differences first - second)."""
     first, second = planners
     present = [planner_token(c) for c in conditions]
     if first == second or first not in present or second not in present:
