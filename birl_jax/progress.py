@@ -22,6 +22,8 @@ def format_duration(seconds: float) -> str:
 class Progress:
     """``progress(runs_done, runs_total)`` as runs finish; rates count only this invocation's runs.
 
+    The rate, and the time left from it, is the steady one: from the first finished chunk on, so that the
+    first chunk's compilation does not inflate the estimate (before a second chunk, the rate so far).
     On a terminal the line is redrawn in place (``\\r``); otherwise a plain line
     is printed at most every ``interval`` seconds, and always at the end.
     """
@@ -31,12 +33,16 @@ class Progress:
         self.steps, self.interval, self.clock, self.width = steps, interval, clock, width
         self.stream = sys.stderr if stream is None else stream
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.start_time = self.start_runs = self.last_print = None
+        self.start_time = self.start_runs = self.last_print = self.first_chunk = None
 
     def line(self, done: int, total: int) -> str:
-        elapsed = self.clock() - self.start_time
-        new = done - self.start_runs
-        rate = new * self.steps / elapsed if new and elapsed > 0 else 0.0
+        now = self.clock()
+        elapsed = now - self.start_time
+        since, runs_then = self.first_chunk if self.first_chunk is not None else (self.start_time, self.start_runs)
+        if done == runs_then or now <= since:  # no chunk after the first yet: the rate so far
+            since, runs_then = self.start_time, self.start_runs
+        new, span = done - runs_then, now - since
+        rate = new * self.steps / span if new and span > 0 else 0.0
         left = (total - done) * self.steps / rate if rate else float("nan")
         eta = format_duration(left) if rate else "?"
         filled = self.width * done // max(total, 1)
@@ -52,6 +58,8 @@ class Progress:
                 print(f"resuming: {done}/{total} runs already done", file=self.stream, flush=True)
             return
         finished = done >= total
+        if self.first_chunk is None and done > self.start_runs:
+            self.first_chunk = (now, done)
         if self.tty:
             print("\r" + self.line(done, total), end="\n" if finished else "", file=self.stream, flush=True)
         elif finished or now - self.last_print >= self.interval:

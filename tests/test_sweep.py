@@ -245,9 +245,9 @@ def test_progress_plain_lines_at_an_interval():
         progress(done, 40)
     lines = stream.getvalue().splitlines()
     assert lines[0] == "resuming: 10/40 runs already done"
-    # 20 new runs x 100 steps in 40 s = 50 seed-steps/s; 10 runs left = 20 s
-    assert lines[1] == "30/40 runs  50.0 seed-steps/s  elapsed 40s  left 20s"
-    assert lines[2].startswith("40/40 runs  60.0 seed-steps/s  elapsed 50s  left 0s")
+    # the steady rate, from the first chunk on (its 10 s held the compilation): 10 runs x 100 steps in 30 s
+    assert lines[1] == "30/40 runs  33.3 seed-steps/s  elapsed 40s  left 30s"
+    assert lines[2].startswith("40/40 runs  50.0 seed-steps/s  elapsed 50s  left 0s")
     assert len(lines) == 3  # the line at 10 s came before the interval
 
 
@@ -265,6 +265,18 @@ def test_progress_bar_on_a_terminal():
     progress(4, 4)
     assert stream.getvalue() == ("\r[#####.....] 2/4 runs  10.0 seed-steps/s  elapsed 2s  left 2s"
                                  "\r[##########] 4/4 runs  10.0 seed-steps/s  elapsed 4s  left 0s\n")
+
+
+def test_progress_s_time_left_leaves_the_first_chunk_s_compilation_out():
+    stream, clock = io.StringIO(), _Clock()
+    progress = Progress(steps=100, stream=stream, interval=0.0, clock=clock)
+    progress(0, 100)
+    for done, now in ((10, 60.0), (20, 70.0), (30, 80.0)):  # 60 s for the first chunk (compiling), then 10 s each
+        clock.now = now
+        progress(done, 100)
+    lines = stream.getvalue().splitlines()
+    assert lines[0] == "10/100 runs  16.7 seed-steps/s  elapsed 1m00s  left 9m00s"  # only the rate so far
+    assert lines[2] == "30/100 runs  100.0 seed-steps/s  elapsed 1m20s  left 1m10s"  # 7 chunks of 10 s left
 
 
 def test_format_duration():
