@@ -84,6 +84,7 @@ def run_terminal(session: TeachSession, stdin: TextIO | None = None, stdout: Tex
     """The interactive loop; returns the exit status (0 when the session ends by ``:done`` or end of input)."""
     stdin, stdout = stdin or sys.stdin, stdout or sys.stdout
     clear = stdout.isatty()
+    interactive = bool(getattr(stdin, "isatty", lambda: False)())
 
     def say(text: str = "") -> None:
         stdout.write(text + "\n")
@@ -110,6 +111,8 @@ def run_terminal(session: TeachSession, stdin: TextIO | None = None, stdout: Tex
             say("")
             break
         answer = line.rstrip("\r\n").strip()
+        if not interactive:  # input from a pipe is not echoed: show it, ending the prompt's line
+            say(answer)
         if answer == DONE:
             break
         if answer == HELP:
