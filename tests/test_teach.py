@@ -12,6 +12,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -466,3 +467,19 @@ def test_a_busy_port_leaves_no_log_to_block_the_retry(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"--port {port}: cannot listen" in err[0] and "which held no step" in err[0]
     assert not log.exists()
+
+
+def test_the_terminal_grid_draws_what_the_robot_holds_and_explains_task_labels():
+    from birl_jax.teach.terminal import render
+
+    beliefs = {"tasks": [["collect=1,0 dest=8,3", 0.5]], "collect": [0.5, 0.5], "delivery": [[0.1] * 9] * 2,
+               "profiles": [0.125] * 8, "meanings": {"ba": {"CORRECT": 0.6, "WRONG": 0.4}}}
+    state = {"step": 0, "action": "left", "world": {"size": 3, "robot": [1, 2], "visible": None, "held": 2},
+             "beliefs": beliefs}
+    screen = render(state)
+    assert "| . | . |R<b|" in screen and "holds object 2 ('b' on the grid)" in screen
+    assert "delivered to cell dest[k] = row x 3 + column" in screen
+    state["world"].update(visible=1)
+    assert "| . | . |R<1|" in render(state)  # what it sees comes first
+    page = (Path(__file__).resolve().parents[1] / "birl_jax" / "teach" / "teach.html").read_text()
+    assert 'id="task-legend"' in page and "cell = row &times; size + column" in page

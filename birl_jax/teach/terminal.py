@@ -49,18 +49,21 @@ def render(state: dict[str, Any]) -> str:
     for r in range(size):
         cells = []
         for c in range(size):
-            if (r, c) == (row, col):
-                cells.append(f"R{ARROWS[action]}" + (str(world["visible"]) if world["visible"] else " "))
+            if (r, c) == (row, col):  # R, the action's arrow, the object it sees (1, 2, ...) or else holds (a, b, ...)
+                seen_or_held = str(world["visible"]) if world["visible"] else (
+                    chr(ord("a") + world["held"] - 1) if world["held"] else " ")
+                cells.append(f"R{ARROWS[action]}{seen_or_held}")
             else:
                 cells.append(" . ")
         lines += [border, "|" + "|".join(cells) + "|"]
     lines.append(border)
     seen = f"object {world['visible']}" if world["visible"] else "no object"
-    held = f"object {world['held']}" if world["held"] else "nothing"
+    held = f"object {world['held']} ('{chr(ord('a') + world['held'] - 1)}' on the grid)" if world["held"] else "nothing"
     lines.append(f"the robot at row {row}, col {col} sees {seen} and holds {held};  "
                  f"action: {action} ({ARROWS[action]})")
     lines.append("")
-    lines.append("most probable tasks:")
+    lines.append("most probable tasks (collect=1,0 dest=8,3: class k's object collected (1) or left (0), and "
+                 f"delivered to cell dest[k] = row x {size} + column, from 0 at the top left):")
     for label, p in beliefs["tasks"]:
         lines.append(f"  {p:6.3f}  {label}")
     lines.append("where each class is delivered (0-9: tenths of P(collect and deliver to the cell); '.' < 0.05):")
