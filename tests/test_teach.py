@@ -483,3 +483,20 @@ def test_the_terminal_grid_draws_what_the_robot_holds_and_explains_task_labels()
     assert "| . | . |R<1|" in render(state)  # what it sees comes first
     page = (Path(__file__).resolve().parents[1] / "birl_jax" / "teach" / "teach.html").read_text()
     assert 'id="task-legend"' in page and "cell = row &times; size + column" in page
+
+
+@pytest.mark.parametrize("how", ["moved", "replaced"])
+def test_a_log_moved_or_replaced_mid_session_ends_it_without_a_new_file(tmp_path, mask, how):
+    log = tmp_path / "s.jsonl"
+    session = TeachSession.start(small_options(), str(log))
+    session.prepare()
+    state = teach(session, mask, 2)
+    kept = log.read_text()
+    os.rename(log, tmp_path / "elsewhere.jsonl")
+    if how == "replaced":
+        log.write_text("someone else's file\n")
+    with pytest.raises(StaleAnswer, match="disappeared" if how == "moved" else "was replaced by another file"):
+        session.answer(profile3_answer(mask, state), state["step"])
+    assert (tmp_path / "elsewhere.jsonl").read_text() == kept  # the steps so far, untouched
+    assert log.exists() == (how == "replaced") and (how == "moved" or log.read_text() == "someone else's file\n")
+    assert session.is_done and session.step == 2

@@ -147,6 +147,7 @@ class TeachSession:
         self.reason = ""
         self.step = 0
         self.latencies: list[float] = []  # seconds per answered step (learner update and the next query)
+        self._log_id: tuple[int, int] | None = None  # the log file's (device, inode) once written or read
         self.config = options.learner_config(self.vocabulary)
         self.learner = make_learner(self.task, self.config)
         root = jax.random.key(options.seed)
@@ -176,6 +177,7 @@ class TeachSession:
             out.write(_json_line(header))
             out.flush()
             os.fsync(out.fileno())
+        session._log_id = _file_identity(session.log_path)
         return session
 
     @classmethod
@@ -205,7 +207,9 @@ class TeachSession:
         if session.num_steps > options.max_steps:
             raise ValueError(f"--resume {log_path}: the log holds {session.num_steps} steps, more than its "
                              f"max_steps {options.max_steps}")
-        return cls(options, log_path, session)
+        resumed = cls(options, log_path, session)
+        resumed._log_id = _file_identity(resumed.log_path)
+        return resumed
 
     def discard(self) -> bool:
         """Remove the log of a session that never began (new, no step answered: its header only), so that a failed
@@ -315,6 +319,10 @@ class TeachSession:
             x, a = self.query
             g = self.vocabulary.utterances.index(utterance)
             record = {"state": x, "action": self.task.action_names[a], "utterance": utterance}
+            lost = self._log_lost()
+            if lost:  # never start a new, headerless file: the session ends, its steps so far are in the old one
+                self.is_done, self.reason = True, lost
+                raise StaleAnswer(f"the session has ended ({lost}); nothing was recorded")
             with open(self.log_path, "a", encoding="utf-8") as out:  # logged before the learner updates
                 out.write(_json_line(record))
                 out.flush()
@@ -324,6 +332,15 @@ class TeachSession:
             self._next_query()
             self.latencies.append(time.perf_counter() - start)
             return self._state_locked()
+
+    def _log_lost(self) -> str | None:
+        """Why the log can no longer take a step (moved away, deleted or replaced since it was written), or None."""
+        now = _file_identity(self.log_path)
+        if now is None:
+            return f"the log {self.log_path} disappeared"
+        if self._log_id is not None and now != self._log_id:
+            return f"the log {self.log_path} was replaced by another file"
+        return None
 
     def done(self, reason: str = "the teacher said they were done") -> dict[str, Any]:
         """End the session: ``{"log": path, "summary": {...}}`` (later answers are refused)."""
@@ -405,6 +422,15 @@ def options_of_log(path, session: Session) -> TeachOptions:
                             seed=teach["seed"], epsilon=session.epsilon, learner=dict(teach.get("learner", {})))
     except ValueError as err:
         raise SessionLogError(path, 1, "teach", str(err).replace("TeachOptions.", "teach.")) from None
+
+
+def _file_identity(path) -> tuple[int, int] | None:
+    """``(device, inode)`` of ``path``, or None if it does not exist."""
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        return None
+    return info.st_dev, info.st_ino
 
 
 def _json_line(record) -> str:

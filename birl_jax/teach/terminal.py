@@ -124,6 +124,7 @@ def run_terminal(session: TeachSession, stdin: TextIO | None = None, stdout: Tex
             state = session.answer(answer, state["step"])
         except (AnswerError, StaleAnswer) as err:
             say(f"not recorded: {err}")
+            state = {**state, "done": session.is_done}  # a session that ended (its log lost) stops asking
     ended = session.done()  # an ended session keeps its reason
     print_summary(ended, say)
     return 0
