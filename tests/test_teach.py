@@ -500,3 +500,19 @@ def test_a_log_moved_or_replaced_mid_session_ends_it_without_a_new_file(tmp_path
     assert (tmp_path / "elsewhere.jsonl").read_text() == kept  # the steps so far, untouched
     assert log.exists() == (how == "replaced") and (how == "moved" or log.read_text() == "someone else's file\n")
     assert session.is_done and session.step == 2
+
+
+def test_ctrl_c_while_the_learner_compiles_ends_cleanly(tmp_path):
+    log = tmp_path / "s.jsonl"
+    process, _, _ = start_server([*SMALL, "--log", str(log)], tmp_path)
+    try:
+        process.send_signal(signal.SIGINT)  # at once: the learner has only started compiling
+        out = process.communicate(timeout=120)[0]
+    finally:
+        process.kill()
+    assert "Segmentation" not in out and "Abort" not in out and "Traceback" not in out, out
+    if process.returncode == 130:  # interrupted while compiling (the usual case)
+        assert "interrupted while the learner compiled" in out and log_steps(log) == []
+    else:  # the compilation was already cached and done: an interrupted session, ended normally
+        assert process.returncode == 0, out
+    assert json.loads(log.read_text().splitlines()[0])["format"] == "birl-session/1"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 
 from birl_jax.cli.options import (
     Command,
@@ -62,8 +63,15 @@ def _serve(session, args) -> int:
     except OSError as err:  # a busy port: the new session's header-only log would block the retry
         removed = session.discard()
         raise UsageError(f"{err}{f' (removed {session.log_path}, which held no step)' if removed else ''}") from None
+    except KeyboardInterrupt:  # Ctrl-C before the server took over the signal
+        result = None
+    if result is None and not session.ready:  # Ctrl-C while the learner compiles (in a thread of its own)
+        print(f"birl-jax teach: interrupted while the learner compiled; the log {session.log_path} holds no step",
+              file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(130)  # not Python's shutdown, which would tear the interpreter down under XLA's compiling thread
     if result is None:  # interrupted (Ctrl-C): every answered step is in the log already
-        result = session.done("the server was interrupted") if session.ready else {"log": session.log_path}
+        result = session.done("the server was interrupted")
     if "summary" in result:
         print_summary(result, lambda text="": print(text, flush=True))
     return 0
