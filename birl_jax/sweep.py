@@ -428,17 +428,17 @@ def read_partial(folder: str, names: Sequence[str] = METRIC_NAMES) -> tuple[dict
 
 def read_sweep(folder: str, with_config: bool = True) -> tuple[dict[str, np.ndarray], list[dict], dict | None]:
     """A finished sweep's ``(metrics, conditions, config)``; ``config`` is None without ``with_config``."""
-    try:
-        with np.load(os.path.join(folder, "metrics.npz")) as data:
-            metrics = dict(data)
-        with open(os.path.join(folder, "conditions.json")) as f:
-            conditions = json.load(f)
-        config = None
-        if with_config:
-            with open(os.path.join(folder, "config.json")) as f:
-                config = json.load(f)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-        raise SweepError(f"cannot read a sweep in {folder}: not a finished sweep, or a damaged file ({err})") from None
+    def read(name, load):
+        try:
+            with open(os.path.join(folder, name), "rb") as f:
+                return load(f)
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+            raise SweepError(f"cannot read a sweep in {folder}: not a finished sweep, or {name} is damaged "
+                             f"({err})") from None
+
+    metrics = read("metrics.npz", lambda f: dict(np.load(f)))
+    conditions = read("conditions.json", json.load)
+    config = read("config.json", json.load) if with_config else None
     counts = {name: value.shape[0] for name, value in metrics.items()}
     if not isinstance(conditions, list) or any(count != len(conditions) for count in counts.values()):
         shown = sorted(set(counts.values()))

@@ -17,9 +17,15 @@ Cederborg, Oudeyer 2011), batched in JAX. birl-jax COMMAND --help shows a comman
 options, each with its default."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser, whose refusals are one line (its usage block is ``--help``'s)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} ({self.prog} --help lists the options)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="birl-jax", description=DESCRIPTION,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = _Parser(prog="birl-jax", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--debug", action="store_true",
                         help="show the traceback of an unexpected error (default: one line naming it)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
