@@ -38,6 +38,8 @@ PROBES = [
     (["simulate", "--task", "chain", "--mixture", "nan,1,1,1,1,1,1,1", "--out", "{tmp}/s.jsonl"], "--mixture"),
     (["run", "--task", "chain", "--action-temperature", "inf"], "--action-temperature"),
     (["run", "--task", "chain", "--profile", "9"], "--profile"),
+    (["run", "--task", "object_collecting", "--n-reward", "100000000", "--steps", "10"], "GiB"),
+    (["sweep", "--task", "object_collecting", "--n-reward", "100000000", "--out", "{tmp}/new"], "GiB"),
     (["run", "--task", "chain", "--config", "{tmp}/seed.toml"], "--seed"),
     (["run", "--task", "chain", "--config", "{tmp}/profile.toml"], "profile"),
     (["run", "--task", "chain", "--config", "{tmp}/nan.toml"], "action_temperature"),

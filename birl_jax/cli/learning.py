@@ -113,6 +113,7 @@ def _cmd_run(args) -> int:
     options["strategy"] = _walking(options, [options["strategy"]])[0]
     steps, every = integer(options, "steps"), integer(options, "print_every")
     config = run_config(options, steps, strategy=options["strategy"])
+    check_memory(task, config)
     start = time.perf_counter()
     result = run_batch(make_runner(task, config), options["seed"], [0], pure_mixture(options["profile"]))
     metrics = result.metrics
@@ -131,6 +132,23 @@ def _cmd_run(args) -> int:
                  title=f"{task.name}, profile {options['profile']}, {options['strategy']}")
         print(f"wrote {args.plot}")
     return 0
+
+
+def check_memory(task, config) -> None:
+    """Refuse, before any work, a run whose learner state alone (from its shapes: ``runner.run_state_bytes``) needs
+    more memory than this machine has, naming the size it would need."""
+    import os
+
+    from birl_jax.runner import run_state_bytes
+
+    need = run_state_bytes(task, config)
+    try:
+        have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # no such query here: nothing to compare with
+        return
+    if need > have:
+        raise UsageError(f"--n-reward, --steps, --n-tables: one run's learner state needs {need / 2**30:,.1f} GiB, "
+                         f"more than this machine's {have / 2**30:,.1f} GiB; make them smaller")
 
 
 def _walking(options: dict, strategies: list[str]) -> list[str]:
@@ -177,6 +195,7 @@ def _cmd_sweep(args) -> int:
     use_cpu_devices(args.cpu_devices)
     start_distributed(args)
     task = task_from(options)
+    check_memory(task, config)
 
     import jax
 
