@@ -213,16 +213,16 @@ def test_a_walking_robot_plans_toward_where_the_particles_disagree():
     masks[1, 5, 1] = True
     cache = policy_cache(jnp.asarray(masks))
     weights = jnp.asarray([0.5, 0.5])
-    toward = {int(task.mdp.next_state[2, a, 0]): a for a in range(task.num_actions)}
     action = plan_action(jax.random.key(0), task.mdp, task.query_states, cache, weights, 2)
-    assert int(task.mdp.next_state[2, int(action), 0]) == 3, toward  # one step closer to state 5
+    assert int(task.mdp.next_state[2, int(action), 0]) == 3  # one step closer to state 5
     keys = jax.random.split(jax.random.key(1), 2000)
     mdp, next_state, next_prob = _stochastic_mdp(3)
     drawn = np.asarray(jax.vmap(lambda k: move(k, mdp, 1, 2))(keys))
-    for k in range(2):  # successors at their probabilities
-        share = np.mean(drawn == next_state[1, 2, k]) if next_state[1, 2, 0] != next_state[1, 2, 1] else 1.0
-        expected = next_prob[1, 2, k] if next_state[1, 2, 0] != next_state[1, 2, 1] else 1.0
-        assert abs(share - expected) < 0.04
+    successors = set(next_state[1, 2].tolist())
+    assert len(successors) == 2  # the case checks two distinct successors
+    for successor in successors:  # each drawn at its probability
+        expected = next_prob[1, 2][next_state[1, 2] == successor].sum()
+        assert abs(np.mean(drawn == successor) - expected) < 0.04
 
 
 @pytest.mark.parametrize("strategy", ["plan", "walk"])

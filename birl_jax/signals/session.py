@@ -185,6 +185,11 @@ def confidence_probs(scores: jax.Array, rule: str) -> jax.Array:
     return jax.nn.sigmoid(scores - rival)
 
 
+def _random_order(key, valid: jax.Array) -> jax.Array:
+    """Indices along the last axis of ``valid [..., n]`` (bool), the valid ones first in a random order."""
+    return jnp.argsort(jnp.where(valid, jax.random.uniform(key, valid.shape), 2.0), axis=-1)
+
+
 def _argmax_random(key, values: jax.Array) -> jax.Array:
     """An index of the largest value, uniform among ties."""
     best = values >= values.max()
@@ -322,7 +327,7 @@ def _plan(tables: _Tables, config: SignalsConfig, state: SessionState, scores, t
         bonus = planners.task_uncertainty(tables.plan, probs)
     else:  # N of the t signals received so far, without replacement (all of them while t <= N)
         steps = state.history.shape[0]
-        order = jnp.argsort(jnp.where(jnp.arange(steps) < t, jax.random.uniform(key, (steps,)), 2.0))
+        order = _random_order(key, jnp.arange(steps) < t)
         picks = order[:min(config.planner_samples, steps)]
         predicted = _predicted_meanings(config, state, state.history[picks])
         predicted = jnp.broadcast_to(predicted, (predicted.shape[0], probs.shape[0], predicted.shape[2]))
@@ -360,7 +365,7 @@ def _init(tables: _Tables, config: SignalsConfig, key) -> tuple[SessionState, ja
     steps = config.steps - config.calibration
     k_order, k_state, k_target, _ = jax.random.split(key, 4)  # 4: the streams of results/signals
     valid = jnp.arange(tables.class_table.shape[1])[None, :] < tables.class_counts[:, None]
-    order = jnp.argsort(jnp.where(valid, jax.random.uniform(k_order, tables.class_table.shape), 2.0), axis=1)
+    order = _random_order(k_order, valid)
     leading = 1 if config.calibration else num_hyp
     stats = decoder.empty_stats((leading, count), dim, dtype)
     pooled = decoder.empty_stats((), dim, dtype)
