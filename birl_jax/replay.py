@@ -14,9 +14,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from birl_jax.learner import LearnerConfig, make_learner
+from birl_jax.feedback import action_model, profile_meaning_probs
+from birl_jax.learner import LearnerConfig, LearnerSpec, make_learner
 
-__all__ = ["hypothesis_marginal", "particle_posterior"]
+__all__ = ["hypothesis_marginal", "particle_posterior", "unexplained_step"]
 
 
 _PROGRAMS: dict = {}
@@ -36,6 +37,39 @@ def replay_scan(learner, key, states, actions, utterances):
     return jax.lax.scan(body, learner.init(init_key), (jnp.arange(states.shape[0]), states, actions, utterances))
 
 
+def unexplained_step(spec: LearnerSpec, q_values, weights, states, actions, utterances) -> jax.Array:
+    """The first step that no reward slot of positive weight explains without noise, with the steps before it,
+    under any profile (any mixture under the Dirichlet prior) and any meaning table: ``[]`` int32, -1 if none.
+
+    The learner's model keeps a noise floor (``learner.config.NOISE_FLOOR``), so at epsilon 0 it learns on through
+    an answer it cannot yet explain; this is the epsilon-0 verdict on its final particles. ``q_values[N, S, A]``,
+    ``weights[N]``; a table explains the session where each word's steps leave it a meaning every one of them
+    allows (``possible[N, K, U, F]``, narrowed step by step), so the check needs no table particle.
+    """
+    vocabulary, config = spec.vocabulary, spec.config
+    num_f = vocabulary.num_meanings
+    known = np.asarray(vocabulary.known_meanings)
+    if config.known_table is not None:
+        known[list(vocabulary.unknown_indices)] = config.known_table
+    allowed = np.where(known[:, None] >= 0, np.eye(num_f, dtype=bool)[known], True)  # [U, F]
+    num_profiles = 8 if config.mixture_prior == "pure" else 1  # a Dirichlet mixture mixes every profile's support
+
+    def step(carry, inputs):
+        possible, alive = carry
+        x, a, g = inputs
+        named, p_correct = action_model(q_values[:, x], a, config.eta, config.tie_tol)
+        support = profile_meaning_probs(named, p_correct) > 0  # [N, 8, F]
+        support = support if num_profiles == 8 else support.any(axis=1, keepdims=True)
+        narrowed = possible[:, :, g] & support
+        alive = alive & jnp.any(narrowed, axis=-1)
+        return (possible.at[:, :, g].set(narrowed), alive), jnp.any(alive)
+
+    start = (jnp.broadcast_to(jnp.asarray(allowed), (q_values.shape[0], num_profiles, *allowed.shape)),
+             jnp.broadcast_to((weights > 0)[:, None], (q_values.shape[0], num_profiles)))
+    _, explained = jax.lax.scan(step, start, (states, actions, utterances))
+    return jnp.where(jnp.all(explained), -1, jnp.argmin(explained)).astype(jnp.int32)
+
+
 def _replay_program(task, config: LearnerConfig):
     """``(learner, replay(key, states[T], actions[T], utterances[T]))``, compiled once per task and config
     (so replaying many logs of one length, or one log with many seeds, compiles once)."""
@@ -46,8 +80,11 @@ def _replay_program(task, config: LearnerConfig):
         @jax.jit
         def replay(key, states, actions, utterances):
             state, refused = replay_scan(learner, key, states, actions, utterances)
-            return (learner.slot_weights(state), state.rewards.hypotheses, learner.mixture_mean(state),
-                    learner.meaning_marginals(state), state.log_evidence, refused)
+            weights = learner.slot_weights(state)
+            unexplained = unexplained_step(learner.spec, state.rewards.q_values, weights, states, actions,
+                                           utterances) if config.epsilon == 0 else jnp.int32(-1)
+            return (weights, state.rewards.hypotheses, learner.mixture_mean(state), learner.meaning_marginals(state),
+                    state.log_evidence, refused, unexplained)
 
         if len(_PROGRAMS) >= 16:
             _PROGRAMS.pop(next(iter(_PROGRAMS)))
@@ -81,8 +118,8 @@ def particle_posterior(session, config: LearnerConfig, seed: int = 0) -> dict[st
     the learner's one-step predictive log-probabilities).
 
     Raises:
-      ValueError: a step has probability zero under every particle (epsilon = 0 with
-        contradicting feedback): no finite posterior exists, and the message names the step.
+      ValueError: a step has probability zero under every particle (epsilon = 0 with contradicting feedback,
+        ``unexplained_step``): no finite posterior exists, and the message names the step.
     """
     task, vocabulary = session.task, session.vocabulary
     steps = max(session.num_steps, 1)
@@ -90,8 +127,8 @@ def particle_posterior(session, config: LearnerConfig, seed: int = 0) -> dict[st
                                  max_steps=steps)
     learner, replay = _replay_program(task, config)
     arrays = [jnp.asarray(a, jnp.int32) for a in (session.states, session.actions, session.utterances)]
-    weights, hypotheses, mixture, meanings, log_evidence, refused = replay(jax.random.key(seed), *arrays)
-    refused = np.nonzero(np.asarray(refused)[: session.num_steps])[0]
+    weights, hypotheses, mixture, meanings, log_evidence, refused, unexplained = replay(jax.random.key(seed), *arrays)
+    refused = np.nonzero(np.asarray(refused)[: session.num_steps] | (np.arange(session.num_steps) == unexplained))[0]
     if refused.size or not np.isfinite(float(log_evidence)):
         t = int(refused[0]) if refused.size else session.num_steps - 1
         utterance = vocabulary.utterances[int(session.utterances[t])]

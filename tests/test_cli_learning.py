@@ -36,7 +36,7 @@ def test_run_says_how_many_steps_no_particle_explained(capsys, monkeypatch):
     monkeypatch.setattr(birl_jax.runner, "run_batch", two_impossible)
     assert main(["run", "--task", "chain", "--epsilon", "0", "--steps", "6", "--print-every", "6", *TINY]) == 0
     line = [line for line in capsys.readouterr().out.splitlines() if line.startswith("impossible steps:")]
-    assert len(line) == 1 and "2 of 6: no particle could explain them" in line[0] and "(epsilon 0)" in line[0]
+    assert len(line) == 1 and "2 of 6: no particle could explain them" in line[0] and "dropped" in line[0]
 
 
 def test_sweep_writes_the_contract_files(tmp_path, capsys):

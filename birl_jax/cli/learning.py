@@ -123,8 +123,7 @@ def _cmd_run(args) -> int:
     impossible = int(np.asarray(result.info["impossible"][0]).sum())
     if impossible:
         print(f"impossible steps: {impossible} of {steps}: no particle could explain them under the learner's "
-              f"model (epsilon {config.learner.epsilon:g}), so they were dropped, not learned from; a noiseless "
-              "model (epsilon 0) needs particles that already agree with every answer (try --epsilon 0.01)")
+              f"model (epsilon {config.learner.epsilon:g}), so they were dropped, not learned from")
     if args.plot:
         from birl_jax.plotting import plot_run
 

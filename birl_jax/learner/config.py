@@ -29,6 +29,18 @@ from birl_jax.validation import require_choice, require_integer, require_interva
 __all__ = ["COUPLINGS", "MIXTURE_PRIORS", "REWARD_SCORINGS", "SCHEMES", "LearnerConfig", "LearnerSpec", "option", "resolve"]
 
 SCHEMES = ("history", "table2")
+
+# The least perceptual noise the learner's model assumes (``LearnerSpec.epsilon``). At epsilon 0 one answer
+# that contradicts a hypothesis gives it weight zero, so a particle filter whose particles all disagree with an
+# answer has nothing left to reweight or to move from: it froze and dropped the step (a consistent teacher's
+# steps too, whenever the particles had not found the explanation yet). Under the floor such a step costs every
+# particle the same factor, and the moves go on to hypotheses that explain it. A hypothesis contradicted k times
+# weighs about (NOISE_FLOOR / U)^k against one that explains every answer, 6e-5 per contradiction with U = 16
+# utterances: the epsilon-0 posterior to that factor (tested against the exact epsilon-0 posterior). 1e-3, not
+# smaller, because the noise term epsilon / U must stay far above float32's rounding of the probabilities it is
+# added to (about 1e-6: at 1e-6 a rounding to -1e-7 scored possible answers as impossible). ``replay`` still
+# refuses, at epsilon 0, a session that no particle explains without noise (``replay.unexplained_step``).
+NOISE_FLOOR = 1e-3
 COUPLINGS = ("auto", "map", "mean", "joint")
 MIXTURE_PRIORS = ("dirichlet", "pure")
 REWARD_SCORINGS = ("auto", "marginal", "collapsed", "plugin")
@@ -52,7 +64,7 @@ class LearnerConfig:
         ``"marginal"`` (over the 8 pure profiles, each with the table filter's emission
         plug-in: issue 10's scoring), ``"plugin"`` (under the posterior-mean mixture and
         emission, kept for comparison), or ``"auto"``: under the pure prior with the ``mean``
-        coupling, ``collapsed`` (history scheme, unknown words, epsilon > 0) or ``marginal``; ``plugin``
+        coupling, ``collapsed`` (history scheme, unknown words) or ``marginal``; ``plugin``
         otherwise (``joint`` is exact anyway).
       vocabulary: the utterances; default: the task's default with ``n_unknown`` words.
       known_table: None, or the meanings (indices ``0..F-1``) of the unknown words, given to
@@ -166,6 +178,12 @@ class LearnerSpec:
     all_tables: jax.Array | None
 
     @property
+    def epsilon(self):
+        """The noise of the learner's model: ``config.epsilon``, floored at ``NOISE_FLOOR`` (see there)."""
+        return jnp.maximum(self.config.epsilon, NOISE_FLOOR) if isinstance(self.config.epsilon, jax.core.Tracer) \
+            else max(self.config.epsilon, NOISE_FLOOR)
+
+    @property
     def pairs(self) -> bool:
         return self.config.mixture_prior == "pure" and self.coupling == "mean"
 
@@ -222,15 +240,10 @@ def _reward_scoring(config: LearnerConfig, coupling: str) -> str:
     if scoring == "collapsed" and config.scheme != "history":
         raise ValueError("LearnerConfig.reward_scoring 'collapsed' needs scheme 'history' (it caches each slot's "
                          "terms step by step); allowed with 'table2': auto, marginal, plugin")
-    noiseless = not isinstance(config.epsilon, jax.core.Tracer) and config.epsilon == 0
-    if scoring == "collapsed" and noiseless:
-        raise ValueError("LearnerConfig.reward_scoring 'collapsed' needs epsilon > 0 (its cached terms cannot undo "
-                         "a step of probability zero, which epsilon 0 allows); allowed with epsilon 0: auto, "
-                         "marginal, plugin")
     if scoring == "auto":
         if config.mixture_prior != "pure" or coupling != "mean":
             return "plugin"
-        collapsible = config.scheme == "history" and config.known_table is None and not noiseless
+        collapsible = config.scheme == "history" and config.known_table is None
         return "collapsed" if collapsible else "marginal"
     return scoring
 

@@ -112,13 +112,13 @@ def mean_mixture(mixtures: MixtureFilter) -> jax.Array:
 def map_emission(spec: LearnerSpec, tables: TableFilter) -> jax.Array:
     """Baseline, kept for comparison (not the default learner). ``[F, U]`` the MAP table's ``p(g | f)``."""
     best = tables.tables[jnp.argmax(tables.log_weights)]
-    return spec.vocabulary.emission_probs(best, spec.config.epsilon)
+    return spec.vocabulary.emission_probs(best, spec.epsilon)
 
 
 def mean_emission(spec: LearnerSpec, tables: TableFilter) -> jax.Array:
     """``[F, U]`` the posterior-mean ``p(g | f)`` over the tables."""
     w = jnp.exp(normalize(tables.log_weights))
-    return jnp.einsum("j,jfu->fu", w, spec.vocabulary.emission_probs(tables.tables, spec.config.epsilon))
+    return jnp.einsum("j,jfu->fu", w, spec.vocabulary.emission_probs(tables.tables, spec.epsilon))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -167,7 +167,7 @@ def collapsed_reward_scores(spec: LearnerSpec, features: Features, history: Hist
     """``[N]``: each slot's likelihood marginalised over the 8 pure profiles and, word by word, over what the
     unknown words mean (``birl_jax.learner.collapsed``; the history scheme caches its terms per slot)."""
     del mixture, profile_emission
-    return collapsed.collapsed_reward_scores(spec.vocabulary, spec.config.epsilon, spec.config.history_block,
+    return collapsed.collapsed_reward_scores(spec.vocabulary, spec.epsilon, spec.config.history_block,
                                              features, history, _log_prior(profile_log_prior))
 
 
@@ -183,7 +183,7 @@ def joint_reward_scores(spec: LearnerSpec, features: Features, history: History,
     """``[N]``: each slot's likelihood marginalised over the 8 profiles (prior ``profile_log_prior``, default
     uniform) and every table (uniform)."""
     del mixture, profile_emission
-    joint = joint_log_lik(spec.vocabulary, spec.all_tables, features, history, spec.config.epsilon)
+    joint = joint_log_lik(spec.vocabulary, spec.all_tables, features, history, spec.epsilon)
     joint = joint + _log_prior(profile_log_prior)[:, None]
     return jax.nn.logsumexp(joint, axis=(1, 2)) - math.log(spec.num_tables)
 
@@ -217,14 +217,14 @@ def joint_update(spec: LearnerSpec, keys: ProtocolKeys, features: Features, weig
                  profile_log_prior=None) -> ProtocolUpdate:
     """Exact conditionals of (profile, table) given each slot, averaged over the slots."""
     del keys, profile_emission
-    joint = joint_log_lik(spec.vocabulary, spec.all_tables, features, history, spec.config.epsilon)  # [N, 8, P_g]
+    joint = joint_log_lik(spec.vocabulary, spec.all_tables, features, history, spec.epsilon)  # [N, 8, P_g]
     joint = joint + _log_prior(profile_log_prior)[:, None]
     conditional = jnp.nan_to_num(jnp.exp(joint - jax.nn.logsumexp(joint, axis=(1, 2), keepdims=True)))
     posterior = jnp.einsum("n,nkj->kj", weights, conditional)
     mixtures = mixtures._replace(log_weights=jnp.log(posterior.sum(1)))
     tables = tables._replace(log_weights=jnp.log(posterior.sum(0)))
     ess_m, ess_g = effective_sample_size(mixtures.log_weights), effective_sample_size(tables.log_weights)
-    emissions = spec.vocabulary.emission_probs(tables.tables, spec.config.epsilon)  # [P_g, F, U]
+    emissions = spec.vocabulary.emission_probs(tables.tables, spec.epsilon)  # [P_g, F, U]
     by_profile = posterior / jnp.maximum(posterior.sum(1, keepdims=True), 1e-30)
     profile_emission = jnp.einsum("kj,jfu->kfu", by_profile, emissions)
     zero = jnp.float32(0.0)
@@ -246,7 +246,7 @@ def pairs_update(spec: LearnerSpec, keys: ProtocolKeys, features: Features, weig
     (prior ``profile_log_prior[8]``, default uniform)."""
     del profile_emission
     log_prior = _log_prior(profile_log_prior)
-    vocabulary, epsilon, block = spec.vocabulary, spec.config.epsilon, spec.config.history_block
+    vocabulary, epsilon, block = spec.vocabulary, spec.epsilon, spec.config.history_block
     pbar = filled_profile_meaning_average(features, weights, history, block)  # [T, 8, F]
     terms = utterance_log_terms(vocabulary, history, pbar, epsilon, block)  # [U, F, C, 8]
 
@@ -293,7 +293,7 @@ def separate_update(spec: LearnerSpec, plugins: Coupling, keys: ProtocolKeys, fe
             keys.mixture_resample, keys.mixture_move, spec, mixtures, mixture_scores,
             functools.partial(propose_mixtures, concentration=config.mixture_concentration), config.mixture_moves)
     meanings_q = jnp.einsum("tkf,k->tf", pbar, plugins.mixture(mixtures))
-    terms = utterance_log_terms(spec.vocabulary, history, meanings_q, config.epsilon, config.history_block)
+    terms = utterance_log_terms(spec.vocabulary, history, meanings_q, spec.epsilon, config.history_block)
     tables, ess_g, accept_g = _move_tables(spec, keys.tables, tables,
                                            lambda t: table_log_lik_from_terms(spec.vocabulary, t, terms))
     profile_emission = jnp.broadcast_to(plugins.emission(tables), profile_emission.shape)

@@ -47,7 +47,7 @@ def init_state(spec: LearnerSpec, rng_key, profiles=None, scoring: RewardScoring
                                else jnp.full(num_m, -math.log(num_m), jnp.float32)),
         tables=TableFilter(tables, jnp.zeros(num_g), jnp.full(num_g, -math.log(num_g), jnp.float32)),
         history=History(*(jnp.zeros(config.max_steps, jnp.int32) for _ in range(3)), jnp.int32(0)),
-        profile_emission=jnp.broadcast_to(vocabulary.emission_probs(tables, config.epsilon).mean(0),
+        profile_emission=jnp.broadcast_to(vocabulary.emission_probs(tables, spec.epsilon).mean(0),
                                           (NUM_PROFILES, spec.num_meanings, vocabulary.num_utterances)),
         log_evidence=jnp.float32(0.0),
         profile_log_prior=profile_log_prior,

@@ -54,7 +54,7 @@ def collapsed_scores(spec: LearnerSpec, rewards: RewardFilter, before: LearnerSt
     """
     last = before.rewards.features
     replaced = Features(last.named[-1:], last.p_correct[-1:])
-    terms = collapsed.add_step(spec.vocabulary, spec.config.epsilon, rewards.terms, newest, history,
+    terms = collapsed.add_step(spec.vocabulary, spec.epsilon, rewards.terms, newest, history,
                                before.history, replaced)
     return rewards._replace(terms=terms), collapsed.scores(terms, normalize(before.profile_log_prior))
 
@@ -64,7 +64,7 @@ def _collapsed(spec: LearnerSpec) -> RewardScoring:
 
     def for_proposals(state: LearnerState, history: History, mixture):
         del mixture  # the collapsed terms sum the profiles out
-        terms = functools.partial(collapsed.history_terms, spec.vocabulary, config.epsilon, history=history,
+        terms = functools.partial(collapsed.history_terms, spec.vocabulary, spec.epsilon, history=history,
                                   block=config.history_block)
         return terms, functools.partial(collapsed.scores, profile_log_prior=normalize(state.profile_log_prior))
 

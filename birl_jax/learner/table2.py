@@ -72,7 +72,7 @@ def update_mixtures(resample_key, jitter_key, spec: LearnerSpec, mixtures: Mixtu
 def update_tables(resample_key, jitter_key, spec: LearnerSpec, tables: TableFilter, meaning, utterance):
     """Reweight by ``p(g_t | f_t, m_j)``, resample on low ESS, jitter the resampled tables."""
     config = spec.config
-    emissions = spec.vocabulary.emission_probs(tables.tables, config.epsilon)
+    emissions = spec.vocabulary.emission_probs(tables.tables, spec.epsilon)
     log_w = tables.log_weights + jnp.log(emissions[:, meaning, utterance])
     ess = effective_sample_size(log_w)
     ancestors, log_w, resampled = resample_if_needed(resample_key, log_w, config.ess_threshold, config.resampling)

@@ -37,15 +37,17 @@ def _max_error(exact, approx):
 SESSIONS = [(chain(5), 3, 2, 30), (grid(3), 5, 1, 30), (grid(3), 1, 1, 15), (chain(5), 8, 2, 20)]
 
 
-def _session(task, profile, n_unknown, steps):
+def _session(task, profile, n_unknown, steps, epsilon=0.1):
     vocab, table = default_vocabulary(task.action_names, n_unknown)
     return simulate_session(task, vocab, table, pure_mixture(profile), steps=steps,
-                            rng_key=jax.random.key(profile))
+                            rng_key=jax.random.key(profile), epsilon=epsilon)
 
 
+@pytest.mark.parametrize("epsilon", [0.1, 0.0])
 @pytest.mark.parametrize("task, profile, n_unknown, steps", SESSIONS, ids=lambda v: repr(v))
-def test_particle_marginals_match_exact(task, profile, n_unknown, steps):
-    session = _session(task, profile, n_unknown, steps)
+def test_particle_marginals_match_exact(task, profile, n_unknown, steps, epsilon):
+    """At epsilon 0 too (a noiseless teacher), where the learner's noise floor stands in for the exact zeros."""
+    session = _session(task, profile, n_unknown, steps, epsilon)
     exact = exact_posterior(task, session.vocabulary, session.states, session.actions, session.utterances,
                             session.epsilon).as_dict(session.vocabulary)
     approx = particle_posterior(session, LearnerConfig(n_reward=2000, reward_moves=200), seed=0)

@@ -110,9 +110,8 @@ def test_collapsed_scores_equal_the_word_by_word_marginal_by_hand(seed, steps, u
 def test_collapsed_scoring_is_refused_where_it_cannot_apply():
     with pytest.raises(ValueError, match="reward_scoring 'collapsed' needs mixture_prior 'pure'"):
         resolve(chain(5), LearnerConfig(reward_scoring="collapsed", mixture_prior="dirichlet"))
-    with pytest.raises(ValueError, match="reward_scoring 'collapsed' needs epsilon > 0"):
-        resolve(chain(5), LearnerConfig(reward_scoring="collapsed", coupling="mean", n_unknown=2, epsilon=0.0))
-    assert resolve(chain(5), LearnerConfig(coupling="mean", n_unknown=2, epsilon=0.0)).reward_scoring == "marginal"
+    # epsilon 0 is floored in the learner's model (NOISE_FLOOR), so no cached term is ever -inf: collapsed applies
+    assert resolve(chain(5), LearnerConfig(coupling="mean", n_unknown=2, epsilon=0.0)).reward_scoring == "collapsed"
     with pytest.raises(ValueError, match="reward_scoring 'collapsed' needs scheme 'history'"):
         resolve(chain(5), LearnerConfig(reward_scoring="collapsed", scheme="table2", coupling="mean", n_unknown=2))
     with pytest.raises(ValueError, match="reward_scoring 'collapsed' marginalises what the unknown words mean"):

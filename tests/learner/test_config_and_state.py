@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from birl_jax.feedback import NUM_PROFILES
 from birl_jax.learner import LearnerConfig
 from birl_jax.learner.config import resolve
 from birl_jax.learner.state import History
+from birl_jax.tasks import chain
 
 
 def test_an_invalid_config_cannot_be_made():
@@ -45,3 +47,13 @@ def test_history_append_fills_then_overwrites_the_last_step():
     np.testing.assert_array_equal(history.states, [1, 2, 4])  # the 4th step overwrote the 3rd
     np.testing.assert_array_equal(history.utterances, [3, 4, 6])
     assert int(history.count) == 3
+
+
+def test_the_model_noise_is_floored_only_below_the_floor():
+    """``LearnerSpec.epsilon``: the config's epsilon, or NOISE_FLOOR below it; traced too (``fit`` differentiates)."""
+    from birl_jax.learner.config import NOISE_FLOOR
+
+    assert resolve(chain(5), LearnerConfig(epsilon=0.0)).epsilon == NOISE_FLOOR == 1e-3
+    assert resolve(chain(5), LearnerConfig(epsilon=0.1)).epsilon == 0.1
+    floored = jax.jit(lambda e: resolve(chain(5), LearnerConfig(epsilon=e)).epsilon)
+    assert float(floored(0.0)) == pytest.approx(1e-3) and float(floored(0.2)) == pytest.approx(0.2)

@@ -1,6 +1,7 @@
 """Inference beyond the plain learner: the marginal scoring, prior proposals, impossible sessions, the --known baselines, the diagnosis."""
 
 import dataclasses
+import itertools
 import json
 import math
 
@@ -23,7 +24,7 @@ from birl_jax.learner.scoring import history_features
 from birl_jax.learner.state import History
 from birl_jax.likelihood import observation_log_likelihood
 from birl_jax.mdp import value_iteration
-from birl_jax.replay import particle_posterior
+from birl_jax.replay import particle_posterior, unexplained_step
 from birl_jax.runner import make_runner, run_batch
 from birl_jax.session import Session, simulate_session
 from birl_jax.tasks import chain
@@ -204,15 +205,64 @@ def test_replay_is_finite_or_refused(steps, epsilon):
         assert results["particles"] is None
 
 
-def test_a_run_flags_impossible_steps_and_carries_no_nan():
-    """A learner told epsilon = 0 taught by a noisy teacher: impossible steps are dropped and flagged."""
+def test_a_noiseless_learner_taught_by_a_noisy_teacher_drops_nothing_and_carries_no_nan():
+    """A learner told epsilon = 0, a teacher at 0.5: the noise floor explains the contradictions as noise."""
     config = RunConfig(learner=LearnerConfig(n_reward=16, reward_moves=4, n_tables=16, n_unknown=1, epsilon=0.0),
                        steps=15, teacher_epsilon=0.5)
     metrics, _, info = run_batch(make_runner(chain(5), config), 0, [0, 1], pure_mixture(3))
-    assert info["impossible"].any()
+    assert not info["impossible"].any()
     for name, value in metrics.items():
         assert np.all(np.isfinite(value)), name
-    assert np.all(np.isfinite(info["log_predictive"][~info["impossible"]]))
+    assert np.all(np.isfinite(info["log_predictive"]))
+
+
+def test_a_noiseless_teacher_is_learned():
+    """epsilon 0, learner and teacher, every profile: no step dropped, every run solved (before the noise floor the
+    particles froze at the first answer none of them explained: 199 of 200 steps dropped on the chain)."""
+    config = RunConfig(learner=LearnerConfig(n_reward=100, reward_moves=10, epsilon=0.0), steps=30,
+                       teacher_epsilon=0.0)
+    runner = make_runner(chain(5), config)
+    for profile in range(1, 9):
+        metrics, _, info = run_batch(runner, 0, [0, 1], pure_mixture(profile))
+        assert not info["impossible"].any(), profile
+        assert np.all(metrics["policy_loss"][:, -1] < 0.01), profile
+
+
+def _brute_unexplained(session, pure: bool):
+    """The first step no hypothesis explains without noise with the steps before it, under any pure profile (or,
+    ``pure`` False, any interior mixture) and any table, by enumerating them with the likelihood itself; -1."""
+    task, vocab = session.task, session.vocabulary
+    q, _ = value_iteration(task.mdp, task.reward(task.all_hypotheses()), max_iters=80)
+    mixtures = [pure_mixture(k) for k in range(1, 9)] if pure else [np.full(8, 1 / 8)]
+    tables = list(itertools.product(range(vocab.num_meanings), repeat=vocab.num_unknown))
+    longest = 0
+    for h in range(q.shape[0]):
+        for mixture in mixtures:
+            for table in tables:
+                t = 0
+                while t < session.num_steps and float(observation_log_likelihood(
+                        vocab, q[h, session.states[t]], session.actions[t], session.utterances[t], mixture,
+                        np.asarray(table), 0.0)) > -np.inf:
+                    t += 1
+                longest = max(longest, t)
+    return -1 if longest == session.num_steps else longest
+
+
+@settings(max_examples=8, deadline=None)
+@given(steps=st.lists(st.tuples(st.integers(0, 2), st.integers(0, 2), st.integers(0, 6)), min_size=1, max_size=4),
+       pure=st.booleans())
+def test_unexplained_step_equals_the_enumeration(steps, pure):
+    """``unexplained_step`` on every hypothesis of a 3-state chain, against the likelihood over every profile (or
+    mixture) and table."""
+    task = chain(3)
+    vocab, _ = default_vocabulary(task.action_names, 1)
+    x, a, g = (np.asarray(v, np.int32) for v in zip(*steps))
+    session = Session(task, vocab, 0.0, None, states=x, actions=a, utterances=g)
+    spec = resolve(task, LearnerConfig(n_reward=3, n_unknown=1, epsilon=0.0,
+                                       mixture_prior="pure" if pure else "dirichlet"))
+    q, _ = value_iteration(task.mdp, task.reward(task.all_hypotheses()), max_iters=80)
+    found = unexplained_step(spec, q, jnp.ones(q.shape[0]), jnp.asarray(x), jnp.asarray(a), jnp.asarray(g))
+    assert int(found) == _brute_unexplained(session, pure)
 
 
 # ---------------------------------------------------------------------------------------------
