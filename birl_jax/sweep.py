@@ -365,10 +365,10 @@ def read_chunks(out: str, num_conditions: int, first_run: int, runs: int, steps:
     return result
 
 
-def read_diagnostics(folder: str) -> dict[str, np.ndarray]:
+def read_diagnostics(folder: str, names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
     """A sweep's interaction logs and learner diagnostics from its chunk files, each ``[conditions, runs, steps]``.
 
-    Keys: ``log_states``, ``log_actions``, ``log_utterances``, ``info_`` + each
+    Keys (``names``, default all): ``log_states``, ``log_actions``, ``log_utterances``, ``info_`` + each
     ``StepInfo`` field (``info_log_predictive``, ``info_ess_reward``, ...), and the learner's
     final belief (``info_final_profile`` ``[conditions, runs]``, ``info_final_table`` and
     ``info_final_task_<field>`` ``[conditions, runs, ...]``; ``experiment.final_belief``).
@@ -379,13 +379,27 @@ def read_diagnostics(folder: str) -> dict[str, np.ndarray]:
     except (OSError, ValueError) as err:
         raise SweepError(f"cannot read a sweep in {folder}: {err}") from None
     num_conditions = len(config["profiles"]) * len(config["strategies"])
-    names = (*LOG_NAMES, *(f"info_{name}" for name in StepInfo._fields))
     chunks = sorted(name for name in os.listdir(os.path.join(folder, "chunks")) if _CHUNK.fullmatch(name)) \
         if os.path.isdir(os.path.join(folder, "chunks")) else []
+    if names is not None:
+        return read_chunks(folder, num_conditions, config["first_run"], config["runs"], config["steps"], names)
+    names = (*LOG_NAMES, *(f"info_{name}" for name in StepInfo._fields))
     if chunks:
         with np.load(os.path.join(folder, "chunks", chunks[0])) as chunk:
             names += tuple(key for key in chunk.files if key.startswith(_FINAL))
     return read_chunks(folder, num_conditions, config["first_run"], config["runs"], config["steps"], names)
+
+
+def impossible_steps(folder: str) -> int | None:
+    """How many steps a sweep's learners dropped as impossible (``StepInfo.impossible``), from its chunk files;
+    None where they cannot say (a merged or copied sweep may hold only ``metrics.npz``)."""
+    if not os.path.isdir(os.path.join(folder, "chunks")) or not any(
+            _CHUNK.fullmatch(name) for name in os.listdir(os.path.join(folder, "chunks"))):
+        return None
+    try:
+        return int(read_diagnostics(folder, ("info_impossible",))["info_impossible"].sum())
+    except SweepError:  # a damaged or older chunk: the count is unknown (``--resume`` names and redoes it)
+        return None
 
 
 def read_partial(folder: str, names: Sequence[str] = METRIC_NAMES) -> tuple[dict[str, np.ndarray], list[dict],

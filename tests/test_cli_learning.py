@@ -58,6 +58,19 @@ def test_sweep_writes_the_contract_files(tmp_path, capsys):
     # What "auto" resolved to is part of the identity (a resume never mixes two scorings' chunks).
     assert set(config["resolved"]) == {"coupling", "reward_scoring"}
     assert config["resolved"]["reward_scoring"] in ("collapsed", "marginal", "plugin", "joint")
+    capsys.readouterr()
+    # Impossible steps, counted from the chunks by summary (none here; two once a chunk says so)
+    assert main(["summary", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["impossible_steps"] == 0
+    chunk = sorted((out / "chunks").glob("*.npz"))[0]
+    with np.load(chunk) as arrays:
+        arrays = dict(arrays)
+    arrays["info_impossible"][0, :2] = True
+    np.savez(chunk, **arrays)
+    assert main(["summary", str(out)]) == 0
+    assert "impossible steps: 2 in all" in capsys.readouterr().out
+    assert main(["summary", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["impossible_steps"] == 2
 
 
 def test_sweep_is_a_pure_function_of_config_and_seed(tmp_path):

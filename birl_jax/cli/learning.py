@@ -210,7 +210,20 @@ def _cmd_sweep(args) -> int:
     if jax.process_index() == 0:
         shape = next(iter(metrics.values())).shape
         print(f"wrote {options['out']}/metrics.npz ({shape[0]} conditions x {shape[1]} runs x {shape[2]} steps)")
+        print_impossible(options["out"])
     return 0
+
+
+def print_impossible(folder: str) -> int | None:
+    """Say how many steps a sweep's learners dropped as impossible, where any were; returns the count (None: the
+    sweep keeps no chunk files to count them in)."""
+    from birl_jax.sweep import impossible_steps
+
+    count = impossible_steps(folder)
+    if count:
+        print(f"impossible steps: {count} in all: no particle could explain them under the learner's model, so "
+              "they were dropped, not learned from (read_diagnostics(DIR)['info_impossible'] says which)")
+    return count
 
 
 def _bench_result(task, config, runs: int, repeats: int, filled: list[int]) -> dict:

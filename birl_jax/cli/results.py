@@ -83,8 +83,11 @@ def _cmd_summary(args) -> int:
 
         return summary_signals(args, metrics, conditions)
     rows, comparison, strategies = _summary_rows(args, metrics, conditions)
+    from birl_jax.sweep import impossible_steps
+
     if args.json:
-        document = {"conditions": [{**row, "steps_to_solve": list(row["steps_to_solve"])} for row in rows]}
+        document = {"conditions": [{**row, "steps_to_solve": list(row["steps_to_solve"])} for row in rows],
+                    "impossible_steps": impossible_steps(args.dir)}
         if comparison is not None:
             document["comparison"] = {"strategies": list(strategies), "rows": comparison}
         print(json.dumps(_finite(document), allow_nan=False))
@@ -99,6 +102,9 @@ def _cmd_summary(args) -> int:
               f"has the same true task; a run never solved counts as {metrics['policy_loss'].shape[2]}): median "
               f"difference with a 95 % percentile-bootstrap interval (10,000 resamples), Wilcoxon signed-rank "
               f"p-value\n\n{comparison_table(comparison, strategies)}\n")
+    from birl_jax.cli.learning import print_impossible
+
+    print_impossible(args.dir)
     return 0
 
 
