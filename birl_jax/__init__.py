@@ -15,15 +15,23 @@ Axis letters used in shapes throughout the package:
 - ``...`` is any number of leading batch axes.
 """
 
-from birl_jax.mdp import (
-    FiniteMDP,
-    boltzmann_policy,
-    greedy_policy,
-    optimal_action_mask,
-    policy_evaluation,
-    value_iteration,
-)
-from birl_jax.tasks import Task, chain, grid, make_task, object_collecting
+import importlib
+
+# The package's names, imported on first use (PEP 562), so that ``birl-jax --help`` and a refused flag answer
+# before JAX is imported.
+_HOMES = {
+    "FiniteMDP": "birl_jax.mdp", "boltzmann_policy": "birl_jax.mdp", "greedy_policy": "birl_jax.mdp",
+    "optimal_action_mask": "birl_jax.mdp", "policy_evaluation": "birl_jax.mdp", "value_iteration": "birl_jax.mdp",
+    "Task": "birl_jax.tasks", "chain": "birl_jax.tasks", "grid": "birl_jax.tasks", "make_task": "birl_jax.tasks",
+    "object_collecting": "birl_jax.tasks",
+}
+
+
+def __getattr__(name: str):
+    if name in _HOMES:
+        return getattr(importlib.import_module(_HOMES[name]), name)
+    raise AttributeError(f"module 'birl_jax' has no attribute {name!r}")
+
 
 __version__ = "0.1.0"
 

@@ -35,6 +35,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from birl_jax.configs import ACTION_CHOICES, STRATEGIES, TELEPORT_STRATEGIES, WALKING_OF, WALKING_STRATEGIES
 from birl_jax.mdp import DEFAULT_TIE_TOL, FiniteMDP, optimal_action_mask, sum_over_actions, value_iteration
 
 __all__ = ["ACTION_CHOICES", "CRITERIA", "STRATEGIES", "TELEPORT_STRATEGIES", "WALKING_OF", "WALKING_STRATEGIES",
@@ -90,12 +91,6 @@ def mutual_information(masks: jax.Array, slot_weights: jax.Array) -> jax.Array:
 
 
 CRITERIA = {"mi": cached_mutual_information, "entropy": cached_entropy}
-TELEPORT_STRATEGIES = ("active", "random")
-WALKING_STRATEGIES = ("plan", "walk")
-STRATEGIES = TELEPORT_STRATEGIES + WALKING_STRATEGIES
-# --query plan: the walking counterpart of each teleporting strategy.
-WALKING_OF = {"active": "plan", "random": "walk"}
-ACTION_CHOICES = ("boltzmann", "greedy", "epsilon_greedy")
 
 
 def choose_query(rng_key, strategy: str, query_states, q_values, slot_weights, *, criterion: str = "mi",

@@ -29,15 +29,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from birl_jax.acquisition import (
-    ACTION_CHOICES,
-    CRITERIA,
-    STRATEGIES,
     WALKING_STRATEGIES,
     choose_action,
     choose_query,
     move,
     plan_action,
 )
+from birl_jax.configs import KNOWN, RunConfig
 from birl_jax.language import Vocabulary
 from birl_jax.learner import Learner, LearnerConfig, LearnerState
 from birl_jax.learner.config import resolve
@@ -50,9 +48,7 @@ from birl_jax.metrics import (
     make_truth,
     warm_run_metrics,
 )
-from birl_jax.options import DEFAULT_EPSILON, option
 from birl_jax.teacher import Teacher
-from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
 
 __all__ = ["KNOWN", "RunCarry", "RunConfig", "RunContext", "RunSteps", "config_from_description", "describe",
            "final_belief", "make_ask", "make_question", "make_run", "make_run_steps", "make_walk",
@@ -70,79 +66,6 @@ def __getattr__(name: str):
 
         return getattr(runner, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-KNOWN = ("profile", "words")
-
-
-@dataclasses.dataclass(frozen=True)
-class RunConfig:
-    """Static configuration of a run: the learner, the query strategy, the teacher's noise.
-
-    Attributes:
-      learner: the learner's configuration (its ``max_steps`` is set to ``steps``).
-      steps: interaction steps per run.
-      strategy: ``"active"`` or ``"random"`` query states (teleporting), or ``"plan"`` / ``"walk"`` (walking:
-        the MI criterion planned from where the robot stands, or a random walk; ``acquisition``).
-      criterion: the active criterion (``"mi"`` or ``"entropy"``).
-      action_choice: ``"boltzmann"``, ``"greedy"`` or ``"epsilon_greedy"``.
-      action_temperature: the Boltzmann temperature of the robot's action choice.
-      action_epsilon: exploration of ``epsilon_greedy``.
-      teacher_epsilon: the simulated teacher's perceptual noise.
-      metric_every: compute the metrics every n steps (and at the last); NaN elsewhere.
-      batch_runs: runs vectorised together on a device (a ``vmap`` width); ``None``
-        picks ``default_batch_runs``. Results depend on it in the last float bits.
-      known: what the learner is told of the truth, a baseline that shows what not knowing
-        costs: ``"profile"`` (the teacher's pure profile: the prior is one-hot on it) and/or
-        ``"words"`` (the unknown words' true meanings: ``learner.known_table``); ``()``
-        by default, the paper's learner. A comma-separated string is accepted.
-    """
-
-    learner: LearnerConfig = LearnerConfig()
-    steps: int = 200
-    strategy: str = "active"
-    criterion: str = option("mi", "active criterion: mi or entropy", str)
-    action_choice: str = option("boltzmann", "boltzmann, greedy or epsilon_greedy", str)
-    action_temperature: float = option(10.0, "Boltzmann temperature of the robot's actions", float)
-    action_epsilon: float = 0.1
-    teacher_epsilon: float = DEFAULT_EPSILON
-    metric_every: int = option(1, "compute the metrics every n steps", int)
-    batch_runs: int | None = option(None, "runs vectorised together per device", int,
-                                    shown="as many as fit a core's cache")
-    known: tuple[str, ...] = option((), "what the learner is told: profile, words or profile,words", str,
-                                     shown="nothing: the paper's learner")
-
-    def __post_init__(self):
-        known = self.known
-        if isinstance(known, str):
-            known = [part.strip() for part in known.split(",") if part.strip()]
-        if isinstance(known, (list, tuple)):
-            object.__setattr__(self, "known", tuple(known))
-        self.validate()
-
-    def validate(self) -> None:
-        """Raise ValueError naming the first bad field and what is allowed."""
-        name = "RunConfig.{}".format
-        self.learner.validate()
-        require_integer(name("steps"), self.steps, low=1)
-        require_integer(name("metric_every"), self.metric_every, low=1)
-        if self.batch_runs is not None:
-            require_integer(name("batch_runs"), self.batch_runs, low=1)
-        for field, allowed in (("strategy", STRATEGIES), ("criterion", tuple(CRITERIA)),
-                               ("action_choice", ACTION_CHOICES)):
-            require_choice(name(field), getattr(self, field), allowed)
-        require_interval(name("teacher_epsilon"), self.teacher_epsilon, 0.0, 1.0)
-        require_positive(name("action_temperature"), self.action_temperature)
-        require_interval(name("action_epsilon"), self.action_epsilon, 0.0, 1.0)
-        if not isinstance(self.known, tuple) or any(not isinstance(k, str) for k in self.known):
-            raise ValueError(f"RunConfig.known must be a list of names from {', '.join(KNOWN)}, got {self.known!r}")
-        for item in self.known:
-            require_choice(name("known"), item, KNOWN)
-        if len(set(self.known)) != len(self.known):
-            raise ValueError(f"RunConfig.known: each of {', '.join(KNOWN)} at most once, got {self.known!r}")
-        if "profile" in self.known and self.learner.mixture_prior != "pure":
-            raise ValueError("RunConfig.known 'profile' needs the pure mixture prior (--mixture-prior pure), "
-                             f"got {self.learner.mixture_prior!r}")
 
 
 def run_key(seed: int, run_index) -> jax.Array:

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from birl_jax.configs import NUM_PROFILES
 from birl_jax.mdp import DEFAULT_TIE_TOL, optimal_action_mask, sum_over_actions
 
 __all__ = [
@@ -37,7 +38,6 @@ __all__ = [
     "profile_meaning_probs",
 ]
 
-NUM_PROFILES = 8
 RESPONSES = ("A", "CORRECT", "WRONG", "NONE")
 NAME_ACTION, SAY_CORRECT, SAY_WRONG, SAY_NONE = range(4)
 # PROFILE_TABLE[k] = (response after a correct action, after a wrong one), profiles 1..8 as rows 0..7.

@@ -36,13 +36,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from birl_jax.configs import FitConfig
 from birl_jax.exact import DEFAULT_MAX_JOINT, numpy_q_values
 from birl_jax.feedback import NUM_PROFILES, action_model, profile_meaning_probs
 from birl_jax.language import Vocabulary, all_meaning_tables
 from birl_jax.likelihood import observation_log_likelihood
 from birl_jax.mdp import DEFAULT_TIE_TOL
-from birl_jax.options import option
-from birl_jax.validation import require_choice, require_integer, require_positive
+from birl_jax.validation import require_choice
 
 __all__ = ["FIT_METHODS", "FIT_PARAMS", "FitConfig", "FitReport", "ParticleFit", "constrain", "exact_log_evidence", "fit",
            "fit_session", "particle_fit", "particle_log_evidence", "unconstrain"]
@@ -429,50 +429,6 @@ def _finite_difference_hessian(function: Callable[[dict], float], raw: dict[str,
                      + at({a: -step, b: -step})) / (4 * step**2)
             hessian[i, j] = hessian[j, i] = mixed
     return hessian
-
-
-@dataclasses.dataclass(frozen=True)
-class FitConfig:
-    """How a session's fit runs: the optimiser and, for the particle method, its reruns; validated when made.
-
-    Attributes:
-      steps: optimiser steps at most (Adam's, not interaction steps).
-      lr: Adam's learning rate, decayed along a cosine.
-      tol: the stopping tolerance in the unconstrained space: the gradient's max-norm (exact, default 1e-4)
-        or the move per learner rerun (particles, default 1e-3); None for the method's default.
-      init_eta: where eta starts when the log's header has none.
-      refresh: particles: optimiser steps between reruns of the learner.
-      samples: particles: posterior draws per rerun for Fisher's identity.
-      fd_step: particles: the central finite difference's step for the curvature (unconstrained space).
-    """
-
-    steps: int = option(200, "optimiser steps at most (Adam's, not interaction steps)", int,
-                        flag="--optimiser-steps", aliases=("--steps",))
-    lr: float = option(0.05, "Adam's learning rate, decayed along a cosine", float)
-    tol: float | None = option(None, "stop below this gradient max-norm (exact, default 1e-4) or move per learner "
-                                     "rerun (particles, default 1e-3), in the unconstrained space", float,
-                                shown="the method's")
-    init_eta: float = option(1.0, "where eta starts when the log's header has none", float)
-    refresh: int = option(20, "particles: optimiser steps between reruns of the learner", int)
-    samples: int = option(512, "particles: posterior draws per rerun for Fisher's identity", int)
-    fd_step: float = 0.3
-
-    def __post_init__(self):
-        name = "FitConfig.{}".format
-        for field in ("steps", "refresh", "samples"):
-            require_integer(name(field), getattr(self, field), low=1)
-        for field in ("lr", "init_eta", "fd_step") + (("tol",) if self.tol is not None else ()):
-            require_positive(name(field), _number(name(field), getattr(self, field)))
-
-    def tolerance(self, method: str) -> float:
-        """``tol``, or the method's default."""
-        return self.tol if self.tol is not None else (1e-4 if method == "exact" else 1e-3)
-
-
-def _number(label: str, value):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{label} must be a number, got {value!r}")
-    return value
 
 
 def _check_fit_request(params: tuple, method: str) -> None:

@@ -21,13 +21,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from birl_jax.configs import UNKNOWN_WORDS
 from birl_jax.feedback import meaning_names
 from birl_jax.validation import require_integer
 
 __all__ = ["UNKNOWN_WORDS", "Vocabulary", "all_meaning_tables", "default_vocabulary"]
 
 # Neutral names for unknown words, so that a name hints at no meaning.
-UNKNOWN_WORDS = ("ba", "ko", "mi", "zu", "te", "ro", "ni", "fa", "pe", "lo")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -20,6 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from birl_jax.configs import DEFAULT_TIE_TOL
+
 __all__ = [
     "FiniteMDP",
     "boltzmann_policy",
@@ -31,7 +33,6 @@ __all__ = [
     "value_iteration",
 ]
 
-DEFAULT_TIE_TOL = 1e-4
 
 
 @jax.tree_util.register_pytree_node_class

@@ -1,12 +1,19 @@
-"""Progress of a long sweep: a bar on a terminal, plain periodic lines elsewhere (logs, CI)."""
+"""Progress of long commands: a bar or a ticking line on a terminal, plain periodic lines elsewhere (logs, CI).
+
+``Progress`` counts a sweep's finished runs; ``working(what)`` says what a single long call (a compilation, one
+run's scan, a replay, a fit) is doing while it runs, since such a call cannot count its own steps without a
+callback inside the compiled program.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import sys
+import threading
 import time
 from typing import TextIO
 
-__all__ = ["Progress", "format_duration"]
+__all__ = ["Progress", "format_duration", "working"]
 
 
 def format_duration(seconds: float) -> str:
@@ -65,3 +72,38 @@ class Progress:
         elif finished or now - self.last_print >= self.interval:
             print(self.line(done, total), file=self.stream, flush=True)
             self.last_print = now
+
+
+@contextlib.contextmanager
+def working(what: str, stream: TextIO | None = None, interval: float = 30.0, tick: float = 1.0,
+            on_terminal: bool = True):
+    """Say what the block is doing while it runs: on a terminal a line redrawn every ``tick`` seconds
+    (``what... 12s``) and closed when it ends (``what: 14s``); elsewhere a line every ``interval`` seconds
+    (``what: still working, 1m00s``), none for a block that ends sooner. From a thread, so that a compilation or a
+    compiled call, which release the interpreter, are no slower. ``on_terminal`` False: silent on a terminal
+    (where a ``Progress`` bar already says it), the periodic lines elsewhere.
+    """
+    stream = sys.stderr if stream is None else stream
+    tty = bool(getattr(stream, "isatty", lambda: False)())
+    if tty and not on_terminal:
+        yield
+        return
+    start, stop = time.monotonic(), threading.Event()
+
+    def say() -> None:
+        while not stop.wait(tick if tty else interval):
+            elapsed = format_duration(time.monotonic() - start)
+            if tty:
+                print(f"\r{what}... {elapsed}", end="", file=stream, flush=True)
+            else:
+                print(f"{what}: still working, {elapsed}", file=stream, flush=True)
+
+    thread = threading.Thread(target=say, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
+        if tty:
+            print(f"\r{what}: {format_duration(time.monotonic() - start)}", file=stream, flush=True)

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from birl_jax.configs import TASK_NAMES
 from birl_jax.mdp import FiniteMDP
 from birl_jax.validation import require_integer
 
@@ -401,8 +402,7 @@ def object_collecting(size: int = 8, n_classes: int = 3, p_obj=0.1, gamma: float
     return _ObjectCollectingTask(size, n_classes, p_obj, gamma)
 
 
-_FACTORIES = {"chain": chain, "grid": grid, "object_collecting": object_collecting}
-TASK_NAMES = tuple(_FACTORIES)
+_FACTORIES = {"chain": chain, "grid": grid, "object_collecting": object_collecting}  # TASK_NAMES, in order
 
 
 def make_task(spec: dict[str, Any] | str) -> Task:

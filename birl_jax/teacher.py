@@ -13,40 +13,20 @@ and the action named is drawn from ``softmax(eta Q(x, :))``.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from birl_jax.configs import TeacherConfig
 from birl_jax.feedback import NAME_ACTION, NUM_PROFILES, PROFILE_TABLE, SAY_CORRECT, SAY_WRONG
 from birl_jax.language import Vocabulary
 from birl_jax.mdp import DEFAULT_TIE_TOL, optimal_action_mask, value_iteration
-from birl_jax.options import DEFAULT_EPSILON, option
-from birl_jax.validation import require_integer, require_interval
+from birl_jax.options import DEFAULT_EPSILON
+from birl_jax.validation import require_integer
 
 __all__ = ["Teacher", "TeacherConfig", "make_teacher", "pure_mixture"]
-
-
-@dataclasses.dataclass(frozen=True)
-class TeacherConfig:
-    """The simulated teacher's parameters (validated when made).
-
-    Attributes:
-      epsilon: perceptual noise: the probability that the learner hears a uniformly random utterance.
-      eta: None for the hard teacher, else the Boltzmann rationality of a soft one (docs/model.md section 5).
-    """
-
-    epsilon: float = option(DEFAULT_EPSILON, "the teacher's perceptual noise, in [0, 1]", float)
-    eta: float | None = option(None, "a soft teacher: it judges and names actions with the Boltzmann model of "
-                                     "this rationality (none: the hard teacher)", float, flag="--teacher-eta")
-
-    def __post_init__(self):
-        require_interval("TeacherConfig.epsilon", self.epsilon, 0.0, 1.0)
-        if self.eta is not None and (isinstance(self.eta, bool) or not isinstance(self.eta, (int, float))
-                                     or not self.eta > 0):
-            raise ValueError(f"TeacherConfig.eta must be None (the hard teacher) or a number > 0, got {self.eta!r}")
 
 
 def pure_mixture(profile: int) -> np.ndarray:

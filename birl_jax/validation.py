@@ -9,11 +9,19 @@ the same value is refused with the same words everywhere::
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterable
 
 import numpy as np
 
-__all__ = ["is_integer", "require_choice", "require_integer", "require_interval", "require_positive"]
+__all__ = ["is_integer", "is_traced", "require_choice", "require_integer", "require_interval", "require_positive"]
+
+
+def is_traced(value) -> bool:
+    """True for a JAX tracer (a value being differentiated or jitted), checked where it was made, not here; never
+    imports JAX (a value cannot be a tracer before JAX is imported)."""
+    jax = sys.modules.get("jax")
+    return jax is not None and isinstance(value, jax.core.Tracer)
 
 
 def is_integer(value) -> bool:

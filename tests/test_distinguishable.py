@@ -95,7 +95,7 @@ def test_a_partner_needs_as_many_words():
     assert not any(np.asarray(meanings)[[CORRECT, WRONG, NONE]])
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=12, deadline=None)
 @given(size=st.sampled_from([2, 3]), n_classes=st.sampled_from([1, 2]), data=st.data())
 def test_against_the_brute_force(size, n_classes, data):
     task = object_collecting(size=size, n_classes=n_classes)

@@ -126,3 +126,37 @@ def test_fit_flags_are_checked_before_the_log_is_read(tmp_path, capsys):
         assert main([command, missing, "--lr", "-1"]) == 2
         err = capsys.readouterr().err
         assert "--lr must be > 0, got -1.0" in err and "missing.jsonl" not in err
+
+
+def test_the_parser_and_its_refusals_import_no_jax():
+    """``--help`` and a bad flag answer before JAX is imported (it takes 1-2 s alone, 20-40 s on a loaded
+    machine): the option homes (``birl_jax.configs``) and the parser import no JAX, nor does a refused value."""
+    import subprocess
+    import sys
+
+    script = ("import sys\nfrom birl_jax.cli import main\n"
+              "for argv in (['run', '--bogus'], ['sweep', '--n-reward', 'x'], ['run', '--profile', '9'], "
+              "['run', '--epsilon', 'nan'], ['simulate', '--teacher-eta', '-1', '--out', 'x'], ['--help']):\n"
+              "    try:\n        main(argv)\n    except SystemExit:\n        pass\n"
+              "assert 'jax' not in sys.modules, sorted(m for m in sys.modules if m.startswith('birl_jax'))\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+
+
+def test_the_implementations_have_exactly_the_names_their_options_allow():
+    """The option homes name what each field allows; each implementation's table has exactly those names."""
+    from birl_jax import acquisition, configs, particles, tasks
+
+    assert tuple(acquisition.CRITERIA) == configs.CRITERIA
+    assert tuple(particles.RESAMPLING_SCHEMES) == configs.RESAMPLINGS
+    assert tuple(tasks._FACTORIES) == configs.TASK_NAMES
+    for cls in (configs.LearnerConfig, configs.RunConfig, configs.TeacherConfig, configs.FitConfig,
+                configs.SignalsConfig, configs.TeachOptions):  # one class, re-exported by its usual home
+        assert cls.__module__ == "birl_jax.configs"
+    from birl_jax.experiment import RunConfig as run_config
+    from birl_jax.learner import LearnerConfig as learner_config
+    from birl_jax.signals.session import SignalsConfig as signals_config
+    from birl_jax.teach import TeachOptions as teach_options
+
+    assert (learner_config, run_config, signals_config, teach_options) == (
+        configs.LearnerConfig, configs.RunConfig, configs.SignalsConfig, configs.TeachOptions)

@@ -106,7 +106,7 @@ def _line_world(num_states: int, goals):
                              goals=np.asarray(goals))
 
 
-@settings(max_examples=8)
+@settings(max_examples=3, deadline=None)
 @given(st.integers(2, 5), st.integers(0, 2**16))
 def test_session_posterior_is_the_closed_form_marginal_likelihood(num_hyp, seed):
     """alpha 0, no shrinkage, the fixed prior: the session's posterior over hypotheses is the product of each

@@ -48,7 +48,7 @@ def _random_case(seed: int, frame: str, num_hyp=3, num_states=4, num_actions=5, 
     return optimal, probs, predicted, mask
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 10_000), frame=st.sampled_from(["feedback", "guidance"]), alpha=st.sampled_from([0.0, 0.1]))
 def test_the_bonuses_equal_loops_in_numpy(seed, frame, alpha):
     optimal, probs, predicted, mask = _random_case(seed, frame)

@@ -18,7 +18,7 @@ from birl_jax.cli import main
 from birl_jax.experiment import RunConfig
 from birl_jax.learner import LearnerConfig, StepInfo, make_learner
 from birl_jax.metrics import METRIC_NAMES
-from birl_jax.progress import Progress, format_duration
+from birl_jax.progress import Progress, format_duration, working
 from birl_jax.runner import _cache_bytes, default_batch_runs, run_state_bytes
 from birl_jax.sweep import LOG_NAMES, differing_fields, read_diagnostics, sweep_identity
 from birl_jax.tasks import chain, object_collecting
@@ -402,3 +402,34 @@ def test_a_running_sweep_reads_and_summarises_as_its_complete_runs(reference, tm
         os.remove(os.path.join(running, "chunks", name))
     assert main(["summary", running]) == 2
     assert "no run complete in every condition yet" in capsys.readouterr().err
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_working_says_what_runs_every_interval_and_stops_with_the_block():
+    stream = io.StringIO()
+    with working("compiling the run", stream=stream, interval=0.05):
+        time.sleep(0.3)
+    lines = stream.getvalue().splitlines()
+    assert len(lines) >= 2 and all(line.startswith("compiling the run: still working, ") for line in lines)
+    time.sleep(0.15)
+    assert stream.getvalue().splitlines() == lines  # nothing after the block
+    quick = io.StringIO()
+    with working("a short call", stream=quick, interval=5.0):
+        pass
+    assert quick.getvalue() == ""  # a block shorter than the interval says nothing in a log
+
+
+def test_working_ticks_on_a_terminal_and_closes_its_line():
+    stream = _Terminal()
+    with working("replaying", stream=stream, tick=0.05):
+        time.sleep(0.2)
+    text = stream.getvalue()
+    assert text.startswith("\rreplaying... ") and text.endswith("\n") and "\rreplaying: " in text
+    silent = _Terminal()
+    with working("sweep", stream=silent, tick=0.01, on_terminal=False):
+        time.sleep(0.05)
+    assert silent.getvalue() == ""

@@ -209,8 +209,16 @@ def test_api_contract_token_and_errors(tmp_path):
     client = TestClient(make_app(session, "secret", on_done=done.append))
     for method, path in (("get", "/"), ("get", "/api/state"), ("get", "/api/status"), ("post", "/api/answer"),
                          ("post", "/api/done"), ("get", "/nowhere")):
-        assert getattr(client, method)(path).status_code == 403
-        assert getattr(client, method)(path + "?token=wrong").status_code == 403
+        for url in (path, path + "?token=wrong"):
+            refused = getattr(client, method)(url)
+            assert refused.status_code == 403 and "token" in refused.json()["error"]
+    # the HTTP probes of issue 27 beyond the token: each a 4xx with one JSON error naming the problem
+    for method, path, status, message in (("get", "/nowhere", 404, "no such page: /nowhere"),
+                                          ("get", "/api/answer", 405, "GET is not allowed on /api/answer"),
+                                          ("delete", "/api/state", 405, "DELETE is not allowed"),
+                                          ("put", "/api/done", 405, "PUT is not allowed")):
+        response = getattr(client, method)(path, headers={"X-Token": "secret"})
+        assert response.status_code == status and message in response.json()["error"], (path, response.text)
     assert "birl-jax teach" in client.get("/?token=secret").text
     state = client.get("/api/state", headers={"X-Token": "secret"}).json()
     assert isinstance(state["step"], int) and isinstance(state["state"], int) and state["action"] in (

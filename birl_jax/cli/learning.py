@@ -21,7 +21,8 @@ from birl_jax.cli.options import (
     task_from,
 )
 from birl_jax.cli.runtime import start_distributed, use_cpu_devices
-from birl_jax.feedback import NUM_PROFILES
+from birl_jax.configs import NUM_PROFILES, STRATEGIES, WALKING_OF, LearnerConfig, RunConfig, SignalsConfig
+from birl_jax.progress import working
 from birl_jax.signals.worlds import is_world_spec
 
 __all__ = ["add_learning_options", "register", "run_config"]
@@ -32,9 +33,6 @@ _TEACHER_FOLLOWS = {"teacher_epsilon": "epsilon"}
 
 def add_learning_options(command: Command) -> None:
     """A flag per option field of ``LearnerConfig`` and ``RunConfig``, ``--cpu-devices`` and ``--config``."""
-    from birl_jax.experiment import RunConfig
-    from birl_jax.learner import LearnerConfig
-
     command.add_fields(LearnerConfig)
     command.add_fields(RunConfig)
     command.add("--cpu-devices", type=positive_int, in_file=False, default_text="one per core available",
@@ -46,9 +44,6 @@ def add_learning_options(command: Command) -> None:
 
 def run_config(options: dict, steps: int, **run_fields):
     """The ``RunConfig`` of the resolved options, ``steps`` interaction steps (usage errors name the flags)."""
-    from birl_jax.experiment import RunConfig
-    from birl_jax.learner import LearnerConfig
-
     learner = config_from(LearnerConfig, options)
     follows = {field: getattr(learner, source) for field, source in _TEACHER_FOLLOWS.items()}
     return config_from(RunConfig, options, learner=learner, steps=steps, **follows, **run_fields)
@@ -86,14 +81,6 @@ QUERY_HELP = ("teleport (the robot is placed at each query state) or plan (it wa
 
 
 def _cmd_run(args) -> int:
-    import time
-
-    import numpy as np
-
-    from birl_jax.acquisition import STRATEGIES
-    from birl_jax.runner import make_runner, run_batch
-    from birl_jax.teacher import pure_mixture
-
     options = resolve(args)
     options["seed"] = seed_of(options)
     output_file("--plot", args.plot, ".png")
@@ -105,7 +92,6 @@ def _cmd_run(args) -> int:
         return run_signals(args, options)
     if args.log:
         raise UsageError("--log: only a world task's run writes a session log (simulate writes the others')")
-    task = task_from(options)
     if options["profile"] not in range(1, NUM_PROFILES + 1):
         raise UsageError(f"--profile: must be in 1..8, got {options['profile']!r}")
     if options["strategy"] not in STRATEGIES:
@@ -113,9 +99,18 @@ def _cmd_run(args) -> int:
     options["strategy"] = _walking(options, [options["strategy"]])[0]
     steps, every = integer(options, "steps"), integer(options, "print_every")
     config = run_config(options, steps, strategy=options["strategy"])
+    task = task_from(options)  # the first use of JAX: every value above is checked without it
     check_memory(task, config)
+    import time
+
+    import numpy as np
+
+    from birl_jax.runner import make_runner, run_batch
+    from birl_jax.teacher import pure_mixture
+
     start = time.perf_counter()
-    result = run_batch(make_runner(task, config), options["seed"], [0], pure_mixture(options["profile"]))
+    with working(f"run: compiling and running {steps} steps on {task!r}"):
+        result = run_batch(make_runner(task, config), options["seed"], [0], pure_mixture(options["profile"]))
     metrics = result.metrics
     print(f"birl-jax run: {task!r}, profile {options['profile']}, {options['strategy']} queries, "
           f"{steps} steps, seed {options['seed']} ({time.perf_counter() - start:.1f} s with compilation)")
@@ -153,8 +148,6 @@ def check_memory(task, config) -> None:
 def _walking(options: dict, strategies: list[str]) -> list[str]:
     """The strategies ``--query`` asks for: as given (teleport), or each teleporting one's walking counterpart
     (plan: active -> plan, random -> walk)."""
-    from birl_jax.acquisition import WALKING_OF
-
     query = options.get("query") or "teleport"
     if query not in QUERIES:
         raise UsageError(f"--query: {query!r} is not allowed; allowed: {', '.join(QUERIES)}")
@@ -162,8 +155,6 @@ def _walking(options: dict, strategies: list[str]) -> list[str]:
 
 
 def _sweep_lists(options: dict) -> tuple[list[int], list[str]]:
-    from birl_jax.acquisition import STRATEGIES
-
     profiles = parse_list(options["profiles"], "profiles", int, range(1, NUM_PROFILES + 1))
     strategies = _walking(options, parse_list(options["strategies"], "strategies", str, STRATEGIES))
     for field, values in (("profiles", profiles), ("strategies", strategies)):
@@ -202,9 +193,10 @@ def _cmd_sweep(args) -> int:
     from birl_jax.sweep import SweepError, run_sweep
 
     try:
-        metrics, _ = run_sweep(task, config, profiles, strategies, runs=runs, seed=options["seed"],
-                               out=options["out"], first_run=options["first_run"], chunk_runs=chunk,
-                               resume=args.resume, progress=Progress(config.steps))
+        with working(f"sweep {options['out']}: compiling and running chunks", on_terminal=False):
+            metrics, _ = run_sweep(task, config, profiles, strategies, runs=runs, seed=options["seed"],
+                                   out=options["out"], first_run=options["first_run"], chunk_runs=chunk,
+                                   resume=args.resume, progress=Progress(config.steps))
     except SweepError as err:
         raise UsageError(str(err)) from None
     if jax.process_index() == 0:
@@ -233,10 +225,13 @@ def _bench_result(task, config, runs: int, repeats: int, filled: list[int]) -> d
 
     from birl_jax.bench import profile_step, read_bandwidth, roof_fraction, value_iteration_rate, whole_runs
 
-    compile_s, rate = whole_runs(task, config, runs)
-    backups = value_iteration_rate(task, config.learner.n_reward, repeats=repeats)
-    roof = roof_fraction(task, backups, read_bandwidth(repeats))
-    profile = profile_step(task, config, filled=filled, repeats=repeats)
+    with working(f"bench: compiling and timing {runs} whole runs of {config.steps} steps"):
+        compile_s, rate = whole_runs(task, config, runs)
+    with working(f"bench: value iteration and memory bandwidth, {repeats} repeats"):
+        backups = value_iteration_rate(task, config.learner.n_reward, repeats=repeats)
+        roof = roof_fraction(task, backups, read_bandwidth(repeats))
+    with working(f"bench: the step's stages at {', '.join(map(str, filled))} filled steps, {repeats} repeats"):
+        profile = profile_step(task, config, filled=filled, repeats=repeats)
     return {"seed_steps_per_s": rate, "compile_s": compile_s, "vi_backups_per_s": backups, "roof_fraction": roof,
             "pieces": profile[filled[-1]], "pieces_by_history": {str(c): profile[c] for c in filled},
             "device": str(jax.devices()[0]), "devices": jax.device_count(),
@@ -332,8 +327,6 @@ def _register_sweep(sub) -> None:
 
 def _add_signal_options(command: Command) -> None:
     """The flags of a world task's sessions (``SignalsConfig``)."""
-    from birl_jax.signals.session import SignalsConfig
-
     command.add_fields(SignalsConfig)
 
 

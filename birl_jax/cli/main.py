@@ -27,7 +27,8 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="birl-jax", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--debug", action="store_true",
-                        help="show the traceback of an unexpected error (default: one line naming it)")
+                        help="show the traceback of an unexpected error, and XLA's own log lines (default: one line "
+                             "naming the error; the commands say what they compile)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for family in (sessions, learning, results, teach):
         family.register(sub)
@@ -37,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if not args.debug:  # before JAX is imported: XLA's "Very slow compile? ... file a bug" alarms, which the
+        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")  # commands' own lines replace (what is compiling)
     try:
         return args.handler(args)
     except UsageError as err:

@@ -15,6 +15,7 @@ import dataclasses
 import math
 from typing import Any
 
+from birl_jax.configs import TASK_NAMES
 from birl_jax.options import flag_of, flags_in, option_fields
 from birl_jax.validation import require_integer
 
@@ -234,8 +235,6 @@ def integer(options: dict, field: str, low: int = 1) -> int:
 
 def add_task_options(command: Command, default: str | None = "object_collecting", sizes: bool = True) -> None:
     """``--task`` and its size flags."""
-    from birl_jax.tasks import TASK_NAMES
-
     command.add("--task", default=default, help=f"the task: {', '.join(TASK_NAMES)}, or (run, sweep) a world with "
                 "enumerated task hypotheses: gridworld:N, pick_and_place or a world .npz (with --signals)")
     if sizes:
@@ -247,11 +246,11 @@ def add_task_options(command: Command, default: str | None = "object_collecting"
 
 def task_from(options: dict):
     """The task the resolved options name."""
-    from birl_jax.tasks import TASK_NAMES, make_task
-
     name = options.get("task")
     if name not in TASK_NAMES:
         raise UsageError(f"--task: unknown task {name!r}; allowed: {', '.join(TASK_NAMES)}")
+    from birl_jax.tasks import make_task
+
     spec = {"name": name}
     for field in ("size", "n", "n_classes"):
         if options.get(field) is not None:

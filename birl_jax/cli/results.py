@@ -7,6 +7,7 @@ import json
 import math
 
 from birl_jax.cli.options import UsageError, non_negative_int, output_file, parse_list
+from birl_jax.progress import working
 
 __all__ = ["register"]
 
@@ -134,7 +135,8 @@ def _cmd_diagnose(args) -> int:
     from birl_jax.sweep import SweepError
 
     try:
-        records = diagnose_sweep(args.dir, run=args.run, condition=args.condition)
+        with working(f"diagnosing {args.dir}: each unsolved run's truth and belief scored on its whole session"):
+            records = diagnose_sweep(args.dir, run=args.run, condition=args.condition)
     except SweepError as err:
         raise UsageError(f"DIR: {err}") from None
     except ValueError as err:

@@ -21,7 +21,8 @@ from birl_jax.cli.options import (
     task_from,
     usage_error,
 )
-from birl_jax.feedback import NUM_PROFILES
+from birl_jax.configs import NUM_PROFILES, FitConfig, TeacherConfig
+from birl_jax.progress import working
 
 __all__ = ["register"]
 
@@ -89,19 +90,21 @@ def _teacher_mixture(options: dict):
 
 
 def _cmd_simulate(args) -> int:
+    options = resolve(args)
+    output_file("--out", options["out"])
+    teacher = config_from(TeacherConfig, options)
+    if options["eta"] is not None and not options["eta"] > 0:
+        raise UsageError(f"--eta: must be > 0 (omit it for the hard model), got {options['eta']}")
+    if options["mixture"] is not None and options["profile"] is not None:
+        raise UsageError("--profile and --mixture are exclusive: give one")
+    mixture = _parse_mixture(options["mixture"]) if options["mixture"] is not None else None
+    task = task_from(options)  # the first use of JAX: every value above is checked without it
     import jax
 
     from birl_jax.language import default_vocabulary
     from birl_jax.session import simulate_session, write_session
-    from birl_jax.teacher import TeacherConfig
 
-    options = resolve(args)
-    output_file("--out", options["out"])
-    task = task_from(options)
-    mixture = _teacher_mixture(options)
-    teacher = config_from(TeacherConfig, options)
-    if options["eta"] is not None and not options["eta"] > 0:
-        raise UsageError(f"--eta: must be > 0 (omit it for the hard model), got {options['eta']}")
+    mixture = _teacher_mixture(options) if mixture is None else mixture
     hypothesis = None if options["hypothesis"] is None else _hypothesis(task, options["hypothesis"])
     vocabulary, true_table = default_vocabulary(task.action_names, options["unknown"])
     session = simulate_session(
@@ -133,7 +136,6 @@ def _print_posterior(result: dict, session) -> None:
 def _read_log(args):
     """``(session, options, learner config or None, seed)``: the flags checked first, then the log read; a log
     ``birl-jax teach`` wrote gives its learner's size and seed as defaults (the header's ``teach``)."""
-    from birl_jax.fit import FitConfig
     from birl_jax.session import SessionLogError, read_session
 
     given = resolve(args)
@@ -160,8 +162,9 @@ def _fit_of(options: dict, session, method: str, params: str, config, seed: int)
 
     settings = config_from(FitConfig, options)
     try:
-        return fit_session(session, params=parse_list(params, "params", str), method=method, settings=settings,
-                           config=config, seed=seed)
+        with working(f"fitting {params} to {session.num_steps} steps by the {method} method (compiling first)"):
+            return fit_session(session, params=parse_list(params, "params", str), method=method,
+                               settings=settings, config=config, seed=seed)
     except ValueError as err:
         raise usage_error(err, (FitConfig,)) from None
 
@@ -171,14 +174,16 @@ def _posterior(session, method: str, config, seed: int) -> dict:
         from birl_jax.exact import exact_posterior
 
         try:
-            return exact_posterior(session.task, session.vocabulary, session.states, session.actions,
-                                   session.utterances, session.epsilon, session.eta).as_dict(session.vocabulary)
+            with working(f"enumerating the posterior of {session.num_steps} steps"):
+                return exact_posterior(session.task, session.vocabulary, session.states, session.actions,
+                                       session.utterances, session.epsilon, session.eta).as_dict(session.vocabulary)
         except ValueError as err:
             raise UsageError(str(err)) from None
     from birl_jax.replay import particle_posterior
 
     try:
-        return particle_posterior(session, config, seed=seed)
+        with working(f"replaying {session.num_steps} steps through the particle learner (compiling first)"):
+            return particle_posterior(session, config, seed=seed)
     except ValueError as err:
         raise UsageError(str(err)) from None
 
@@ -258,7 +263,6 @@ def _register_solve(sub) -> None:
 
 
 def _register_simulate(sub) -> None:
-    from birl_jax.teacher import TeacherConfig
 
     simulate = Command(sub, "simulate", "write a simulated session log with its truth", _cmd_simulate)
     add_task_options(simulate, default="chain")
@@ -277,7 +281,6 @@ def _register_simulate(sub) -> None:
 
 
 def _add_log_options(command: Command) -> None:
-    from birl_jax.fit import FitConfig
 
     command.parser.add_argument("log", help="a session log (JSON Lines)")
     command.flag("--json", help="print one JSON object")

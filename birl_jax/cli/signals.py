@@ -7,6 +7,7 @@ import dataclasses
 import json
 
 from birl_jax.cli.options import UsageError, config_from, integer, parse_list, usage_error
+from birl_jax.progress import working
 
 __all__ = ["LOG_FORMAT", "is_signals_log", "plot_signals_sweep", "replay_signals", "run_signals", "summary_signals",
            "sweep_signals"]
@@ -66,7 +67,8 @@ def run_signals(args, options: dict) -> int:
     steps, every = integer(options, "steps"), integer(options, "print_every")
     world, data, config = _setup(options, steps, "--strategy" if args.strategy is not None else None)
     start = time.perf_counter()
-    result = run_batch(signals_runner(world, data, config), options["seed"], [0], np.zeros(8))
+    with working(f"run: compiling and running {config.steps} steps on {world.spec}"):
+        result = run_batch(signals_runner(world, data, config), options["seed"], [0], np.zeros(8))
     metrics = result.metrics
     print(f"birl-jax run: {world.spec} ({world.num_hypotheses} hypotheses), signals {data.spec} "
           f"({data.signals.shape[0]} x {data.dim}), {config.frame} frame, {config.planner} planner, "
@@ -201,10 +203,11 @@ def sweep_signals(args, options: dict) -> int:
         raise usage_error(err, (type(config),)) from None
     chunk = None if options.get("chunk_runs") is None else integer(options, "chunk_runs")
     try:
-        metrics = run_signals_sweep(worlds if len(worlds) > 1 else worlds[0], data, config, conditions, runs=runs,
-                                    seed=options["seed"],
-                                    out=options["out"], first_run=options["first_run"], chunk_runs=chunk,
-                                    resume=args.resume, progress=Progress(steps))
+        with working(f"sweep {options['out']}: compiling and running chunks", on_terminal=False):
+            metrics = run_signals_sweep(worlds if len(worlds) > 1 else worlds[0], data, config, conditions,
+                                        runs=runs, seed=options["seed"], out=options["out"],
+                                        first_run=options["first_run"], chunk_runs=chunk, resume=args.resume,
+                                        progress=Progress(steps))
     except SweepError as err:
         raise UsageError(str(err)) from None
     shape = metrics["tasks_right"].shape

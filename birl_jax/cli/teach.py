@@ -99,9 +99,7 @@ def _cmd_teach(args) -> int:
 def register(sub) -> None:
     import dataclasses
 
-    from birl_jax.language import UNKNOWN_WORDS
-    from birl_jax.learner import LearnerConfig
-    from birl_jax.teach.engine import TeachOptions
+    from birl_jax.configs import UNKNOWN_WORDS, LearnerConfig, TeachOptions
 
     defaults = {field.name: field.default for field in dataclasses.fields(TeachOptions)}
     teach = Command(sub, "teach", "a person teaches the learner, in a web page or in the terminal; every step is "

@@ -1,10 +1,8 @@
 """The learner's configuration and the static spec resolved from it and a task.
 
-``LearnerConfig`` is validated when it is made (``__post_init__``), so an
-invalid config cannot exist. Fields shown on the command line carry their
-help text in ``metadata["help"]`` (and their parser in ``metadata["type"]``;
-``birl_jax.options.option``): ``birl_jax.cli`` builds its flags from them, so a
-new option is one field here.
+``LearnerConfig`` (its home is ``birl_jax.configs``, with every option the
+command line shows) is validated when it is made, so an invalid config cannot
+exist.
 
 ``resolve(task, config) -> LearnerSpec`` fixes everything else that is static:
 the vocabulary, the coupling ``"auto"`` stands for, and the sizes of the
@@ -19,16 +17,13 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from birl_jax.configs import COUPLINGS, MIXTURE_PRIORS, REWARD_SCORINGS, SCHEMES, LearnerConfig
 from birl_jax.feedback import NUM_PROFILES
 from birl_jax.language import Vocabulary, all_meaning_tables, default_vocabulary
-from birl_jax.mdp import DEFAULT_TIE_TOL
-from birl_jax.options import DEFAULT_EPSILON, option
-from birl_jax.particles import RESAMPLING_SCHEMES
-from birl_jax.validation import require_choice, require_integer, require_interval, require_positive
+from birl_jax.options import option
 
 __all__ = ["COUPLINGS", "MIXTURE_PRIORS", "REWARD_SCORINGS", "SCHEMES", "LearnerConfig", "LearnerSpec", "option", "resolve"]
 
-SCHEMES = ("history", "table2")
 
 # The least perceptual noise the learner's model assumes (``LearnerSpec.epsilon``). At epsilon 0 one answer
 # that contradicts a hypothesis gives it weight zero, so a particle filter whose particles all disagree with an
@@ -41,116 +36,6 @@ SCHEMES = ("history", "table2")
 # added to (about 1e-6: at 1e-6 a rounding to -1e-7 scored possible answers as impossible). ``replay`` still
 # refuses, at epsilon 0, a session that no particle explains without noise (``replay.unexplained_step``).
 NOISE_FLOOR = 1e-3
-COUPLINGS = ("auto", "map", "mean", "joint")
-MIXTURE_PRIORS = ("dirichlet", "pure")
-REWARD_SCORINGS = ("auto", "marginal", "collapsed", "plugin")
-
-
-@dataclasses.dataclass(frozen=True)
-class LearnerConfig:
-    """Static configuration of the learner (sizes, schemes, tolerances); validated when made.
-
-    Attributes:
-      n_reward: reward particles P.
-      n_mixture: mixture particles (Dirichlet prior); the pure prior uses the 8 profiles.
-      n_tables: meaning-table particles (unless enumerated by the joint coupling).
-      max_steps: history capacity: the number of steps a run may take.
-      scheme: ``"history"`` or ``"table2"`` (see ``birl_jax.learner``).
-      coupling: ``"auto"``, ``"map"``, ``"mean"`` or ``"joint"``.
-      mixture_prior: ``"dirichlet"`` (Dirichlet(1) over the simplex) or ``"pure"``.
-      reward_scoring: how a reward slot is scored on the history: ``"collapsed"`` (its
-        likelihood marginalised over the 8 pure profiles and, word by word, over what the
-        unknown words mean: ``birl_jax.learner.collapsed``, the fix of issue 11's lock-in),
-        ``"marginal"`` (over the 8 pure profiles, each with the table filter's emission
-        plug-in: issue 10's scoring), ``"plugin"`` (under the posterior-mean mixture and
-        emission, kept for comparison), or ``"auto"``: under the pure prior with the ``mean``
-        coupling, ``collapsed`` (history scheme, unknown words) or ``marginal``; ``plugin``
-        otherwise (``joint`` is exact anyway).
-      vocabulary: the utterances; default: the task's default with ``n_unknown`` words.
-      known_table: None, or the meanings (indices ``0..F-1``) of the unknown words, given to
-        the learner (a baseline that knows the words): the one table, never moved.
-      reward_moves: reward particles moved per step (static, so shapes stay fixed);
-        default ``max(1, n_reward // 10)``, at most ``n_reward``.
-      prior_proposals: the fraction of reward proposals drawn afresh from the task's
-        prior (an independence Metropolis-Hastings move: it crosses between modes that
-        no chain of local mutations connects) instead of ``task.mutate``; 0 for local
-        moves only.
-      mixture_moves, table_moves: MH sweeps per step over all mixture / table particles (8 over
-        the tables: with 2, a word read wrongly can hold a wrong task in place, measured on the
-        4 x 4 sweep; docs/results.md).
-      vi_iters: backups of a proposal's value iteration.
-      ess_threshold: resample when ESS < threshold * particles.
-      resampling: ``multinomial``, ``systematic``, ``stratified`` or ``residual``.
-      epsilon: perceptual noise of the learner's model.
-      eta: None for the hard model, else the Boltzmann rationality of the feedback model.
-      tie_tol: tolerance of the optimal-action sets.
-      mixture_concentration: concentration of the Dirichlet proposal around a mixture.
-      max_joint: largest ``N * 8 * tables * max_steps`` for the joint coupling.
-      history_block: the history is scored in blocks of this many steps, only the filled
-        ones (a loop with a dynamic trip count), so a step's cost follows the filled
-        history, not the capacity ``max_steps``.
-    """
-
-    n_reward: int = option(1000, "reward particles", int)
-    n_mixture: int = option(256, "mixture particles (Dirichlet prior)", int)
-    n_tables: int = option(256, "meaning-table particles", int)
-    max_steps: int = 200
-    scheme: str = option("history", "history or table2 (the paper's Table II)", str)
-    coupling: str = option("auto", "auto, map, mean or joint", str)
-    mixture_prior: str = option("pure", "pure (the 8 profiles) or dirichlet (mixtures)", str)
-    reward_scoring: str = option("auto", "auto, collapsed (over profiles and words), marginal (over profiles) or plugin", str)
-    vocabulary: Vocabulary | None = None
-    n_unknown: int = option(10, "unknown words in the default vocabulary", int)
-    known_table: tuple[int, ...] | None = None
-    reward_moves: int | None = option(None, "reward particles moved per step", int, shown="n_reward // 10, at least 1")
-    prior_proposals: float = option(0.1, "fraction of reward proposals drawn from the prior (0: local only)",
-                                    float)
-    mixture_moves: int = option(2, "MH sweeps over the mixtures per step", int)
-    table_moves: int = option(8, "MH sweeps over the tables per step", int)
-    vi_iters: int = option(80, "backups per proposal's value iteration", int)
-    ess_threshold: float = option(0.5, "resample when ESS < threshold * particles", float)
-    resampling: str = option("systematic", "multinomial, systematic, stratified or residual", str)
-    epsilon: float = option(DEFAULT_EPSILON, "perceptual noise (the learner's model, and a simulated teacher's)",
-                            float)
-    eta: float | None = None
-    tie_tol: float = DEFAULT_TIE_TOL
-    mixture_concentration: float = 50.0
-    max_joint: int = 50_000_000
-    history_block: int = option(32, "history steps scored per block: a step's cost follows the filled history", int)
-
-    def __post_init__(self):
-        self.validate()
-
-    @property
-    def num_reward_moves(self) -> int:
-        """The resolved number of reward particles moved per step."""
-        return max(1, self.n_reward // 10) if self.reward_moves is None else self.reward_moves
-
-    def validate(self) -> None:
-        """Raise ValueError naming the first bad field and what is allowed."""
-        name = "LearnerConfig.{}".format
-        for field in ("n_reward", "n_mixture", "n_tables", "max_steps", "vi_iters", "max_joint", "history_block"):
-            require_integer(name(field), getattr(self, field), low=1)
-        require_integer(name("reward_moves"), self.reward_moves, 0, self.n_reward, none_ok=True,
-                        bounds=f"in [0, n_reward = {self.n_reward}]")
-        for field in ("mixture_moves", "table_moves", "n_unknown"):
-            require_integer(name(field), getattr(self, field), low=0)
-        choices = {"scheme": SCHEMES, "coupling": COUPLINGS, "mixture_prior": MIXTURE_PRIORS,
-                   "reward_scoring": REWARD_SCORINGS,
-                   "resampling": tuple(RESAMPLING_SCHEMES)}
-        for field, allowed in choices.items():
-            require_choice(name(field), getattr(self, field), allowed)
-        # epsilon and eta may be traced (``birl_jax.fit`` differentiates the learner's evidence in them):
-        # a traced value is checked where it was made, not here
-        if not isinstance(self.epsilon, jax.core.Tracer):
-            require_interval(name("epsilon"), self.epsilon, 0.0, 1.0)
-        if self.eta is not None and not isinstance(self.eta, jax.core.Tracer) and not self.eta > 0:
-            raise ValueError(f"LearnerConfig.eta must be None (hard model) or > 0, got {self.eta!r}")
-        require_interval(name("ess_threshold"), self.ess_threshold, 0.0, 1.0)
-        require_interval(name("prior_proposals"), self.prior_proposals, 0.0, 1.0)
-        if not self.tie_tol >= 0:
-            raise ValueError(f"LearnerConfig.tie_tol must be >= 0, got {self.tie_tol!r}")
-        require_positive(name("mixture_concentration"), self.mixture_concentration)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -30,10 +30,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from birl_jax.configs import DECODER_PRIORS
+
 __all__ = ["PRIORS", "Prior", "Stats", "absorb", "cholesky", "empty_stats", "fit_stats",
            "forward_solve", "log_predictive", "prior_of", "propagate"]
 
-PRIORS = ("pooled", "fixed")
+PRIORS = DECODER_PRIORS
 KAPPA0 = 1.0
 
 

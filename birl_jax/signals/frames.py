@@ -18,9 +18,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from birl_jax.configs import FRAMES
+
 __all__ = ["FRAMES", "MEANING_NAMES", "meaning_probs", "num_meanings"]
 
-FRAMES = ("feedback", "guidance")
 MEANING_NAMES = {"feedback": ("correct", "incorrect"), "guidance": ("up (N)", "down (S)", "right (E)", "left (W)")}
 
 

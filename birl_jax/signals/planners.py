@@ -44,16 +44,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from birl_jax.configs import LEGACY_PLANNERS, PLANNERS
 from birl_jax.signals.frames import meaning_probs
 from birl_jax.signals.worlds import GAMMA
 
 __all__ = ["BONUS_PLANNERS", "LEGACY_PLANNERS", "PLANNERS", "PlanTables", "best_action", "goal_proximity",
            "plan_tables", "plan_values", "signal_uncertainty", "task_uncertainty"]
 
-PLANNERS = ("random", "greedy", "epsilon-greedy", "task-uncertainty", "signal-uncertainty", "signal-and-goal")
 BONUS_PLANNERS = ("task-uncertainty", "signal-uncertainty", "signal-and-goal")
-# The first sweeps (results/signals) named the planners by their strategy: what those names mean now.
-LEGACY_PLANNERS = {"random": "random", "greedy": "greedy", "egreedy": "epsilon-greedy"}
 
 
 class PlanTables(NamedTuple):

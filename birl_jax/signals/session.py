@@ -51,7 +51,6 @@ Axes: H hypotheses, C meanings, d signal dimensions, T steps.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -59,104 +58,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from birl_jax.options import option
+from birl_jax.configs import CONFIDENCE_RULES, LABELS, LIKELIHOODS, TEMPERINGS, SignalsConfig
 from birl_jax.signals import decoder, planners
 from birl_jax.signals.datasets import SignalSet
-from birl_jax.signals.frames import FRAMES, meaning_probs, num_meanings
+from birl_jax.signals.frames import meaning_probs, num_meanings
 from birl_jax.signals.worlds import GAMMA, World
-from birl_jax.validation import require_choice, require_integer, require_interval
 
 __all__ = ["CONFIDENCE_RULES", "LABELS", "LIKELIHOODS", "TEMPERINGS", "SIGNAL_METRICS",
            "SessionState", "SignalsConfig", "confidence_probs", "make_signals_run"]
 
-LIKELIHOODS = ("matching", "simple", "model")
-CONFIDENCE_RULES = ("normalized", "pairwise")
-LABELS = ("prior", "posterior")
-TEMPERINGS = ("balanced", "thesis")
 # What a run records per step ([steps + 1]; index 0 before any signal).
 SIGNAL_METRICS = ("tasks_right", "tasks_wrong", "decoder_accuracy", "labels_right", "target_posterior", "confident")
-
-
-def _on_off(text) -> bool:
-    if isinstance(text, bool):
-        return text
-    if str(text).lower() in ("1", "true", "on", "yes"):
-        return True
-    if str(text).lower() in ("0", "false", "off", "no"):
-        return False
-    raise ValueError(f"expected on or off, got {text!r}")
-
-
-@dataclasses.dataclass(frozen=True)
-class SignalsConfig:
-    """Static configuration of a session with unlabelled signals (``steps`` and ``batch_runs`` are set by the
-    command; the rest are its flags)."""
-
-    signals: str | None = option(None, "world tasks: the teacher's signals, an .npz with X [n, d] and Y [n] "
-                                 "(labels 1..C) or synthetic:d=2,quality=0.9-1.0", str, shown="none")
-    frame: str = option("feedback", "world tasks: the interaction frame, feedback or guidance", str)
-    teacher_alpha: float = option(0.0, "world tasks: the teacher's error rate in the frame", float)
-    learner_alpha: float = option(0.1, "world tasks: the error rate the learner assumes", float)
-    likelihood: str = option("matching", "world tasks: matching (confusion-tempered), simple or model", str)
-    shrink: float = option(0.5, "world tasks: covariance shrinkage lambda of the decoders", float)
-    prior: str = option("pooled", "world tasks: the decoders' NIW prior, pooled or fixed", str)
-    confidence: float = option(0.9, "world tasks: a hypothesis is identified above this probability", float)
-    confidence_rule: str = option("normalized", "world tasks: normalized or pairwise (UAI 2014)", str)
-    init_steps: int = option(12, "world tasks: signals collected before any likelihood (random actions)", int)
-    calibration: int = option(0, "world tasks: calibration steps before a fixed decoder (0: self-calibrating)",
-                              int)
-    calibration_correct: float = option(0.8, "world tasks: share of correct actions during calibration", float)
-    power_prior: bool = option(False, "world tasks: add the ErrP power prior (feedback frame), on or off", _on_off)
-    tempering: str = option("balanced", "world tasks: the matching likelihood's confusion, balanced or thesis", str)
-    labels: str = option("prior", "world tasks: the decoders learn each signal with its label probabilities "
-                         "before it (prior: the frame's, the thesis's) or after it (posterior)", str)
-    planner: str = option("epsilon-greedy", "world tasks: how the robot chooses where to go: random, greedy, "
-                          "epsilon-greedy, task-uncertainty, signal-uncertainty or signal-and-goal", str)
-    planner_epsilon: float = option(0.1, "world tasks: the random actions' share under epsilon-greedy", float)
-    planner_samples: int = option(20, "world tasks: signals sampled from those received for the signal bonus", int)
-    planner_goal_weight: float = option(10.0, "world tasks: signal-and-goal's extra weight of the signal bonus "
-                                        "near the probable goals", float)
-    steps: int = 500
-    batch_runs: int = 1
-
-    def __post_init__(self):
-        self.validate()
-
-    def validate(self) -> None:
-        """Raise ValueError naming the first bad field and what is allowed."""
-        name = "SignalsConfig.{}".format
-        for field, allowed in (("frame", FRAMES), ("likelihood", LIKELIHOODS), ("prior", decoder.PRIORS),
-                               ("confidence_rule", CONFIDENCE_RULES), ("planner", planners.PLANNERS),
-                               ("labels", LABELS), ("tempering", TEMPERINGS)):
-            require_choice(name(field), getattr(self, field), allowed)
-        for field in ("teacher_alpha", "learner_alpha", "shrink", "calibration_correct", "planner_epsilon"):
-            require_interval(name(field), getattr(self, field), 0.0, 1.0)
-        require_interval(name("confidence"), self.confidence, 0.5, 1.0)
-        require_integer(name("steps"), self.steps, low=1)
-        require_integer(name("init_steps"), self.init_steps, low=0)
-        require_integer(name("planner_samples"), self.planner_samples, low=1)
-        require_interval(name("planner_goal_weight"), self.planner_goal_weight, 0.0, 1e6)
-        require_integer(name("batch_runs"), self.batch_runs, low=1)
-        require_integer(name("calibration"), self.calibration, low=0, high=self.steps - 1,
-                        bounds=f"in 0..{self.steps - 1} (below --steps)")
-        if self.power_prior and self.frame != "feedback":
-            raise ValueError("SignalsConfig.power_prior needs the feedback frame (--frame feedback), "
-                             f"got {self.frame!r}")
-
-    def describe(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, fields: dict) -> SignalsConfig:
-        """The configuration a log header or ``config.json`` describes, the first sweeps' ``strategy`` and
-        ``greedy_epsilon`` read as ``planner`` and ``planner_epsilon``."""
-        fields = dict(fields)
-        if "strategy" in fields:
-            strategy = fields.pop("strategy")
-            fields.setdefault("planner", planners.LEGACY_PLANNERS.get(strategy, strategy))
-        if "greedy_epsilon" in fields:
-            fields.setdefault("planner_epsilon", fields.pop("greedy_epsilon"))
-        return cls(**fields)
 
 
 class SessionState(NamedTuple):

@@ -18,7 +18,6 @@ goes on from the very state it was killed in.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import threading
@@ -29,16 +28,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from birl_jax.acquisition import TELEPORT_STRATEGIES
+from birl_jax.configs import TeachOptions
 from birl_jax.experiment import RunConfig, make_ask
 from birl_jax.feedback import PROFILE_TABLE, RESPONSES
 from birl_jax.language import Vocabulary, default_vocabulary
-from birl_jax.learner import LearnerConfig, make_learner
-from birl_jax.options import DEFAULT_EPSILON, option_fields
+from birl_jax.learner import make_learner
 from birl_jax.replay import hypothesis_marginal
 from birl_jax.session import FORMAT, Session, SessionLogError, read_session
 from birl_jax.tasks import Task, make_task
-from birl_jax.validation import require_choice, require_integer
 
 __all__ = ["AnswerError", "StaleAnswer", "TeachOptions", "TeachSession", "teach_vocabulary"]
 
@@ -70,58 +67,6 @@ def teach_vocabulary(task: Task, words) -> Vocabulary:
             raise ValueError(f"--words: {word!r} is already a known utterance ({', '.join(map(repr, sorted(taken)))})")
         taken.add(word)
     return Vocabulary.from_pairs(known + [(w, None) for w in words], task.action_names)
-
-
-@dataclasses.dataclass(frozen=True)
-class TeachOptions:
-    """What a teaching session is: the task, the words, the learner's size, the query strategy, the seed.
-
-    Attributes:
-      task: the task's spec (``{"name": "object_collecting", "size": 4, ...}``).
-      words: the unknown words.
-      strategy: ``"active"`` or ``"random"`` query states.
-      n_reward: reward particles.
-      max_steps: the learner's history capacity: the session ends when it is full.
-      seed: the session's seed (see the module docstring).
-      epsilon: the learner's perceptual noise, written to the header.
-      learner: any other ``LearnerConfig`` options (field -> value), so that every learner option reaches a
-        teaching session; written to the header's ``teach`` object where given, so that resume and replay
-        build the same learner.
-    """
-
-    task: dict
-    words: tuple[str, ...]
-    strategy: str = "active"
-    n_reward: int = 200
-    max_steps: int = 200
-    seed: int = 0
-    epsilon: float = DEFAULT_EPSILON
-    learner: dict = dataclasses.field(default_factory=dict)
-
-    def __post_init__(self):
-        require_choice("TeachOptions.strategy", self.strategy, TELEPORT_STRATEGIES)
-        require_integer("TeachOptions.n_reward", self.n_reward, low=1)
-        require_integer("TeachOptions.max_steps", self.max_steps, low=1)
-        require_integer("TeachOptions.seed", self.seed, low=0)
-        if self.task.get("name") != "object_collecting":
-            raise ValueError(f"TeachOptions.task: teach supports object_collecting, got {self.task.get('name')!r}")
-        own = {"n_reward", "max_steps", "epsilon", "vocabulary"}
-        allowed = sorted({f.name for f in option_fields(LearnerConfig)} - own)
-        bad = sorted(set(self.learner) - set(allowed))
-        if bad:
-            raise ValueError(f"TeachOptions.learner: {', '.join(bad)} not a learner option here; allowed: "
-                             f"{', '.join(allowed)}")
-        self.learner_config(None)  # the learner's own checks, naming LearnerConfig's fields
-
-    def learner_config(self, vocabulary) -> LearnerConfig:
-        """The session's learner: its size, capacity and noise, and ``learner``'s options."""
-        return LearnerConfig(n_reward=self.n_reward, vocabulary=vocabulary, max_steps=self.max_steps,
-                             epsilon=self.epsilon, **self.learner)
-
-    def header_record(self) -> dict[str, Any]:
-        """The header's ``"teach"`` object."""
-        record = {"seed": self.seed, "strategy": self.strategy, "n_reward": self.n_reward, "max_steps": self.max_steps}
-        return {**record, "learner": dict(self.learner)} if self.learner else record
 
 
 class TeachSession:
