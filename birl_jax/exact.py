@@ -21,6 +21,7 @@ import numpy as np
 from birl_jax.feedback import NUM_PROFILES
 from birl_jax.language import Vocabulary, all_meaning_tables
 from birl_jax.mdp import DEFAULT_TIE_TOL
+from birl_jax.stats import probability
 
 __all__ = ["DEFAULT_MAX_JOINT", "ExactPosterior", "exact_posterior", "numpy_q_values"]
 
@@ -57,10 +58,10 @@ class ExactPosterior:
     def as_dict(self, vocabulary: Vocabulary) -> dict:
         """The replay JSON: ``task``, ``profiles``, ``meanings``, ``log_evidence``."""
         return {
-            "task": {label: float(p) for label, p in zip(self.hypothesis_labels, self.task_marginal)},
-            "profiles": [float(p) for p in self.profile_marginal],
+            "task": {label: probability(p) for label, p in zip(self.hypothesis_labels, self.task_marginal)},
+            "profiles": [probability(p) for p in self.profile_marginal],
             "meanings": {
-                word: {name: float(p) for name, p in zip(vocabulary.meanings, row)}
+                word: {name: probability(p) for name, p in zip(vocabulary.meanings, row)}
                 for word, row in zip(vocabulary.unknown_utterances, self.meaning_marginals)
             },
             "log_evidence": float(self.log_evidence),

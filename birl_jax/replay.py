@@ -16,6 +16,7 @@ import numpy as np
 
 from birl_jax.feedback import action_model, profile_meaning_probs
 from birl_jax.learner import LearnerConfig, LearnerSpec, make_learner
+from birl_jax.stats import probability
 
 __all__ = ["hypothesis_marginal", "particle_posterior", "unexplained_step"]
 
@@ -142,12 +143,12 @@ def particle_posterior(session, config: LearnerConfig, seed: int = 0) -> dict[st
         for i in range(task.num_hypotheses):
             task_marginal[task.label(jax.tree.map(lambda x, i=i: x[i], every))] = 0.0
     for label, p in hypothesis_marginal(task, hypotheses, weights).items():
-        task_marginal[label] = task_marginal.get(label, 0.0) + p
+        task_marginal[label] = probability(task_marginal.get(label, 0.0) + p)
     return {
         "task": task_marginal,
-        "profiles": [float(p) for p in np.asarray(mixture)],
+        "profiles": [probability(p) for p in np.asarray(mixture)],
         "meanings": {
-            word: {name: float(p) for name, p in zip(vocabulary.meanings, row)}
+            word: {name: probability(p) for name, p in zip(vocabulary.meanings, row)}
             for word, row in zip(vocabulary.unknown_utterances, np.asarray(meanings))
         },
         "log_evidence": float(log_evidence),

@@ -13,7 +13,14 @@ import math
 
 import numpy as np
 
-__all__ = ["bootstrap_interval", "normal_quantile", "paired_comparison", "wilcoxon_p", "wilson_interval"]
+__all__ = ["bootstrap_interval", "normal_quantile", "paired_comparison", "probability", "wilcoxon_p",
+           "wilson_interval"]
+
+
+def probability(p) -> float:
+    """A probability as a Python float in [0, 1]: a sum of weights that rounding took to 1.0000000000000004 (or a
+    hair below 0) is printed and written as 1 (or 0)."""
+    return min(max(float(p), 0.0), 1.0)
 
 
 def normal_quantile(level: float) -> float:

@@ -29,6 +29,15 @@ def test_simulate_then_replay_json(tmp_path, capsys):
                            session.utterances, session.epsilon, session.eta)
     assert result["log_evidence"] == pytest.approx(post.log_evidence, rel=1e-12)
     assert result["profiles"][2] > 0.9  # the truth is profile 3
+    # A session whose float64 sums round to 1.000000000000001: every probability written is in [0, 1]
+    assert main(["simulate", "--task", "chain", "--steps", "60", "--seed", "1", "--epsilon", "0.01",
+                 "--out", str(tmp_path / "sure.jsonl")]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(tmp_path / "sure.jsonl"), "--json"]) == 0
+    sure = json.loads(capsys.readouterr().out)
+    probabilities = [*sure["task"].values(), *sure["profiles"],
+                     *(p for row in sure["meanings"].values() for p in row.values())]
+    assert max(probabilities) == 1.0 and min(probabilities) >= 0.0
 
 
 def test_replay_text_and_simulate_options(tmp_path, capsys):

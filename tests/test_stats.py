@@ -131,3 +131,10 @@ def test_summary_compare_command(tmp_path, capsys):
     assert main(["summary", str(tmp_path), "--steps", "5", "--compare", "active,greedy"]) == 2
     assert "--compare: two different strategies of the sweep (active, random), got active,greedy" in \
         capsys.readouterr().err
+
+
+def test_probability_clips_only_rounding_past_the_ends():
+    from birl_jax.stats import probability
+
+    assert probability(1.0000000000000004) == 1.0 and probability(-1e-17) == 0.0
+    assert probability(np.float32(0.25)) == 0.25 and isinstance(probability(np.float64(0.5)), float)
