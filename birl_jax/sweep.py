@@ -252,11 +252,25 @@ def _run_chunks(out: str, runners: dict[str, Runner], conditions: list[dict], pe
     _sync("birl_jax.sweep.computed")
 
 
+def _holds_results(out: str) -> bool:
+    """Whether a sweep folder holds a chunk file (readable or set aside as damaged) or its ``metrics.npz``."""
+    folder = os.path.join(out, "chunks")
+    chunks = os.listdir(folder) if os.path.isdir(folder) else []
+    return os.path.exists(os.path.join(out, "metrics.npz")) or any(
+        _CHUNK.fullmatch(name.removesuffix(".damaged")) for name in chunks)
+
+
 def _check_folder(out: str, identity: dict, resume: bool, chunk_runs: int | None, multiple: int):
-    """``(stored config or None, chunk_runs)``; refuses a sweep folder without ``resume`` or of another identity."""
+    """``(stored config or None, chunk_runs)``; refuses a sweep folder without ``resume`` or of another identity.
+
+    A folder with a ``config.json`` but no chunk file and no ``metrics.npz`` is a start that failed before its
+    first chunk (a crash while compiling, say): it holds nothing to keep, so the retry starts afresh."""
     config_path = os.path.join(out, "config.json")
     stored = None
-    if os.path.exists(config_path):
+    if os.path.exists(config_path) and not _holds_results(out):
+        print(f"birl-jax sweep: {out} holds a config.json but no chunk yet (a start that failed): starting afresh",
+              file=sys.stderr)
+    elif os.path.exists(config_path):
         with open(config_path) as f:
             stored = json.load(f)
         if not resume:

@@ -155,3 +155,16 @@ def test_query_plan_walks_and_compares_paired(tmp_path, capsys):
     assert rows[-1]["profile"] == "pooled" and rows[-1]["pairs"] == 3
     assert main(["run", "--task", "chain", "--query", "teleports", "--steps", "3", *TINY]) == 2
     assert "--query: 'teleports' is not allowed; allowed: teleport, plan" in capsys.readouterr().err
+
+
+def test_a_sweep_that_failed_before_its_first_chunk_does_not_block_the_retry(tmp_path, capsys):
+    out = tmp_path / "failed"
+    (out / "chunks").mkdir(parents=True)
+    (out / "config.json").write_text(json.dumps({"runs": 99}))  # what a crash while compiling leaves
+    assert main(["sweep", "--task", "chain", "--profiles", "3", "--strategies", "random", "--runs", "1",
+                 "--steps", "3", "--out", str(out), *TINY]) == 0
+    assert "no chunk yet (a start that failed): starting afresh" in capsys.readouterr().err
+    assert json.loads((out / "config.json").read_text())["runs"] == 1
+    assert main(["sweep", "--task", "chain", "--profiles", "3", "--strategies", "random", "--runs", "1",
+                 "--steps", "3", "--out", str(out), *TINY]) == 2  # now it holds results: refused without --resume
+    assert "--resume" in capsys.readouterr().err
