@@ -27,9 +27,6 @@ from birl_jax.validation import require_integer
 
 __all__ = ["UNKNOWN_WORDS", "Vocabulary", "all_meaning_tables", "default_vocabulary"]
 
-# Neutral names for unknown words, so that a name hints at no meaning.
-
-
 @dataclasses.dataclass(frozen=True)
 class Vocabulary:
     """Utterances with known or unknown meanings (static configuration).

@@ -34,7 +34,6 @@ __all__ = [
 ]
 
 
-
 @jax.tree_util.register_pytree_node_class
 class FiniteMDP:
     """A finite MDP with at most K successors per (state, action).

@@ -89,12 +89,13 @@ def working(what: str, stream: TextIO | None = None, interval: float = 30.0, tic
         yield
         return
     start, stop = time.monotonic(), threading.Event()
+    width = len(what) + 12  # the ticking line's, so that the closing line covers it
 
     def say() -> None:
         while not stop.wait(tick if tty else interval):
             elapsed = format_duration(time.monotonic() - start)
             if tty:
-                print(f"\r{what}... {elapsed}", end="", file=stream, flush=True)
+                print(f"\r{what}... {elapsed}".ljust(width), end="", file=stream, flush=True)
             else:
                 print(f"{what}: still working, {elapsed}", file=stream, flush=True)
 
@@ -106,4 +107,4 @@ def working(what: str, stream: TextIO | None = None, interval: float = 30.0, tic
         stop.set()
         thread.join()
         if tty:
-            print(f"\r{what}: {format_duration(time.monotonic() - start)}", file=stream, flush=True)
+            print(f"\r{what}: {format_duration(time.monotonic() - start)}".ljust(width), file=stream, flush=True)

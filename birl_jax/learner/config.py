@@ -21,6 +21,7 @@ from birl_jax.configs import COUPLINGS, MIXTURE_PRIORS, REWARD_SCORINGS, SCHEMES
 from birl_jax.feedback import NUM_PROFILES
 from birl_jax.language import Vocabulary, all_meaning_tables, default_vocabulary
 from birl_jax.options import option
+from birl_jax.validation import is_traced
 
 __all__ = ["COUPLINGS", "MIXTURE_PRIORS", "REWARD_SCORINGS", "SCHEMES", "LearnerConfig", "LearnerSpec", "option", "resolve"]
 
@@ -65,8 +66,8 @@ class LearnerSpec:
     @property
     def epsilon(self):
         """The noise of the learner's model: ``config.epsilon``, floored at ``NOISE_FLOOR`` (see there)."""
-        return jnp.maximum(self.config.epsilon, NOISE_FLOOR) if isinstance(self.config.epsilon, jax.core.Tracer) \
-            else max(self.config.epsilon, NOISE_FLOOR)
+        epsilon = self.config.epsilon
+        return jnp.maximum(epsilon, NOISE_FLOOR) if is_traced(epsilon) else max(epsilon, NOISE_FLOOR)
 
     @property
     def pairs(self) -> bool:
