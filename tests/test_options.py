@@ -139,7 +139,10 @@ def test_the_parser_and_its_refusals_import_no_jax():
               "['run', '--epsilon', 'nan'], ['simulate', '--teacher-eta', '-1', '--out', 'x'], ['--help']):\n"
               "    try:\n        main(argv)\n    except SystemExit:\n        pass\n"
               "assert 'jax' not in sys.modules, sorted(m for m in sys.modules if m.startswith('birl_jax'))\n")
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}  # as a user's
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env)
     assert done.returncode == 0, done.stderr[-2000:]
 
 

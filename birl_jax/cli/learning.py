@@ -85,10 +85,10 @@ def _cmd_run(args) -> int:
     options["seed"] = seed_of(options)
     output_file("--plot", args.plot, ".png")
     output_file("--log", args.log)
-    use_cpu_devices(args.cpu_devices)  # before anything starts JAX (the task's arrays do)
     if is_world_spec(options.get("task")):
         from birl_jax.cli.signals import run_signals
 
+        use_cpu_devices(args.cpu_devices)
         return run_signals(args, options)
     if args.log:
         raise UsageError("--log: only a world task's run writes a session log (simulate writes the others')")
@@ -99,7 +99,8 @@ def _cmd_run(args) -> int:
     options["strategy"] = _walking(options, [options["strategy"]])[0]
     steps, every = integer(options, "steps"), integer(options, "print_every")
     config = run_config(options, steps, strategy=options["strategy"])
-    task = task_from(options)  # the first use of JAX: every value above is checked without it
+    use_cpu_devices(args.cpu_devices)  # the first import of JAX (every value above is checked without it), and
+    task = task_from(options)  # before anything starts it (the task's arrays do)
     check_memory(task, config)
     import time
 
