@@ -7,8 +7,12 @@ ends in ``block_until_ready``; times are medians of ``repeats`` calls.
 - **Whole runs**: the sweep's own program over ``runs`` runs of ``steps``
   steps: compile seconds, and steady-state seed-steps per second.
 - **Value iteration**: backups per second of ``n_reward`` particles, and its
-  fraction of the memory roof (``4 * P * S * (A + 2)`` bytes per backup sweep
-  over the measured read bandwidth).
+  fraction of the memory roof: ``4 * P * S * (A + 2)`` bytes per backup sweep
+  over the bandwidth measured on a working set of the same arrays
+  (``working_set_bandwidth``), so that the roof is the bound that applies:
+  DRAM's where they spill out of the caches, the cache's where they fit (the
+  28 MB of 1000 particles' rewards on the object task do here; a roof measured
+  over 256 MiB of DRAM read 0.85 to 1.99).
 - **The step stage by stage**, on the state of a real run after each
   ``filled`` count of steps, as the run pays it: inside the run's own scan (a
   stretch of ``STRETCH`` steps timed, divided by its length), the step is cut
@@ -43,7 +47,7 @@ from birl_jax.runner import make_runner, program_inputs
 from birl_jax.teacher import pure_mixture
 
 __all__ = ["PIECES", "median_seconds", "median_time", "profile_step", "read_bandwidth", "roof_fraction", "summary_rows",
-           "value_iteration_rate", "whole_runs"]
+           "value_iteration_rate", "whole_runs", "working_set_bandwidth"]
 
 ASK, TEACHER, METRICS, WHOLE = "ask (query and action)", "teacher", "metrics", "whole step (in the run's scan)"
 LEARNER_STAGES = ("record", "reweight", "predict", "move", "protocol", "finish")
@@ -75,6 +79,28 @@ def read_bandwidth(repeats: int = 5, size_mib: int = 256) -> float:
     """Bytes per second of a jitted float32 sum over ``size_mib`` MiB."""
     data = jnp.ones((size_mib * 2**20 // 4,), jnp.float32)
     return data.nbytes / median_seconds(jnp.sum, data, repeats=repeats)[1]
+
+
+def working_set_bandwidth(task, num_particles: int, iters: int = 100, repeats: int = 5) -> float:
+    """Bytes per second of value iteration without its successor gathers, on arrays of its shapes: ``iters``
+    backups ``V <- max_a (R[a] + gamma V)`` (every successor the state itself), each reading the rewards
+    ``[A, S, P]`` and the values ``[S, P]`` and writing new values, in the form ``value_iteration`` computes
+    them. The roof of ``roof_fraction``: the same bytes, in whichever memory they fit, at the threads the backups
+    use."""
+    rewards = jnp.ones((task.num_actions, task.num_states, num_particles), jnp.float32)
+    values = jnp.zeros((task.num_states, num_particles), jnp.float32)
+
+    def sweeps(r, v):
+        def backup(_, v):
+            best = r[0] + 0.95 * v
+            for a in range(1, r.shape[0]):
+                best = jnp.maximum(best, r[a] + 0.95 * v)
+            return best
+
+        return jax.lax.fori_loop(0, iters, backup, v)
+
+    _, seconds = median_seconds(sweeps, rewards, values, repeats=repeats)
+    return iters * (rewards.nbytes + 2 * values.nbytes) / seconds
 
 
 def value_iteration_rate(task, num_particles: int, iters: int = 100, repeats: int = 5) -> float:
@@ -193,7 +219,8 @@ def profile_step(task, config: RunConfig, filled: Sequence[int] = (10, 150, 300)
 
 
 def roof_fraction(task, backups_per_s: float, bandwidth: float) -> float:
-    """The value-iteration rate as a fraction of the memory roof (rewards read, values read and written)."""
+    """The value-iteration rate as a fraction of the memory roof (rewards read, values read and written) at
+    ``bandwidth`` bytes per second (``working_set_bandwidth``)."""
     bytes_per_backup = 4 * (task.num_actions + 2) / task.num_actions
     return backups_per_s * bytes_per_backup / bandwidth
 

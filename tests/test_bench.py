@@ -3,6 +3,8 @@
 import json
 import math
 
+import pytest
+
 from birl_jax.bench import PIECES, WHOLE
 from birl_jax.cli import main
 
@@ -14,8 +16,11 @@ def test_bench_json_has_the_contract_keys(capsys):
     """One bench on a tiny chain: the keys, every stage of the kernel timed, their sum beside the whole step."""
     assert main(["bench", *TINY, "--coupling", "mean", "--filled", "6", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
-    for key in ("seed_steps_per_s", "compile_s", "vi_backups_per_s", "roof_fraction"):
+    for key in ("seed_steps_per_s", "compile_s", "vi_backups_per_s", "roof_fraction", "roof_bytes_per_s"):
         assert isinstance(result[key], float) and result[key] > 0, key
+    # the roof is the bandwidth of value iteration's own bytes (roof_fraction's formula divided by it)
+    task_bytes = 4 * (3 + 2) / 3  # chain: 3 actions
+    assert result["roof_fraction"] == pytest.approx(result["vi_backups_per_s"] * task_bytes / result["roof_bytes_per_s"])
     assert sorted(result["pieces"]) == sorted([*PIECES, "pieces_sum"])
     assert all(math.isfinite(seconds) for seconds in result["pieces"].values())  # differences: noise can be < 0
     assert result["pieces"][WHOLE] > 0

@@ -224,16 +224,24 @@ def _bench_result(task, config, runs: int, repeats: int, filled: list[int]) -> d
 
     import jax
 
-    from birl_jax.bench import profile_step, read_bandwidth, roof_fraction, value_iteration_rate, whole_runs
+    from birl_jax.bench import (
+        profile_step,
+        roof_fraction,
+        value_iteration_rate,
+        whole_runs,
+        working_set_bandwidth,
+    )
 
     with working(f"bench: compiling and timing {runs} whole runs of {config.steps} steps"):
         compile_s, rate = whole_runs(task, config, runs)
-    with working(f"bench: value iteration and memory bandwidth, {repeats} repeats"):
+    with working(f"bench: value iteration and its working set's bandwidth, {repeats} repeats"):
         backups = value_iteration_rate(task, config.learner.n_reward, repeats=repeats)
-        roof = roof_fraction(task, backups, read_bandwidth(repeats))
+        bandwidth = working_set_bandwidth(task, config.learner.n_reward, repeats)
+        roof = roof_fraction(task, backups, bandwidth)
     with working(f"bench: the step's stages at {', '.join(map(str, filled))} filled steps, {repeats} repeats"):
         profile = profile_step(task, config, filled=filled, repeats=repeats)
     return {"seed_steps_per_s": rate, "compile_s": compile_s, "vi_backups_per_s": backups, "roof_fraction": roof,
+            "roof_bytes_per_s": bandwidth,
             "pieces": profile[filled[-1]], "pieces_by_history": {str(c): profile[c] for c in filled},
             "device": str(jax.devices()[0]), "devices": jax.device_count(),
             "jax": jax.__version__, "machine": platform.machine()}
