@@ -230,22 +230,21 @@ def test_a_noiseless_teacher_is_learned():
 
 def _brute_unexplained(session, pure: bool):
     """The first step no hypothesis explains without noise with the steps before it, under any pure profile (or,
-    ``pure`` False, any interior mixture) and any table, by enumerating them with the likelihood itself; -1."""
+    ``pure`` False, any interior mixture) and any table, by the likelihood itself on every (hypothesis, mixture,
+    table) at once; -1."""
     task, vocab = session.task, session.vocabulary
     q, _ = value_iteration(task.mdp, task.reward(task.all_hypotheses()), max_iters=80)
-    mixtures = [pure_mixture(k) for k in range(1, 9)] if pure else [np.full(8, 1 / 8)]
-    tables = list(itertools.product(range(vocab.num_meanings), repeat=vocab.num_unknown))
-    longest = 0
-    for h in range(q.shape[0]):
-        for mixture in mixtures:
-            for table in tables:
-                t = 0
-                while t < session.num_steps and float(observation_log_likelihood(
-                        vocab, q[h, session.states[t]], session.actions[t], session.utterances[t], mixture,
-                        np.asarray(table), 0.0)) > -np.inf:
-                    t += 1
-                longest = max(longest, t)
-    return -1 if longest == session.num_steps else longest
+    mixtures = np.stack([pure_mixture(k) for k in range(1, 9)]) if pure else np.full((1, 8), 1 / 8)
+    tables = np.asarray(list(itertools.product(range(vocab.num_meanings), repeat=vocab.num_unknown)))
+    possible = np.ones((q.shape[0], len(mixtures), len(tables)), bool)  # [H, M, T]: every step so far explained
+    for t in range(session.num_steps):
+        log_lik = observation_log_likelihood(vocab, q[:, None, None, session.states[t]], session.actions[t],
+                                             session.utterances[t], mixtures[None, :, None],
+                                             tables[None, None], 0.0)
+        possible &= np.asarray(log_lik) > -np.inf
+        if not possible.any():
+            return t
+    return -1
 
 
 @settings(max_examples=8, deadline=None)
