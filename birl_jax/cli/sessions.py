@@ -95,16 +95,13 @@ def _cmd_simulate(args) -> int:
     teacher = config_from(TeacherConfig, options)
     if options["eta"] is not None and not options["eta"] > 0:
         raise UsageError(f"--eta: must be > 0 (omit it for the hard model), got {options['eta']}")
-    if options["mixture"] is not None and options["profile"] is not None:
-        raise UsageError("--profile and --mixture are exclusive: give one")
-    mixture = _parse_mixture(options["mixture"]) if options["mixture"] is not None else None
-    task = task_from(options)  # the first use of JAX: every value above is checked without it
+    task = task_from(options)  # the first use of JAX: the values above are checked without it
+    mixture = _teacher_mixture(options)
     import jax
 
     from birl_jax.language import default_vocabulary
     from birl_jax.session import simulate_session, write_session
 
-    mixture = _teacher_mixture(options) if mixture is None else mixture
     hypothesis = None if options["hypothesis"] is None else _hypothesis(task, options["hypothesis"])
     vocabulary, true_table = default_vocabulary(task.action_names, options["unknown"])
     session = simulate_session(
