@@ -40,6 +40,7 @@ PROBES = [
     (["run", "--task", "chain", "--profile", "9"], "--profile"),
     (["run", "--task", "object_collecting", "--n-reward", "100000000", "--steps", "10"], "GiB"),
     (["sweep", "--task", "object_collecting", "--n-reward", "100000000", "--out", "{tmp}/new"], "GiB"),
+    (["teach", "--ui", "terminal", "--n-reward", "100000000", "--log", "{tmp}/huge.jsonl"], "GiB"),
     (["run", "--task", "chain", "--config", "{tmp}/seed.toml"], "--seed"),
     (["run", "--task", "chain", "--config", "{tmp}/profile.toml"], "profile"),
     (["run", "--task", "chain", "--config", "{tmp}/nan.toml"], "action_temperature"),
@@ -85,3 +86,5 @@ def test_each_probe_is_one_line_naming_the_problem(tmp_path, capsys, argv, names
     assert "Traceback" not in err
     assert names in lines[-1], err
     assert len([line for line in lines if not line.startswith("usage:")]) == 1, err
+    written = {path.name for path in tmp_path.glob("*.jsonl")} - {"latin1.jsonl", "deep.jsonl"}
+    assert not written, f"a refused command wrote {written}"

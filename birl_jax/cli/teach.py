@@ -50,8 +50,22 @@ def _session(args):
                                  words=UNKNOWN_WORDS if words is None else words, strategy=options["strategy"],
                                  n_reward=options["n_reward"], max_steps=options["max_steps"], seed=options["seed"],
                                  epsilon=options["epsilon"], learner=learner)
+    _check_teach_memory(teach_options)
     log = args.log or new_log_name(time.strftime("session-%Y%m%d-%H%M%S"))
     return TeachSession.start(teach_options, log)
+
+
+def _check_teach_memory(options) -> None:
+    """Refuse, before the log is written, a session whose learner state needs more memory than this machine has
+    (``learning.check_memory`` on the session's learner)."""
+    from birl_jax.cli.learning import check_memory
+    from birl_jax.configs import RunConfig
+    from birl_jax.tasks import make_task
+    from birl_jax.teach.engine import teach_vocabulary
+
+    task = make_task(options.task)
+    learner = options.learner_config(teach_vocabulary(task, options.words))
+    check_memory(task, RunConfig(learner=learner, steps=options.max_steps))
 
 
 def _serve(session, args) -> int:
