@@ -1,6 +1,7 @@
 """birl-jax run, sweep and replay --method particles, in-process at tiny sizes."""
 
 import json
+import shutil
 import zipfile
 
 import numpy as np
@@ -71,6 +72,9 @@ def test_sweep_writes_the_contract_files(tmp_path, capsys):
     assert "impossible steps: 2 in all" in capsys.readouterr().out
     assert main(["summary", str(out), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["impossible_steps"] == 2
+    shutil.rmtree(out / "chunks")  # metrics.npz alone (a copied sweep): the count is unknown
+    assert main(["summary", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["impossible_steps"] is None
 
 
 def test_sweep_is_a_pure_function_of_config_and_seed(tmp_path):

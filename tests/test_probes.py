@@ -40,7 +40,7 @@ PROBES = [
     (["run", "--task", "chain", "--profile", "9"], "--profile"),
     (["run", "--task", "object_collecting", "--n-reward", "100000000", "--steps", "10"], "GiB"),
     (["sweep", "--task", "object_collecting", "--n-reward", "100000000", "--out", "{tmp}/new"], "GiB"),
-    (["teach", "--ui", "terminal", "--n-reward", "100000000", "--log", "{tmp}/huge.jsonl"], "GiB"),
+    (["teach", "--ui", "terminal", "--n-reward", "100000000", "--log", "{tmp}/huge.jsonl"], "--max-steps"),
     (["run", "--task", "chain", "--config", "{tmp}/seed.toml"], "--seed"),
     (["run", "--task", "chain", "--config", "{tmp}/profile.toml"], "profile"),
     (["run", "--task", "chain", "--config", "{tmp}/nan.toml"], "action_temperature"),

@@ -99,8 +99,10 @@ def _cmd_run(args) -> int:
     options["strategy"] = _walking(options, [options["strategy"]])[0]
     steps, every = integer(options, "steps"), integer(options, "print_every")
     config = run_config(options, steps, strategy=options["strategy"])
-    use_cpu_devices(args.cpu_devices)  # the first import of JAX (every value above is checked without it), and
-    task = task_from(options)  # before anything starts it (the task's arrays do)
+    # Every value above is checked without JAX; the device count is set before anything starts JAX (the task's
+    # arrays do).
+    use_cpu_devices(args.cpu_devices)
+    task = task_from(options)
     check_memory(task, config)
     import time
 
@@ -129,9 +131,9 @@ def _cmd_run(args) -> int:
     return 0
 
 
-def check_memory(task, config) -> None:
+def check_memory(task, config, flags: str = "--n-reward, --steps, --n-tables") -> None:
     """Refuse, before any work, a run whose learner state alone (from its shapes: ``runner.run_state_bytes``) needs
-    more memory than this machine has, naming the size it would need."""
+    more memory than this machine has, naming the size it would need and the ``flags`` that set it."""
     import os
 
     from birl_jax.runner import run_state_bytes
@@ -142,7 +144,7 @@ def check_memory(task, config) -> None:
     except (ValueError, OSError, AttributeError):  # no such query here: nothing to compare with
         return
     if need > have:
-        raise UsageError(f"--n-reward, --steps, --n-tables: one run's learner state needs {need / 2**30:,.1f} GiB, "
+        raise UsageError(f"{flags}: one run's learner state needs {need / 2**30:,.1f} GiB, "
                          f"more than this machine's {have / 2**30:,.1f} GiB; make them smaller")
 
 
@@ -207,16 +209,14 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
-def print_impossible(folder: str) -> int | None:
-    """Say how many steps a sweep's learners dropped as impossible, where any were; returns the count (None: the
-    sweep keeps no chunk files to count them in)."""
+def print_impossible(folder: str) -> None:
+    """Say how many steps a sweep's learners dropped as impossible, where its chunk files say any were."""
     from birl_jax.sweep import impossible_steps
 
     count = impossible_steps(folder)
     if count:
         print(f"impossible steps: {count} in all: no particle could explain them under the learner's model, so "
               "they were dropped, not learned from (read_diagnostics(DIR)['info_impossible'] says which)")
-    return count
 
 
 def _bench_result(task, config, runs: int, repeats: int, filled: list[int]) -> dict:

@@ -38,8 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if not args.debug:  # before JAX is imported: XLA's "Very slow compile? ... file a bug" alarms, which the
-        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")  # commands' own lines replace (what is compiling)
+    # Before JAX is imported: hide XLA's "Very slow compile? ... file a bug" alarms (C++ ERROR lines; JAX has no
+    # finer switch), which the commands' own lines replace by saying what is compiling.
+    if not args.debug:
+        os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
     try:
         return args.handler(args)
     except UsageError as err:

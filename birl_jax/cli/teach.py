@@ -65,7 +65,7 @@ def _check_teach_memory(options) -> None:
 
     task = make_task(options.task)
     learner = options.learner_config(teach_vocabulary(task, options.words))
-    check_memory(task, RunConfig(learner=learner, steps=options.max_steps))
+    check_memory(task, RunConfig(learner=learner, steps=options.max_steps), "--n-reward, --max-steps, --n-tables")
 
 
 def _serve(session, args) -> int:
