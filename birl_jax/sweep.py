@@ -407,11 +407,13 @@ def read_diagnostics(folder: str, names: Sequence[str] | None = None) -> dict[st
 def impossible_steps(folder: str) -> int | None:
     """How many steps a sweep's learners dropped as impossible (``StepInfo.impossible``), from its chunk files;
     None where they cannot say (a merged or copied sweep may hold only ``metrics.npz``)."""
+    chunks = os.path.join(folder, "chunks")
+    if not os.path.isdir(chunks) or not any(_CHUNK.fullmatch(name) for name in os.listdir(chunks)):
+        return None  # no chunk file (a folder of metrics.npz alone, or a hand-made one)
     try:
-        arrays = read_diagnostics(folder, ("info_impossible",))
-    except (SweepError, OSError):  # no chunk folder, a damaged or older chunk (``--resume`` names and redoes it)
+        return int(read_diagnostics(folder, ("info_impossible",))["info_impossible"].sum())
+    except SweepError:  # a damaged or older chunk: the count is unknown (``--resume`` names and redoes it)
         return None
-    return int(arrays["info_impossible"].sum()) if "info_impossible" in arrays else None  # no chunk file
 
 
 def read_partial(folder: str, names: Sequence[str] = METRIC_NAMES) -> tuple[dict[str, np.ndarray], list[dict],
