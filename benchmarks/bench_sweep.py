@@ -22,16 +22,17 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def sweep_seconds(tree: Path, steps: int, runs: int, n_reward: int, out: str) -> float:
-    """Wall seconds of one sweep, run by the package in ``tree``."""
+def sweep_seconds(tree: Path, steps: int, runs: int, n_reward: int, out: str, extra: Sequence[str] = ()) -> float:
+    """Wall seconds of one sweep, run by the package in ``tree`` (``extra``: more sweep flags)."""
     command = [sys.executable, "-m", "birl_jax.cli", "sweep", "--task", "object_collecting", "--profiles", "3",
                "--strategies", "active", "--runs", str(runs), "--steps", str(steps), "--n-reward", str(n_reward),
-               "--seed", "0", "--batch-runs", "1", "--out", out]
+               "--seed", "0", "--batch-runs", "1", "--out", out, *extra]
     env = {**os.environ, "PYTHONPATH": str(tree), "JAX_ENABLE_COMPILATION_CACHE": "false"}
     start = time.perf_counter()
     subprocess.run(command, cwd=tree, env=env, check=True, stdout=subprocess.DEVNULL)
@@ -45,14 +46,16 @@ def main() -> None:
     parser.add_argument("--short", type=int, default=30)
     parser.add_argument("--long", type=int, default=300)
     parser.add_argument("--n-reward", type=int, default=1000)
+    parser.add_argument("--new-flags", default="", help="more sweep flags for this tree, e.g. '--rejuvenation fixed'")
     args = parser.parse_args()
     trees = {"old": Path(args.old_tree).resolve(), "new": ROOT}
     seconds: dict[tuple[str, int], float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for steps in (args.short, args.long):
             for name, tree in trees.items():
+                extra = args.new_flags.split() if name == "new" else ()
                 seconds[name, steps] = sweep_seconds(tree, steps, args.runs, args.n_reward,
-                                                     os.path.join(tmp, f"{name}{steps}"))
+                                                     os.path.join(tmp, f"{name}{steps}"), extra)
                 print(f"{name} tree, {steps} steps: {seconds[name, steps]:.1f} s", flush=True)
     extra = args.runs * (args.long - args.short)
     rate = {name: extra / (seconds[name, args.long] - seconds[name, args.short]) for name in trees}

@@ -149,7 +149,7 @@ def _prefix_step(task, steps, stop: int) -> Callable:
         recorded = stages.record(state, x, a, g)
         reweighted = stages.reweight(resample_key, state, recorded)
         predictive, impossible = stages.predict(state, recorded, reweighted)
-        moved = stages.move(move_key, state, recorded, reweighted.rewards, jnp.isfinite(predictive) & ~impossible)
+        moved = stages.move(move_key, state, recorded, reweighted, jnp.isfinite(predictive) & ~impossible)
         protocol = stages.protocol(ProtocolKeys(*protocol_keys), state, recorded, moved[0])
         new = {3: dict(rewards=recorded.rewards, history=recorded.history),
                4: dict(rewards=reweighted.rewards, history=recorded.history, depend=reweighted.ess),

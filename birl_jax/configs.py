@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 
 __all__ = ["ACTION_CHOICES", "CONFIDENCE_RULES", "COUPLINGS", "CRITERIA", "DECODER_PRIORS", "DEFAULT_TIE_TOL", "FRAMES",
            "KNOWN", "LABELS", "LEGACY_PLANNERS", "LIKELIHOODS", "MIXTURE_PRIORS", "NUM_PROFILES", "PLANNERS",
-           "RESAMPLINGS", "REWARD_SCORINGS", "SCHEMES", "STRATEGIES", "TELEPORT_STRATEGIES", "TASK_NAMES", "TEMPERINGS",
+           "REJUVENATIONS", "RESAMPLINGS", "REWARD_SCORINGS", "SCHEMES", "STRATEGIES", "TELEPORT_STRATEGIES", "TASK_NAMES", "TEMPERINGS",
            "UNKNOWN_WORDS", "WALKING_OF", "WALKING_STRATEGIES", "FitConfig", "LearnerConfig", "RunConfig", "SignalsConfig",
            "TeachOptions", "TeacherConfig"]
 
@@ -48,6 +48,7 @@ COUPLINGS = ("auto", "map", "mean", "joint")
 MIXTURE_PRIORS = ("dirichlet", "pure")
 REWARD_SCORINGS = ("auto", "marginal", "collapsed", "plugin")
 RESAMPLINGS = ("multinomial", "systematic", "stratified", "residual")
+REJUVENATIONS = ("fixed", "adaptive")
 
 # A run (``birl_jax.acquisition``, ``birl_jax.experiment``).
 TELEPORT_STRATEGIES = ("active", "random")
@@ -96,6 +97,10 @@ class LearnerConfig:
         the learner (a baseline that knows the words): the one table, never moved.
       reward_moves: reward particles moved per step (static, so shapes stay fixed);
         default ``max(1, n_reward // 10)``, at most ``n_reward``.
+      rejuvenation: how many reward particles move at a step: ``"fixed"`` (``reward_moves``
+        every step) or ``"adaptive"`` (``reward_moves`` where the step's observation
+        reweighted the particles, down to a quarter of them where it told them nothing:
+        ``moves.adaptive_movers``).
       prior_proposals: the fraction of reward proposals drawn afresh from the task's
         prior (an independence Metropolis-Hastings move: it crosses between modes that
         no chain of local mutations connects) instead of ``task.mutate``; 0 for local
@@ -128,6 +133,8 @@ class LearnerConfig:
     n_unknown: int = option(10, "unknown words in the default vocabulary", int)
     known_table: tuple[int, ...] | None = None
     reward_moves: int | None = option(None, "reward particles moved per step", int, shown="n_reward // 10, at least 1")
+    rejuvenation: str = option("fixed", "fixed (reward_moves every step) or adaptive (fewer where a step's "
+                               "observation reweighted nothing)", str)
     prior_proposals: float = option(0.1, "fraction of reward proposals drawn from the prior (0: local only)",
                                     float)
     mixture_moves: int = option(2, "MH sweeps over the mixtures per step", int)
@@ -162,7 +169,7 @@ class LearnerConfig:
             require_integer(name(field), getattr(self, field), low=0)
         choices = {"scheme": SCHEMES, "coupling": COUPLINGS, "mixture_prior": MIXTURE_PRIORS,
                    "reward_scoring": REWARD_SCORINGS,
-                   "resampling": RESAMPLINGS}
+                   "resampling": RESAMPLINGS, "rejuvenation": REJUVENATIONS}
         for field, allowed in choices.items():
             require_choice(name(field), getattr(self, field), allowed)
         # epsilon and eta may be traced (``birl_jax.fit`` differentiates the learner's evidence in them):

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 __all__ = [
     "RESAMPLING_SCHEMES",
     "ParticleSet",
+    "conditional_ess",
     "effective_sample_size",
     "log_evidence_increment",
     "multinomial",
@@ -61,6 +62,18 @@ def effective_sample_size(log_weights: jax.Array) -> jax.Array:
     """``1 / sum_i w_i**2`` of the normalised weights (``P`` for uniform, 1 for one survivor)."""
     w = _weights(log_weights)
     return 1.0 / jnp.sum(w * w)
+
+
+def conditional_ess(log_weights: jax.Array, increment: jax.Array) -> jax.Array:
+    """``(sum_i w_i v_i)**2 / sum_i w_i v_i**2`` in (0, 1], ``v = exp(increment)``, ``w`` the normalised weights
+    before it: the fraction of the particle system an incremental reweighting keeps (Zhou, Johansen and Aston
+    2016). 1 where every particle's increment is the same, so that the observation told them nothing apart."""
+    log_w = normalize(log_weights)
+    increment = jnp.where(jnp.isnan(increment), -jnp.inf, increment)
+    shift = jnp.max(jnp.where(log_w > -jnp.inf, increment, -jnp.inf))
+    shift = jnp.where(jnp.isfinite(shift), shift, 0.0)
+    cess = jnp.exp(2 * jax.nn.logsumexp(log_w + increment - shift) - jax.nn.logsumexp(log_w + 2 * (increment - shift)))
+    return jnp.where(jnp.isfinite(cess), jnp.minimum(cess, 1.0), 0.0)
 
 
 def _sorted_search(log_weights: jax.Array, positions: jax.Array) -> jax.Array:

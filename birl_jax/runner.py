@@ -114,12 +114,16 @@ class Runner:
 
 
 def _in_groups(one_run: Callable, width: int) -> Callable:
-    """``one_run`` over a device's runs: ``lax.map`` over groups of ``width``, ``vmap`` inside a group."""
+    """``one_run`` over a device's runs: ``lax.map`` over groups of ``width``, ``vmap`` inside a group (none for
+    groups of one: a batched loop inside a run, whose trip count depends on the run, would select its whole
+    carry at every trip)."""
+    group_run = jax.vmap(one_run) if width > 1 else \
+        lambda *group: jax.tree.map(lambda x: x[None], one_run(*(x[0] for x in group)))
 
     def on_one_device(key_data, mixtures):
         groups = key_data.shape[0] // width
         grouped = jax.tree.map(lambda x: x.reshape(groups, width, *x.shape[1:]), (key_data, mixtures))
-        out = jax.lax.map(lambda group: jax.vmap(one_run)(*group), grouped)
+        out = jax.lax.map(lambda group: group_run(*group), grouped)
         return jax.tree.map(lambda x: x.reshape(groups * width, *x.shape[2:]), out)
 
     return on_one_device

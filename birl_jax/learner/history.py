@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from birl_jax.learner.config import LearnerSpec
 from birl_jax.learner.coupling import Coupling, ProtocolKeys
-from birl_jax.learner.moves import move_rewards, record_features
+from birl_jax.learner.moves import adaptive_movers, move_rewards, record_features
 from birl_jax.learner.reward_scoring import RewardScoring
 from birl_jax.learner.state import (
     Features,
@@ -83,7 +83,7 @@ class Stages(NamedTuple):
 
     ``record(state, x, a, g) -> Recorded``; ``reweight(key, state, recorded) -> Reweighted``;
     ``predict(state, recorded, reweighted) -> (log_predictive[], impossible[])``;
-    ``move(key, state, recorded, rewards, allowed) -> (rewards, acceptance[], solved[])``;
+    ``move(key, state, recorded, reweighted, allowed) -> (rewards, acceptance[], solved[])``;
     ``protocol(keys, state, recorded, rewards) -> coupling.ProtocolUpdate``;
     ``finish(state, recorded, reweighted, predictive, impossible, moved, protocol) -> (state, StepInfo)``.
     """
@@ -115,9 +115,12 @@ def make_stages(spec: LearnerSpec, coupling: Coupling, scoring: RewardScoring) -
                                              recorded.mixture, state.profile_emission)
         return predictive, no_particle_left(state.rewards.log_weights + reweighted.increment)  # every likelihood 0
 
-    def move(rng_key, state: LearnerState, recorded: Recorded, rewards: RewardFilter, allowed):
+    def move(rng_key, state: LearnerState, recorded: Recorded, reweighted: Reweighted, allowed):
         terms, score = scoring.for_proposals(state, recorded.history, recorded.mixture)
-        return move_rewards(rng_key, spec, rewards, recorded.history, score, allowed=allowed, terms=terms)
+        movers = adaptive_movers(spec, state.rewards.log_weights, reweighted.increment) \
+            if spec.config.rejuvenation == "adaptive" else None
+        return move_rewards(rng_key, spec, reweighted.rewards, recorded.history, score, allowed=allowed, terms=terms,
+                            num_movers=movers)
 
     def protocol(keys: ProtocolKeys, state: LearnerState, recorded: Recorded, rewards: RewardFilter):
         return coupling.update_protocol(keys, rewards.features, coupling.reward_weights(rewards), recorded.history,
@@ -146,7 +149,7 @@ def build_kernel(spec: LearnerSpec, coupling: Coupling, scoring: RewardScoring):
         recorded = stages.record(state, x, a, g)
         reweighted = stages.reweight(resample_key, state, recorded)
         predictive, impossible = stages.predict(state, recorded, reweighted)
-        moved = stages.move(move_key, state, recorded, reweighted.rewards, jnp.isfinite(predictive) & ~impossible)
+        moved = stages.move(move_key, state, recorded, reweighted, jnp.isfinite(predictive) & ~impossible)
         protocol = stages.protocol(ProtocolKeys(mixture_resample_key, mixture_move_key, table_key), state, recorded,
                                    moved[0])
         return stages.finish(state, recorded, reweighted, predictive, impossible, moved, protocol)

@@ -24,11 +24,11 @@ from birl_jax.learner.config import LearnerSpec
 from birl_jax.learner.scoring import filled_history_features
 from birl_jax.learner.state import Features, History, RewardFilter
 from birl_jax.mdp import value_iteration
-from birl_jax.particles import effective_sample_size, resample_if_needed
+from birl_jax.particles import conditional_ess, effective_sample_size, resample_if_needed
 
-__all__ = ["Solutions", "free_slots", "metropolis_accept", "metropolis_sweeps", "move_rewards", "propose_mixtures",
-           "propose_rewards", "propose_tables", "record_features", "reweight_resample_move", "same_hypotheses", "solve",
-           "solve_or_reuse"]
+__all__ = ["ADAPTIVE_FLOOR", "ADAPTIVE_FULL_AT", "SOLVE_CHUNK", "Proposed", "adaptive_movers", "classify", "free_slots", "metropolis_accept", "metropolis_sweeps", "move_rewards",
+           "propose_mixtures", "propose_rewards", "propose_tables", "record_features", "reweight_resample_move",
+           "same_hypotheses", "solve", "solve_misses"]
 
 
 def solve(spec: LearnerSpec, hypotheses, init_values=None) -> jax.Array:
@@ -49,47 +49,117 @@ def same_hypotheses(a, b) -> jax.Array:
     return functools.reduce(jnp.logical_and, jax.tree.leaves(jax.tree.map(leaf_equal, a, b)))
 
 
-class Solutions(NamedTuple):
-    """The proposals' Q and where each came from (``solve_or_reuse``)."""
+SOLVE_CHUNK = 8  # proposals solved and scored together: value iteration keeps its rate down to 8 columns
+ADAPTIVE_FULL_AT = 0.01  # the adaptive rejuvenation moves every mover where a step keeps 99 % of the particles or less
+ADAPTIVE_FLOOR = 4  # ... and at least a quarter of them
 
-    q_values: jax.Array  # [M, S, A] float32
+
+def adaptive_movers(spec: LearnerSpec, log_weights: jax.Array, increment: jax.Array) -> jax.Array:
+    """``[]`` int32: how many reward particles move at a step under ``rejuvenation = "adaptive"``.
+
+    ``reward_moves * (1 - cess) / ADAPTIVE_FULL_AT``, between ``reward_moves // ADAPTIVE_FLOOR`` and
+    ``reward_moves``, where ``cess`` (``particles.conditional_ess`` of the step's increments ``[P]`` under the
+    weights ``[P]`` before it) is the fraction of the particle system the step's observation kept. A step that
+    told the particles apart gets every move; one that told them nothing (late in a run, every particle
+    predicts the teacher alike) a quarter, which keeps them exploring. The sampler stays valid whatever the
+    count: each move is a Metropolis-Hastings kernel that leaves the step's target invariant, the movers are
+    drawn independently of their values, and the count is a function of the particle system before the moves.
+    """
+    num_moves = spec.config.num_reward_moves
+    lost = 1.0 - conditional_ess(log_weights, increment)
+    count = jnp.ceil(num_moves * lost / ADAPTIVE_FULL_AT)
+    return jnp.clip(count, max(1, num_moves // ADAPTIVE_FLOOR), num_moves).astype(jnp.int32)
+
+
+class Proposed(NamedTuple):
+    """Where each proposal's hypothesis already is (``classify``)."""
+
     held: jax.Array  # [M] bool, some slot holds the proposal's hypothesis
     slot_of: jax.Array  # [M] int32, that slot (where held)
     first: jax.Array  # [M] int32, the first proposal with the same hypothesis
-    new: jax.Array  # [M] bool, solved here: held by no slot, and the first of its hypothesis
+    new: jax.Array  # [M] bool, to be solved: active, held by no slot, and the first of its hypothesis
 
 
-def solve_or_reuse(spec: LearnerSpec, proposals, rewards: RewardFilter, chunks: int = 4) -> Solutions:
-    """``solve`` for proposals ``[M, ...]``, reusing the Q of any slot that holds the same hypothesis.
+def classify(proposals, hypotheses, active: jax.Array | bool = True) -> Proposed:
+    """Which proposals ``[M, ...]`` a slot of ``hypotheses[N, ...]`` holds, and which are the distinct misses.
 
-    Exact: a proposal's Q is a function of its hypothesis alone (the cold-start
-    solve of ``vi_iters`` backups, one batch column per hypothesis), so a slot
-    holding the same hypothesis holds that Q, and proposals with the same
-    hypothesis share one solve. Only the distinct misses are solved, in
-    ``chunks`` chunks of ``ceil(M / chunks)`` columns, as many as they fill (a
-    loop with a dynamic trip count): once the posterior concentrates, local
-    proposals keep hitting the same neighbours and most of the solves go.
+    ``active[M]`` (a prefix of the proposals): only active proposals are new; the first proposal equal to an
+    active one is itself active.
     """
     num = jax.tree.leaves(proposals)[0].shape[0]
-    in_slot = same_hypotheses(proposals, rewards.hypotheses)  # [M, N]
+    in_slot = same_hypotheses(proposals, hypotheses)  # [M, N]
     held, slot_of = jnp.any(in_slot, axis=1), jnp.argmax(in_slot, axis=1)
-    first = jnp.argmax(same_hypotheses(proposals, proposals), axis=1)  # the first proposal equal to each
-    needed = ~held & (first == jnp.arange(num))  # the distinct misses
-    order = jnp.nonzero(needed, size=num, fill_value=0)[0]  # their indices, compacted
-    rank = jnp.cumsum(needed) - 1  # each miss's position in ``order``
-    size = -(-num // chunks)
-    num_solved = jnp.sum(needed)
+    first = jnp.argmax(same_hypotheses(proposals, proposals), axis=1)
+    return Proposed(held, slot_of, first, active & ~held & (first == jnp.arange(num)))
 
-    def solve_chunk(c, solved):  # the last chunk is shifted back into the buffer (a few solved twice)
+
+def by_column(fn: Callable) -> Callable:
+    """``fn`` over pytrees with the slots last, mapped slot by slot: a chunk's few slots would be the innermost,
+    vectorised axis of every intermediate; mapped, the history's axes are (a third of the time)."""
+    def one(column):
+        out = fn(jax.tree.map(lambda x: x[..., None], column))
+        return jax.tree.map(lambda x: x[..., 0], out)
+
+    return jax.vmap(one, in_axes=-1, out_axes=-1)
+
+
+def solve_misses(spec: LearnerSpec, proposals, proposed: Proposed, rewards: RewardFilter, history: History,
+                 score: Callable, terms: Callable | None, written: jax.Array) -> tuple[RewardFilter, jax.Array]:
+    """Solve, featurise and score the new proposals only, ``SOLVE_CHUNK`` at a time, and write them into slots.
+
+    A proposal's Q is a function of its hypothesis alone (the cold-start solve of
+    ``vi_iters`` backups, one batch column per hypothesis), and its score a function
+    of its Q and the history, so a slot that holds the same hypothesis holds both
+    (its features and terms are extended at every step): only the distinct misses
+    are computed, in chunks, as many as they fill (a loop with a dynamic trip
+    count). Once the posterior concentrates, local proposals keep hitting the same
+    neighbours and most of the work goes.
+
+    Args:
+      written: ``[M]`` the slot the ``r``-th new proposal (by rank) is written into; ``num_slots``: nowhere.
+
+    Returns:
+      ``(rewards with the new proposals written, their scores [M] by rank)``.
+    """
+    config = spec.config
+    num = proposed.new.shape[0]
+    size = min(SOLVE_CHUNK, num)
+    order = jnp.nonzero(proposed.new, size=num, fill_value=0)[0]  # the new ones' indices, by rank
+    hypotheses = jax.tree.map(lambda x: x[order], proposals)
+
+    def compute(chunk_hypotheses):
+        q = solve(spec, chunk_hypotheses)
+        features = filled_history_features(q, history, config.eta, config.tie_tol, config.history_block)
+        new_terms = None if terms is None else by_column(terms)(features)
+        new_scores = score(new_terms) if terms is not None else by_column(score)(features)
+        return q, features, new_terms, new_scores
+
+    # The loop carries the chunks' results only, not the slot caches: under ``vmap`` its trip count is batched,
+    # and a batched loop selects its whole carry at every trip (40 MB of caches at full size).
+    q_shape, features_shape, terms_shape, _ = jax.eval_shape(compute, jax.tree.map(lambda x: x[:size], hypotheses))
+
+    def slots_last(x):
+        return jnp.zeros((*x.shape[:-1], num), x.dtype)
+
+    buffers = (jnp.zeros((num, *q_shape.shape[1:]), q_shape.dtype), jax.tree.map(slots_last, features_shape),
+               jax.tree.map(slots_last, terms_shape), jnp.full(num, -jnp.inf))
+
+    def chunk(c, buffers):  # the last chunk is shifted back into the buffer (a few computed twice, alike)
         start = jnp.minimum(c * size, num - size)
-        picked = jax.lax.dynamic_slice_in_dim(order, start, size)
-        q = solve(spec, jax.tree.map(lambda x: x[picked], proposals))
-        return jax.lax.dynamic_update_slice_in_dim(solved, q, start, 0)
+        q, features, new_terms, new_scores = compute(
+            jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, size), hypotheses))
+        def first(buffer, new):
+            return jax.lax.dynamic_update_slice_in_dim(buffer, new, start, 0)
 
-    shape = (num, *rewards.q_values.shape[1:])
-    solved = jax.lax.fori_loop(0, (num_solved + size - 1) // size, solve_chunk, jnp.zeros(shape, jnp.float32))
-    q = jnp.where(held[:, None, None], rewards.q_values[slot_of], solved[rank[first]])
-    return Solutions(q, held, slot_of, first, needed)
+        def last(buffer, new):
+            return jax.lax.dynamic_update_slice_in_dim(buffer, new, start, buffer.ndim - 1)
+
+        return (first(buffers[0], q), jax.tree.map(last, buffers[1], features), jax.tree.map(last, buffers[2], new_terms),
+                first(buffers[3], new_scores))
+
+    num_chunks = (jnp.sum(proposed.new) + size - 1) // size
+    q, features, new_terms, scores = jax.lax.fori_loop(0, num_chunks, chunk, buffers)
+    return _write_slots(spec, rewards, written, hypotheses, q, features, new_terms, scores), scores
 
 
 def record_features(spec: LearnerSpec, rewards: RewardFilter, history: History) -> tuple[RewardFilter, Features]:
@@ -154,9 +224,9 @@ def propose_rewards(rng_key, spec: LearnerSpec, hypotheses):
 
 def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: History,
                  score: Callable[[Features], jax.Array], *, accept_all: bool = False,
-                 allowed: jax.Array | bool = True, terms: Callable | None = None,
+                 allowed: jax.Array | bool = True, terms: Callable | None = None, num_movers=None,
                  ) -> tuple[RewardFilter, jax.Array, jax.Array]:
-    """Move ``reward_moves`` particles: propose, solve (or reuse), score, accept, write into free slots.
+    """Move ``reward_moves`` particles (or ``num_movers`` of them): propose, solve or reuse, score, accept, write.
 
     Args:
       score: maps the proposals' history features ``Features[T, ..., M]`` to their log targets ``[M]``.
@@ -168,6 +238,8 @@ def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: His
         utterance had a finite predictive probability"). Besides its meaning, this makes every
         read of the slot caches earlier in the step lead to their in-place writes here; XLA
         copies a carried cache whole (31 MB of Q at full size) when a read of it does not.
+      num_movers: ``[]`` int, how many particles move (1 to ``reward_moves``; None: all): the adaptive
+        rejuvenation's count. The proposals' buffer keeps ``reward_moves`` entries; the others are not used.
 
     Returns:
       ``(rewards, acceptance rate, number of value iterations solved)``.
@@ -179,30 +251,23 @@ def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: His
     movers = jax.random.permutation(pick_key, config.n_reward)[:num_moves]
     parents = rewards.slot[movers]
     proposals = propose_rewards(mutate_key, spec, jax.tree.map(lambda x: x[parents], rewards.hypotheses))
-    solutions = solve_or_reuse(spec, proposals, rewards)
-    features_new = filled_history_features(solutions.q_values, history, config.eta, config.tie_tol,
-                                           config.history_block)
-    terms_new = None if terms is None else terms(features_new)
-    score_new = score(features_new if terms is None else terms_new)
-    target = _move_targets(spec, rewards, solutions, offset=history.count * num_moves)
+    num_active = num_moves if num_movers is None else jnp.clip(num_movers, 1, num_moves)
+    active = jnp.arange(num_moves) < num_active
+    proposed = classify(proposals, rewards.hypotheses, active)
+    reserved = jnp.zeros(spec.num_slots, bool).at[proposed.slot_of].max(proposed.held)  # kept for the held ones
+    free = free_slots(rewards.slot, spec.num_slots, num_moves, offset=history.count * num_moves, reserved=reserved)
+    rank = jnp.cumsum(proposed.new) - 1
+    written = jnp.where((jnp.arange(num_moves) < jnp.sum(proposed.new)) & allowed, free, spec.num_slots)  # by rank
+    moved, solved = solve_misses(spec, proposals, proposed, rewards, history, score, terms, written)
+    # where each proposal's hypothesis lives after the move, and its score: the slot that holds it, or the free
+    # slot its first copy was written into (rejected ones too, so that they can be reused)
+    target = jnp.where(proposed.held, proposed.slot_of, free[rank[proposed.first]])
+    score_new = jnp.where(proposed.held, rewards.log_lik[proposed.slot_of], solved[rank[proposed.first]])
     accept = jnp.ones(num_moves, bool) if accept_all else metropolis_accept(
         accept_key, score_new, rewards.log_lik[parents])
-    accept = accept & allowed
-    written = jnp.where(solutions.new & allowed, target, spec.num_slots)  # none where moves are not allowed
-    moved = _write_slots(spec, rewards, written, proposals, solutions.q_values, features_new, terms_new, score_new)
+    accept = accept & allowed & active
     moved = moved._replace(slot=rewards.slot.at[movers].set(jnp.where(accept, target, parents)))
-    return moved, jnp.mean(accept), jnp.sum(solutions.new)
-
-
-def _move_targets(spec: LearnerSpec, rewards: RewardFilter, solutions: Solutions, offset) -> jax.Array:
-    """``[M]`` where each proposal's hypothesis lives after the move: the slot that holds it, or (for the newly
-    solved, rejected ones too, so they can be reused) a free slot, shared by repeated proposals. The slots held
-    proposals may point to are kept out of the free ones."""
-    num_moves = solutions.new.shape[0]
-    reserved = jnp.zeros(spec.num_slots, bool).at[solutions.slot_of].max(solutions.held)
-    free = free_slots(rewards.slot, spec.num_slots, num_moves, offset=offset, reserved=reserved)
-    rank = jnp.cumsum(solutions.new) - 1
-    return jnp.where(solutions.held, solutions.slot_of, free[rank[solutions.first]])
+    return moved, jnp.sum(accept) / num_active, jnp.sum(proposed.new)
 
 
 def _write_slots(spec: LearnerSpec, rewards: RewardFilter, written, proposals, q_new, features_new, terms_new,

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from support import CONFIG, TASK
 
 from birl_jax.feedback import NUM_PROFILES, action_model
-from birl_jax.learner import LearnerConfig, make_learner, moves
+from birl_jax.learner import LearnerConfig, make_learner, moves, scoring
 from birl_jax.learner.config import resolve
 from birl_jax.tasks import chain
 
@@ -68,6 +68,8 @@ def test_table_proposal_changes_at_most_one_word():
 
 @pytest.mark.parametrize("always", [True, False])
 def test_reward_moves_write_only_free_slots(always):
+    """New proposals go into free slots only; a proposal some slot holds is scored by that slot's cache, so
+    under a score that rejects every new proposal a particle can only move to a slot that held its hypothesis."""
     spec = resolve(TASK, CONFIG)
     learner = make_learner(TASK, CONFIG)
     state = learner.init(jax.random.key(0))
@@ -77,14 +79,14 @@ def test_reward_moves_write_only_free_slots(always):
     referenced = set(np.asarray(rewards.slot).tolist())
     score = (lambda f: jnp.full(f.p_correct.shape[-1], 1e9)) if always else (lambda f: jnp.full(f.p_correct.shape[-1],
                                                                                                      -jnp.inf))
-    moved, rate, _ = moves.move_rewards(jax.random.key(1), spec, rewards, history, score)
-    assert float(rate) == (1.0 if always else 0.0)
-    for slot in referenced:  # a slot some particle referred to is never overwritten
-        np.testing.assert_array_equal(moved.q_values[slot], rewards.q_values[slot])
-    if not always:
-        np.testing.assert_array_equal(moved.slot, rewards.slot)
+    moved, rate, solved = moves.move_rewards(jax.random.key(1), spec, rewards, history, score)
+    assert int(solved) > 0
+    written = {s for s in range(spec.num_slots) if not np.array_equal(moved.q_values[s], rewards.q_values[s])}
+    assert written and not written & referenced  # a slot some particle referred to is never overwritten
+    if always:
+        assert float(rate) == 1.0 and set(np.asarray(moved.slot).tolist()) != referenced
     else:
-        assert set(np.asarray(moved.slot).tolist()) != referenced
+        assert float(rate) < 1.0 and not written & set(np.asarray(moved.slot).tolist())
     for slot in set(np.asarray(moved.slot).tolist()):  # every referenced slot holds its hypothesis, solved,
         hypothesis = jax.tree.map(lambda x, slot=slot: x[slot : slot + 1], moved.hypotheses)  # and its features
         np.testing.assert_allclose(moved.q_values[slot], moves.solve(spec, hypothesis)[0], rtol=1e-6)
@@ -116,21 +118,36 @@ def test_free_slots_are_unreferenced_distinct_and_turn_round():
     np.testing.assert_array_equal(moves.free_slots(slot, 10, 4, offset=27), [8, 9, 1, 2])
 
 
-def test_solve_or_reuse_gives_each_proposal_its_own_solve():
-    """Proposals held by a slot take its Q, repeated proposals share one solve, and only the distinct misses
-    are solved: the same Q as solving every proposal afresh."""
+def test_solve_misses_gives_each_new_proposal_its_own_solve_and_score():
+    """Proposals held by a slot are not solved, repeated proposals share one solve, and each distinct miss is
+    solved, featurised, scored and written into its slot: the same as solving every proposal afresh."""
     spec = resolve(TASK, dataclasses.replace(CONFIG, n_reward=6, reward_moves=6))
     state = make_learner(TASK, spec.config).init(jax.random.key(0))
     slots = type(state.rewards.hypotheses)(jnp.asarray([0, 1, 2] * 4, jnp.int32))  # goals 3 and 4 held by no slot
     rewards = state.rewards._replace(hypotheses=slots, q_values=moves.solve(spec, slots))
-    goals = [2, 3, 2, 3, 0, 4]
+    history = state.history.append(2, 1, 0).append(4, 0, 3)
+    goals = [2, 3, 2, 3, 0, 4, 4]
     proposals = type(slots)(jnp.asarray(goals, jnp.int32))
-    solutions = moves.solve_or_reuse(spec, proposals, rewards, chunks=3)
-    np.testing.assert_allclose(solutions.q_values, moves.solve(spec, proposals), rtol=1e-6, atol=1e-6)
-    np.testing.assert_array_equal(solutions.held, [True, False, True, False, True, False])
-    np.testing.assert_array_equal(solutions.first, [0, 1, 0, 1, 4, 5])
-    np.testing.assert_array_equal(solutions.new, [False, True, False, False, False, True])
-    np.testing.assert_array_equal(np.asarray(slots.goal)[np.asarray(solutions.slot_of)[[0, 4]]], [2, 0])
+    proposed = moves.classify(proposals, slots, active=jnp.arange(7) < 6)  # the last one inactive
+    np.testing.assert_array_equal(proposed.held, [True, False, True, False, True, False, False])
+    np.testing.assert_array_equal(proposed.first, [0, 1, 0, 1, 4, 5, 5])
+    np.testing.assert_array_equal(proposed.new, [False, True, False, False, False, True, False])
+    np.testing.assert_array_equal(np.asarray(slots.goal)[np.asarray(proposed.slot_of)[[0, 4]]], [2, 0])
+
+    def score(features):  # any function of the features, slot by slot
+        return jnp.sum(features.p_correct * jnp.arange(1, 1 + features.p_correct.shape[0])[:, None], axis=0)
+
+    written = jnp.asarray([9, 10, 12, 12, 12, 12, 12])  # by rank: goal 3 into slot 9, goal 4 into 10; 12 = none
+    moved, scores = moves.solve_misses(spec, proposals, proposed, rewards, history, score, None, written)
+    fresh_q = moves.solve(spec, type(slots)(jnp.asarray([3, 4], jnp.int32)))
+    np.testing.assert_allclose(moved.q_values[jnp.asarray([9, 10])], fresh_q, rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(moved.hypotheses.goal)[[9, 10]], [3, 4])
+    fresh = scoring.filled_history_features(fresh_q, history, CONFIG.eta, CONFIG.tie_tol, 2)
+    np.testing.assert_allclose(scores[:2], score(fresh), rtol=1e-6)
+    np.testing.assert_allclose(moved.log_lik[jnp.asarray([9, 10])], score(fresh), rtol=1e-6)
+    np.testing.assert_allclose(moved.features.p_correct[:2][:, jnp.asarray([9, 10])], fresh.p_correct[:2], rtol=1e-6)
+    untouched = np.setdiff1d(np.arange(spec.num_slots), [9, 10])
+    np.testing.assert_array_equal(moved.q_values[untouched], rewards.q_values[untouched])
 
 
 def test_a_run_solves_only_proposals_no_slot_holds():
