@@ -3,7 +3,8 @@
 Usage::
 
     git worktree add /tmp/old 23dee14
-    python benchmarks/bench_sweep.py --old-tree /tmp/old [--runs 2] [--long 300] [--short 30]
+    python benchmarks/bench_sweep.py --old-tree /tmp/old [--runs 2] [--long 300] [--short 30] \
+        [--new-flags "--rejuvenation adaptive" ...]
 
 Runs ``birl-jax sweep --task object_collecting --profiles 3 --strategies active
 --runs R --steps N --n-reward 1000 --seed 0 --batch-runs 1`` in a fresh process
@@ -46,26 +47,31 @@ def main() -> None:
     parser.add_argument("--short", type=int, default=30)
     parser.add_argument("--long", type=int, default=300)
     parser.add_argument("--n-reward", type=int, default=1000)
-    parser.add_argument("--new-flags", default="", help="more sweep flags for this tree, e.g. '--rejuvenation fixed'")
+    parser.add_argument("--new-flags", action="append", default=None,
+                        help="more sweep flags for this tree, e.g. '--rejuvenation adaptive'; repeat it to time "
+                             "this tree once per set (each a row 'new FLAGS')")
     args = parser.parse_args()
-    trees = {"old": Path(args.old_tree).resolve(), "new": ROOT}
+    flag_sets = args.new_flags or [""]
+    trees = {"old": (Path(args.old_tree).resolve(), ())}
+    for flags in flag_sets:
+        trees[f"new {flags}".strip()] = (ROOT, tuple(flags.split()))
     seconds: dict[tuple[str, int], float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for steps in (args.short, args.long):
-            for name, tree in trees.items():
-                extra = args.new_flags.split() if name == "new" else ()
+            for index, (name, (tree, extra)) in enumerate(trees.items()):
                 seconds[name, steps] = sweep_seconds(tree, steps, args.runs, args.n_reward,
-                                                     os.path.join(tmp, f"{name}{steps}"), extra)
+                                                     os.path.join(tmp, f"{index}_{steps}"), extra)
                 print(f"{name} tree, {steps} steps: {seconds[name, steps]:.1f} s", flush=True)
-    extra = args.runs * (args.long - args.short)
-    rate = {name: extra / (seconds[name, args.long] - seconds[name, args.short]) for name in trees}
+    extra_steps = args.runs * (args.long - args.short)
+    rate = {name: extra_steps / (seconds[name, args.long] - seconds[name, args.short]) for name in trees}
     print(f"\n| tree | wall s at {args.short} steps | wall s at {args.long} steps | steady seed-steps/s |")
     print("|---|---|---|---|")
     for name in trees:
         print(f"| {name} | {seconds[name, args.short]:.1f} | {seconds[name, args.long]:.1f} | {rate[name]:.2f} |")
-    print(f"\nspeed-up (new / old steady state): {rate['new'] / rate['old']:.1f}x; "
-          f"the short sweep (compilation and {args.runs * args.short} seed-steps): "
-          f"{seconds['new', args.short] / seconds['old', args.short]:.2f}x the old one's wall time")
+    for name in list(trees)[1:]:
+        print(f"\n{name}: speed-up (steady state over old): {rate[name] / rate['old']:.2f}x; "
+              f"the short sweep (compilation and {args.runs * args.short} seed-steps): "
+              f"{seconds[name, args.short] / seconds['old', args.short]:.2f}x the old one's wall time")
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ import jax.numpy as jnp
 
 from birl_jax.configs import ACTION_CHOICES, STRATEGIES, TELEPORT_STRATEGIES, WALKING_OF, WALKING_STRATEGIES
 from birl_jax.mdp import DEFAULT_TIE_TOL, FiniteMDP, optimal_action_mask, sum_over_actions, value_iteration
+from birl_jax.particles import over_positive
 
 __all__ = ["ACTION_CHOICES", "CRITERIA", "STRATEGIES", "TELEPORT_STRATEGIES", "WALKING_OF", "WALKING_STRATEGIES",
            "QueryCache", "action_information", "choose_action", "choose_query", "entropy", "move",
@@ -70,14 +71,23 @@ def query_cache(q_values: jax.Array, query_states: jax.Array, tie_tol: float = D
     return policy_cache(optimal_action_mask(q_values[:, query_states, :], tie_tol))
 
 
+def weighted_sum(slot_weights: jax.Array, values):
+    """``sum_n w_n values[n]`` for a pytree of ``[N, ...]`` leaves, over the slots of positive weight only
+    (``particles.over_positive``): the query cache's 31 MB at full size are mostly not read."""
+    zeros = jax.tree.map(lambda x: jnp.zeros(x.shape[1:], jnp.float32), values)
+    return over_positive(slot_weights, lambda picked, w: jax.tree.map(
+        lambda x: jnp.tensordot(w, x[picked], axes=1), values), zeros)
+
+
 def cached_entropy(cache: QueryCache, slot_weights: jax.Array) -> jax.Array:
     """Entropy of the posterior-mean optimal-action distribution at each query state: ``[Q]``."""
-    return _entropy(jnp.einsum("n,nqa->qa", slot_weights, cache.policies))
+    return _entropy(weighted_sum(slot_weights, cache.policies))
 
 
 def cached_mutual_information(cache: QueryCache, slot_weights: jax.Array) -> jax.Array:
     """Mutual information between the optimal action and the reward particle: ``[Q]``."""
-    return cached_entropy(cache, slot_weights) - slot_weights @ cache.entropies
+    policy, entropy = weighted_sum(slot_weights, (cache.policies, cache.entropies))
+    return _entropy(policy) - entropy
 
 
 def entropy(masks: jax.Array, slot_weights: jax.Array) -> jax.Array:
@@ -137,7 +147,7 @@ def action_information(cache: QueryCache, slot_weights: jax.Array) -> jax.Array:
     """``[Q, A]``: the mutual information between "action a is optimal at query state q" and the reward
     particle, ``H_b(sum_i w_i [a in A*_i(q)])`` (each particle's answer is certain): the MI criterion for the
     question a walking robot can ask, one action where it stands."""
-    optimal = jnp.einsum("n,nqa->qa", slot_weights, (cache.policies > 0).astype(jnp.float32))
+    optimal = weighted_sum(slot_weights, cache.policies > 0)
     optimal = jnp.clip(optimal, 0.0, 1.0)
     return _entropy(jnp.stack([optimal, 1.0 - optimal], axis=-1))
 

@@ -97,10 +97,11 @@ class LearnerConfig:
         the learner (a baseline that knows the words): the one table, never moved.
       reward_moves: reward particles moved per step (static, so shapes stay fixed);
         default ``max(1, n_reward // 10)``, at most ``n_reward``.
-      rejuvenation: how many reward particles move at a step: ``"fixed"`` (``reward_moves``
-        every step) or ``"adaptive"`` (``reward_moves`` where the step's observation
-        reweighted the particles, down to a quarter of them where it told them nothing:
-        ``moves.adaptive_movers``).
+      rejuvenation: how many reward particles move at a step: ``"fixed"`` (the default,
+        ``reward_moves`` every step) or ``"adaptive"`` (``reward_moves`` where the step's
+        observation reweighted the particles, down to a quarter of them where it told them
+        nothing: ``moves.adaptive_movers``; 1.7x the steady rate at full size, but it learns
+        slower on the 4 x 4 sweep, so it is not the default: benchmarks/README.md).
       prior_proposals: the fraction of reward proposals drawn afresh from the task's
         prior (an independence Metropolis-Hastings move: it crosses between modes that
         no chain of local mutations connects) instead of ``task.mutate``; 0 for local
@@ -134,7 +135,7 @@ class LearnerConfig:
     known_table: tuple[int, ...] | None = None
     reward_moves: int | None = option(None, "reward particles moved per step", int, shown="n_reward // 10, at least 1")
     rejuvenation: str = option("fixed", "fixed (reward_moves every step) or adaptive (fewer where a step's "
-                               "observation reweighted nothing)", str)
+                               "observation reweighted nothing: faster, learns slower)", str)
     prior_proposals: float = option(0.1, "fraction of reward proposals drawn from the prior (0: local only)",
                                     float)
     mixture_moves: int = option(2, "MH sweeps over the mixtures per step", int)

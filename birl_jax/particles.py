@@ -13,6 +13,7 @@ unbiased: the expected number of copies of particle i is ``num_samples * w_i``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -22,6 +23,7 @@ __all__ = [
     "RESAMPLING_SCHEMES",
     "ParticleSet",
     "conditional_ess",
+    "over_positive",
     "effective_sample_size",
     "log_evidence_increment",
     "multinomial",
@@ -74,6 +76,33 @@ def conditional_ess(log_weights: jax.Array, increment: jax.Array) -> jax.Array:
     shift = jnp.where(jnp.isfinite(shift), shift, 0.0)
     cess = jnp.exp(2 * jax.nn.logsumexp(log_w + increment - shift) - jax.nn.logsumexp(log_w + 2 * (increment - shift)))
     return jnp.where(jnp.isfinite(cess), jnp.minimum(cess, 1.0), 0.0)
+
+
+POSITIVE_CHUNK = 64  # particles gathered together by ``over_positive``
+
+
+def over_positive(weights: jax.Array, term: Callable, init):
+    """``init + sum_c term(indices_c, weights_c)`` over the entries of positive weight only, ``POSITIVE_CHUNK``
+    at a time: ``indices_c [K]`` and ``weights_c [K]`` (0 on padding), ``term`` linear in its weights.
+
+    A loop with a dynamic trip count, as many chunks as the positive entries fill: once resampled, the
+    particles refer to a hundred or two of the reward slots (83 to 190 of 1100 after step 20 at full size),
+    so a weighted sum over the slots reads their caches only there.
+    """
+    num = weights.shape[0]
+    size = min(POSITIVE_CHUNK, num)
+    positive = weights > 0
+    order = jnp.nonzero(positive, size=num, fill_value=0)[0]
+    count = jnp.sum(positive)
+
+    def add_chunk(c, total):  # the last chunk is shifted back into the buffer; its repeated entries weigh 0
+        start = jnp.minimum(c * size, num - size)
+        picked = jax.lax.dynamic_slice_in_dim(order, start, size)
+        rank = start + jnp.arange(size)
+        w = jnp.where((rank >= c * size) & (rank < count), weights[picked], 0.0)
+        return jax.tree.map(jnp.add, total, term(picked, w))
+
+    return jax.lax.fori_loop(0, (count + size - 1) // size, add_chunk, init)
 
 
 def _sorted_search(log_weights: jax.Array, positions: jax.Array) -> jax.Array:

@@ -28,7 +28,7 @@ slot, profile and table, so no step is ever impossible and dropped
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +41,7 @@ from birl_jax.learner.scoring import feature_steps, filled_sum, profile_meanings
 from birl_jax.learner.state import Features, History
 
 __all__ = ["CollapsedTerms", "add_step", "empty_terms", "history_terms", "inverse_synonyms", "scores",
-           "collapsed_reward_scores"]
+           "collapsed_reward_scores", "word_scores"]
 
 _LOG_ZERO = -1e30  # a guard: log terms kept finite inside the sums (only epsilon 0, refused, could reach it)
 
@@ -51,6 +51,18 @@ class CollapsedTerms(NamedTuple):
 
     known: jax.Array  # [8, N] sum over the steps that heard a known word of log l_t(k, m(g_t))
     words: jax.Array  # [W, 8, F, N] per unknown word w and meaning f: sum over the steps that heard w of log l_t(k, f)
+    word_scores: Any = None  # [W, 8, N] log (1/F) sum_f exp(words): each word's meaning summed out (``word_scores``),
+    #                          kept with ``words`` so that a step recomputes only the rows it changed
+
+
+def word_scores(words: jax.Array) -> jax.Array:
+    """``[..., 8, N]``: ``log (1/F) sum_f exp(words[..., f, :])``, each word's meaning summed out of its terms
+    ``[..., 8, F, N]``."""
+    return jax.nn.logsumexp(words, axis=-2) - math.log(words.shape[-2])
+
+
+def _with_word_scores(terms: CollapsedTerms) -> CollapsedTerms:
+    return terms._replace(word_scores=word_scores(terms.words))
 
 
 def inverse_synonyms(vocabulary: Vocabulary) -> tuple[np.ndarray, np.ndarray]:
@@ -73,9 +85,11 @@ def inverse_synonyms(vocabulary: Vocabulary) -> tuple[np.ndarray, np.ndarray]:
 
 
 def empty_terms(vocabulary: Vocabulary, num_slots: int) -> CollapsedTerms:
-    """The terms of an empty history: zeros."""
-    return CollapsedTerms(jnp.zeros((NUM_PROFILES, num_slots)),
-                          jnp.zeros((vocabulary.num_unknown, NUM_PROFILES, vocabulary.num_meanings, num_slots)))
+    """The terms of an empty history: zeros (the word scores too: ``word_scores`` of zeros, which XLA would
+    otherwise fold as a constant at compile time, seconds at full size)."""
+    num_w, num_f = vocabulary.num_unknown, vocabulary.num_meanings
+    return CollapsedTerms(jnp.zeros((NUM_PROFILES, num_slots)), jnp.zeros((num_w, NUM_PROFILES, num_f, num_slots)),
+                          jnp.zeros((num_w, NUM_PROFILES, num_slots)))
 
 
 def _word_of(vocabulary: Vocabulary) -> jax.Array:
@@ -86,7 +100,8 @@ def _word_of(vocabulary: Vocabulary) -> jax.Array:
 
 
 def _block_terms(vocabulary: Vocabulary, epsilon, features: Features, utterances, valid) -> CollapsedTerms:
-    """The terms of a block of steps: ``Features[B, ..., N]``, ``utterances[B]``, ``valid[B]`` bool."""
+    """The terms of a block of steps, without their word scores (sums over steps, which those are not):
+    ``Features[B, ..., N]``, ``utterances[B]``, ``valid[B]`` bool."""
     num_u, num_w = vocabulary.num_utterances, vocabulary.num_unknown
     known_meanings = np.asarray(vocabulary.known_meanings)
     inverse_known, inverse_unknown = (jnp.asarray(a) for a in inverse_synonyms(vocabulary))
@@ -110,7 +125,8 @@ def history_terms(vocabulary: Vocabulary, epsilon, features: Features, history: 
         utterances = jax.lax.dynamic_slice_in_dim(history.utterances, start, size)
         return _block_terms(vocabulary, epsilon, feature_steps(features, start, size), utterances, valid)
 
-    return filled_sum(block_terms, history, block, empty_terms(vocabulary, features.p_correct.shape[-1]))
+    empty = empty_terms(vocabulary, features.p_correct.shape[-1])._replace(word_scores=None)
+    return _with_word_scores(filled_sum(block_terms, history, block, empty))
 
 
 class _StepTerms(NamedTuple):
@@ -130,8 +146,12 @@ def _step_terms(vocabulary: Vocabulary, epsilon, features: Features, utterance, 
 
 
 def _apply(terms: CollapsedTerms, step: _StepTerms, sign) -> CollapsedTerms:
-    """``terms`` plus ``sign`` times one step's: the unknown word's row updated in place."""
-    return CollapsedTerms(terms.known + sign * step.known, terms.words.at[step.row].add(sign * step.words))
+    """``terms`` plus ``sign`` times one step's: the unknown word's row updated in place, and its word score."""
+    known = terms.known + sign * step.known
+    if terms.words.shape[0] == 0:  # no unknown words
+        return terms._replace(known=known)
+    words = terms.words.at[step.row].add(sign * step.words)
+    return CollapsedTerms(known, words, terms.word_scores.at[step.row].set(word_scores(words[step.row])))
 
 
 def add_step(vocabulary: Vocabulary, epsilon, terms: CollapsedTerms, newest: Features, history: History,
@@ -150,8 +170,7 @@ def add_step(vocabulary: Vocabulary, epsilon, terms: CollapsedTerms, newest: Fea
 
 def scores(terms: CollapsedTerms, profile_log_prior) -> jax.Array:
     """``[N]``: ``log sum_k pi_k p(D | R_s, k)`` from the slots' terms (``profile_log_prior[8]``, normalised)."""
-    num_f = terms.words.shape[2]
-    words = jnp.sum(jax.nn.logsumexp(terms.words, axis=2) - math.log(num_f), axis=0)  # [8, N]
+    words = jnp.sum(terms.word_scores, axis=0)  # [8, N]
     total = jax.nn.logsumexp(terms.known + words + profile_log_prior[:, None], axis=0)
     return jnp.where(total > _LOG_ZERO / 2, total, -jnp.inf)
 

@@ -11,6 +11,7 @@ at it if accepted. Mixtures and meaning tables are small arrays moved by
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -24,9 +25,14 @@ from birl_jax.learner.config import LearnerSpec
 from birl_jax.learner.scoring import filled_history_features
 from birl_jax.learner.state import Features, History, RewardFilter
 from birl_jax.mdp import value_iteration
-from birl_jax.particles import conditional_ess, effective_sample_size, resample_if_needed
+from birl_jax.particles import (
+    conditional_ess,
+    effective_sample_size,
+    log_evidence_increment,
+    resample_if_needed,
+)
 
-__all__ = ["ADAPTIVE_FLOOR", "ADAPTIVE_FULL_AT", "SOLVE_CHUNK", "Proposed", "adaptive_movers", "classify", "free_slots", "metropolis_accept", "metropolis_sweeps", "move_rewards",
+__all__ = ["ADAPTIVE_FLOOR", "ADAPTIVE_FULL_AT", "ADAPTIVE_SURPRISE", "SOLVE_CHUNK", "Proposed", "adaptive_movers", "classify", "free_slots", "metropolis_accept", "metropolis_sweeps", "move_rewards",
            "propose_mixtures", "propose_rewards", "propose_tables", "record_features", "reweight_resample_move",
            "same_hypotheses", "solve", "solve_misses"]
 
@@ -50,24 +56,29 @@ def same_hypotheses(a, b) -> jax.Array:
 
 
 SOLVE_CHUNK = 8  # proposals solved and scored together: value iteration keeps its rate down to 8 columns
-ADAPTIVE_FULL_AT = 0.01  # the adaptive rejuvenation moves every mover where a step keeps 99 % of the particles or less
-ADAPTIVE_FLOOR = 4  # ... and at least a quarter of them
+ADAPTIVE_FULL_AT = 0.01  # the adaptive rejuvenation moves every mover where a step keeps 99 % of the particles or less,
+ADAPTIVE_SURPRISE = 0.25  # or where the particles gave the step's utterance a probability below this,
+ADAPTIVE_FLOOR = 4  # and at least a quarter of them
 
 
 def adaptive_movers(spec: LearnerSpec, log_weights: jax.Array, increment: jax.Array) -> jax.Array:
     """``[]`` int32: how many reward particles move at a step under ``rejuvenation = "adaptive"``.
 
-    ``reward_moves * (1 - cess) / ADAPTIVE_FULL_AT``, between ``reward_moves // ADAPTIVE_FLOOR`` and
-    ``reward_moves``, where ``cess`` (``particles.conditional_ess`` of the step's increments ``[P]`` under the
-    weights ``[P]`` before it) is the fraction of the particle system the step's observation kept. A step that
-    told the particles apart gets every move; one that told them nothing (late in a run, every particle
-    predicts the teacher alike) a quarter, which keeps them exploring. The sampler stays valid whatever the
-    count: each move is a Metropolis-Hastings kernel that leaves the step's target invariant, the movers are
-    drawn independently of their values, and the count is a function of the particle system before the moves.
+    All ``reward_moves`` where the particles found the step's utterance surprising (their predictive
+    probability ``sum_i w_i exp(increment_i)`` below ``ADAPTIVE_SURPRISE``: they are wrong, or the words are
+    new); otherwise ``reward_moves * (1 - cess) / ADAPTIVE_FULL_AT``, between ``reward_moves //
+    ADAPTIVE_FLOOR`` and ``reward_moves``, where ``cess`` (``particles.conditional_ess`` of the increments
+    ``[P]`` under the weights ``[P]`` before the step) is the fraction of the particle system the step kept.
+    So a step that told the particles apart, or told them they are wrong, gets every move, and one they all
+    predicted alike and well (late in a run) a quarter, which keeps them exploring. The sampler stays valid
+    whatever the count: each move is a Metropolis-Hastings kernel that leaves the step's target invariant,
+    the movers are drawn independently of their values, and the count is a function of the particle system
+    before the moves.
     """
     num_moves = spec.config.num_reward_moves
     lost = 1.0 - conditional_ess(log_weights, increment)
-    count = jnp.ceil(num_moves * lost / ADAPTIVE_FULL_AT)
+    surprised = log_evidence_increment(log_weights, increment) < math.log(ADAPTIVE_SURPRISE)
+    count = jnp.where(surprised, num_moves, jnp.ceil(num_moves * lost / ADAPTIVE_FULL_AT))
     return jnp.clip(count, max(1, num_moves // ADAPTIVE_FLOOR), num_moves).astype(jnp.int32)
 
 
@@ -127,39 +138,23 @@ def solve_misses(spec: LearnerSpec, proposals, proposed: Proposed, rewards: Rewa
     order = jnp.nonzero(proposed.new, size=num, fill_value=0)[0]  # the new ones' indices, by rank
     hypotheses = jax.tree.map(lambda x: x[order], proposals)
 
-    def compute(chunk_hypotheses):
+    def chunk(c, carry):  # the last chunk is shifted back into the buffer (a few computed twice, alike)
+        rewards, scores = carry
+        start = jnp.minimum(c * size, num - size)
+        chunk_hypotheses = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, size), hypotheses)
         q = solve(spec, chunk_hypotheses)
         features = filled_history_features(q, history, config.eta, config.tie_tol, config.history_block)
         new_terms = None if terms is None else by_column(terms)(features)
         new_scores = score(new_terms) if terms is not None else by_column(score)(features)
-        return q, features, new_terms, new_scores
+        slots = jax.lax.dynamic_slice_in_dim(written, start, size)
+        rewards = _write_slots(spec, rewards, slots, chunk_hypotheses, q, features, new_terms, new_scores)
+        return rewards, jax.lax.dynamic_update_slice_in_dim(scores, new_scores, start, 0)
 
-    # The loop carries the chunks' results only, not the slot caches: under ``vmap`` its trip count is batched,
-    # and a batched loop selects its whole carry at every trip (40 MB of caches at full size).
-    q_shape, features_shape, terms_shape, _ = jax.eval_shape(compute, jax.tree.map(lambda x: x[:size], hypotheses))
-
-    def slots_last(x):
-        return jnp.zeros((*x.shape[:-1], num), x.dtype)
-
-    buffers = (jnp.zeros((num, *q_shape.shape[1:]), q_shape.dtype), jax.tree.map(slots_last, features_shape),
-               jax.tree.map(slots_last, terms_shape), jnp.full(num, -jnp.inf))
-
-    def chunk(c, buffers):  # the last chunk is shifted back into the buffer (a few computed twice, alike)
-        start = jnp.minimum(c * size, num - size)
-        q, features, new_terms, new_scores = compute(
-            jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, size), hypotheses))
-        def first(buffer, new):
-            return jax.lax.dynamic_update_slice_in_dim(buffer, new, start, 0)
-
-        def last(buffer, new):
-            return jax.lax.dynamic_update_slice_in_dim(buffer, new, start, buffer.ndim - 1)
-
-        return (first(buffers[0], q), jax.tree.map(last, buffers[1], features), jax.tree.map(last, buffers[2], new_terms),
-                first(buffers[3], new_scores))
-
+    # The slot caches are written in place, chunk by chunk. Under ``vmap`` the trip count is batched and the
+    # loop selects its whole carry, the caches, at every trip: that is why groups of one run are not vmapped
+    # (``runner``), and why wider groups are only those whose states fit the cache (``default_batch_runs``).
     num_chunks = (jnp.sum(proposed.new) + size - 1) // size
-    q, features, new_terms, scores = jax.lax.fori_loop(0, num_chunks, chunk, buffers)
-    return _write_slots(spec, rewards, written, hypotheses, q, features, new_terms, scores), scores
+    return jax.lax.fori_loop(0, num_chunks, chunk, (rewards, jnp.full(num, -jnp.inf)))
 
 
 def record_features(spec: LearnerSpec, rewards: RewardFilter, history: History) -> tuple[RewardFilter, Features]:

@@ -94,6 +94,38 @@ def test_reward_moves_write_only_free_slots(always):
         np.testing.assert_array_equal(moved.features.named[0, :, slot], action_model(moved.q_values[slot, 2], 1)[0])
 
 
+def test_only_the_adaptive_count_of_movers_moves():
+    """With ``num_movers = k`` only the first k proposals can be accepted or written; the rate is over k."""
+    spec = resolve(TASK, dataclasses.replace(CONFIG, n_reward=6, reward_moves=6))
+    state = make_learner(TASK, spec.config).init(jax.random.key(0))
+    history = state.history.append(2, 1, 0)
+    rewards, _ = moves.record_features(spec, state.rewards, history)
+    always = lambda f: jnp.full(f.p_correct.shape[-1], 1e9)  # noqa: E731
+    full, full_rate, full_solved = moves.move_rewards(jax.random.key(1), spec, rewards, history, always)
+    two, rate, solved = moves.move_rewards(jax.random.key(1), spec, rewards, history, always, num_movers=2)
+    assert float(full_rate) == float(rate) == 1.0 and int(solved) <= min(2, int(full_solved))
+    movers = np.asarray(jax.random.permutation(jax.random.split(jax.random.key(1), 3)[0], 6))
+    np.testing.assert_array_equal(two.slot[movers[:2]], full.slot[movers[:2]])  # the same first two moves
+    np.testing.assert_array_equal(two.slot[movers[2:]], rewards.slot[movers[2:]])  # the others stay
+
+
+@pytest.mark.parametrize("increment, expected", [([0.0] * 6, 1), ([0.0, 0, 0, 0, 0, -1e-3], 1),
+                                                 ([0.0, 0, 0, 0, 0, -0.5], 4), ([0.0, -9, -9, -9, -9, -9], 4),
+                                                 ([-3.0] * 6, 4), ([-1.0] * 6, 1)])
+def test_adaptive_movers_follow_what_the_step_told_the_particles(increment, expected):
+    """A quarter of ``reward_moves`` where the increments are equal and the utterance was likely (e^-1 > 1/4),
+    all of them where it was surprising (e^-3) or once the step keeps 99 % of the particle system or less,
+    proportionally between."""
+    spec = resolve(TASK, dataclasses.replace(CONFIG, n_reward=6, reward_moves=4))
+    from birl_jax.particles import conditional_ess
+
+    increment = jnp.asarray(increment)
+    count = int(moves.adaptive_movers(spec, jnp.zeros(6), increment))
+    lost = 1 - float(conditional_ess(jnp.zeros(6), increment))
+    surprised = np.log(np.mean(np.exp(np.asarray(increment, np.float64)))) < math.log(moves.ADAPTIVE_SURPRISE)
+    assert count == expected == (4 if surprised else min(4, max(1, math.ceil(4 * lost / moves.ADAPTIVE_FULL_AT))))
+
+
 def test_query_cache_follows_the_slots_a_move_writes():
     """The cached criterion inputs always equal those computed afresh from each slot's Q."""
     from birl_jax.acquisition import query_cache
