@@ -12,13 +12,14 @@ for each tree at ``--short`` and ``--long`` steps. The difference of the two wal
 times over the ``R * (long - short)`` extra seed-steps is the steady-state rate
 (start-up and compilation cancel); the short sweep's wall time bounds the
 compilation. Trees alternate (old short, new short, old long, new long) so that
-a change in the machine's speed hits both.
+a change in the machine's speed hits both; with ``--repeats`` each is the median of that many sweeps.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -47,6 +48,8 @@ def main() -> None:
     parser.add_argument("--short", type=int, default=30)
     parser.add_argument("--long", type=int, default=300)
     parser.add_argument("--n-reward", type=int, default=1000)
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="sweeps per tree and length, alternating; the median wall time is used")
     parser.add_argument("--new-flags", action="append", default=None,
                         help="more sweep flags for this tree, e.g. '--rejuvenation adaptive'; repeat it to time "
                              "this tree once per set (each a row 'new FLAGS')")
@@ -55,13 +58,16 @@ def main() -> None:
     trees = {"old": (Path(args.old_tree).resolve(), ())}
     for flags in flag_sets:
         trees[f"new {flags}".strip()] = (ROOT, tuple(flags.split()))
-    seconds: dict[tuple[str, int], float] = {}
+    walls: dict[tuple[str, int], list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for steps in (args.short, args.long):
-            for index, (name, (tree, extra)) in enumerate(trees.items()):
-                seconds[name, steps] = sweep_seconds(tree, steps, args.runs, args.n_reward,
-                                                     os.path.join(tmp, f"{index}_{steps}"), extra)
-                print(f"{name} tree, {steps} steps: {seconds[name, steps]:.1f} s", flush=True)
+        for repeat in range(args.repeats):
+            for steps in (args.short, args.long):
+                for index, (name, (tree, extra)) in enumerate(trees.items()):
+                    wall = sweep_seconds(tree, steps, args.runs, args.n_reward,
+                                         os.path.join(tmp, f"{index}_{steps}_{repeat}"), extra)
+                    walls.setdefault((name, steps), []).append(wall)
+                    print(f"{name} tree, {steps} steps: {wall:.1f} s", flush=True)
+    seconds = {key: statistics.median(values) for key, values in walls.items()}
     extra_steps = args.runs * (args.long - args.short)
     rate = {name: extra_steps / (seconds[name, args.long] - seconds[name, args.short]) for name in trees}
     print(f"\n| tree | wall s at {args.short} steps | wall s at {args.long} steps | steady seed-steps/s |")

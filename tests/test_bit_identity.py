@@ -38,7 +38,7 @@ import tempfile
 import numpy as np
 import pytest
 
-REFERENCE_COMMIT = "64835b71850bfb6a8599eacfc649a47d9ad5488a"
+REFERENCE_COMMIT = "df37516d4ce369825609116d6ab7d8a7e7b6c550"
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DATA = os.path.join(ROOT, "tests", "data", "bit_identity")
 COMMON = ["--seed", "0", "--batch-runs", "2", "--chunk-runs", "4"]
