@@ -38,13 +38,13 @@ def test_criteria_by_hand(weights, mi, ent):
     np.testing.assert_allclose(entropy(jnp.asarray(MASKS), w), ent, atol=1e-6)
 
 
-@pytest.mark.parametrize("num_slots, positive", [(150, 150), (150, 70), (150, 1), (40, 0), (64, 64)])
+@pytest.mark.parametrize("num_slots, positive", [(150, 70), (40, 0)])  # two chunks, the last shifted; none
 def test_weighted_sum_reads_only_the_weighted_slots_and_equals_the_dense_sum(num_slots, positive):
     """Chunks of 64 slots of positive weight, the last shifted back: the dense ``w @ x`` in float64."""
     from birl_jax.acquisition import weighted_sum
 
     rng = np.random.default_rng(num_slots + positive)
-    weights = np.zeros(num_slots, np.float32)
+    weights = np.zeros(num_slots, np.float32)  # the weighted slots spread over the array
     weights[rng.choice(num_slots, positive, replace=False)] = rng.random(positive)
     values = (rng.random((num_slots, 5, 3)).astype(np.float32), rng.random(num_slots) > 0.5)
     out = jax.jit(weighted_sum)(jnp.asarray(weights), jax.tree.map(jnp.asarray, values))

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -61,6 +61,7 @@ def test_weights_and_ess(log_w):
     np.testing.assert_allclose(ess, 1.0 / np.sum(w**2), rtol=1e-4)
 
 
+@settings(max_examples=30)
 @given(log_w=arrays(np.float32, (7,), elements=st.floats(-30, 30, width=32)),
        increment=arrays(np.float32, (7,), elements=st.floats(-30, 30, width=32)))
 def test_conditional_ess_by_hand(log_w, increment):

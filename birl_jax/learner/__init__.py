@@ -30,8 +30,8 @@ indices, and a moved particle writes its new hypothesis and Q into a free slot
 (at most P slots are referenced, so ``reward_moves`` are always free). No Q is
 ever gathered particle by particle. Rejected proposals are written too, into
 free slots no particle refers to, and a later proposal of a hypothesis some
-slot holds takes its Q instead of a new value iteration
-(``moves.solve_or_reuse``; exact, since a cold-start solve depends on the
+slot holds takes its score instead of a new value iteration, features and terms
+(``moves.solve_misses``; exact but for float rounding, since a cold-start solve depends on the
 hypothesis alone).
 
 **Schemes** (``config.scheme``): ``"history"`` (the default; every filter

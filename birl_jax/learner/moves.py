@@ -2,9 +2,11 @@
 
 Reward particles are an index map ``slot[P]`` into ``N = P + reward_moves``
 slots, so at least ``reward_moves`` slots are always unreferenced: a move
-proposes ``task.mutate`` of the movers' hypotheses (symmetric), solves each
-proposal's value iteration, writes it into a free slot and points the mover
-at it if accepted. Mixtures and meaning tables are small arrays moved by
+proposes ``task.mutate`` of the movers' hypotheses (symmetric); a proposal some
+slot holds takes that slot's score, the others are solved, featurised, scored
+and written into free slots (``solve_misses``); an accepted mover points at its
+proposal's slot. ``adaptive_movers`` chooses how many move under
+``rejuvenation = "adaptive"``. Mixtures and meaning tables are small arrays moved by
 ``metropolis_sweeps`` with their own proposals.
 """
 
