@@ -6,8 +6,8 @@ proposes ``task.mutate`` of the movers' hypotheses (symmetric); a proposal some
 slot holds takes that slot's score, the others are solved, featurised, scored
 and written into free slots (``solve_misses``); an accepted mover points at its
 proposal's slot. ``adaptive_movers`` chooses how many move under
-``rejuvenation = "adaptive"``. Mixtures and meaning tables are small arrays moved by
-``metropolis_sweeps`` with their own proposals.
+``rejuvenation = "adaptive"``. Mixtures and meaning tables are small arrays
+moved by ``metropolis_sweeps`` with their own proposals.
 """
 
 from __future__ import annotations
@@ -34,9 +34,10 @@ from birl_jax.particles import (
     resample_if_needed,
 )
 
-__all__ = ["ADAPTIVE_FLOOR", "ADAPTIVE_FULL_AT", "ADAPTIVE_SURPRISE", "SOLVE_CHUNK", "Proposed", "adaptive_movers", "classify", "free_slots", "metropolis_accept", "metropolis_sweeps", "move_rewards",
-           "propose_mixtures", "propose_rewards", "propose_tables", "record_features", "reweight_resample_move",
-           "same_hypotheses", "solve", "solve_misses"]
+__all__ = ["ADAPTIVE_FLOOR", "ADAPTIVE_FULL_AT", "ADAPTIVE_SURPRISE", "SOLVE_CHUNK", "Proposed", "adaptive_movers",
+           "classify", "free_slots", "metropolis_accept", "metropolis_sweeps", "move_rewards", "propose_mixtures",
+           "propose_rewards", "propose_tables", "record_features", "reweight_resample_move", "same_hypotheses", "solve",
+           "solve_misses"]
 
 
 def solve(spec: LearnerSpec, hypotheses, init_values=None) -> jax.Array:
