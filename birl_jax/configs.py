@@ -99,9 +99,10 @@ class LearnerConfig:
         default ``max(1, n_reward // 10)``, at most ``n_reward``.
       rejuvenation: how many reward particles move at a step: ``"fixed"`` (the default,
         ``reward_moves`` every step) or ``"adaptive"`` (``reward_moves`` where the step's
-        observation reweighted the particles, down to a quarter of them where it told them
-        nothing: ``moves.adaptive_movers``; 1.7x the steady rate at full size, but it learns
-        slower on the 4 x 4 sweep, so it is not the default: benchmarks/README.md).
+        utterance surprised the particles or reweighted them, down to a quarter where they all
+        predicted it alike and well: ``moves.adaptive_movers``; about 2x the default's steady
+        rate on the full-size sweep, but it learns slower on the 4 x 4 sweep, so it is not the
+        default: benchmarks/README.md).
       prior_proposals: the fraction of reward proposals drawn afresh from the task's
         prior (an independence Metropolis-Hastings move: it crosses between modes that
         no chain of local mutations connects) instead of ``task.mutate``; 0 for local
@@ -134,8 +135,8 @@ class LearnerConfig:
     n_unknown: int = option(10, "unknown words in the default vocabulary", int)
     known_table: tuple[int, ...] | None = None
     reward_moves: int | None = option(None, "reward particles moved per step", int, shown="n_reward // 10, at least 1")
-    rejuvenation: str = option("fixed", "fixed (reward_moves every step) or adaptive (fewer where a step's "
-                               "observation reweighted nothing: faster, learns slower)", str)
+    rejuvenation: str = option("fixed", "fixed (reward_moves every step) or adaptive (fewer where the "
+                               "particles predicted a step alike and well: faster, learns slower)", str)
     prior_proposals: float = option(0.1, "fraction of reward proposals drawn from the prior (0: local only)",
                                     float)
     mixture_moves: int = option(2, "MH sweeps over the mixtures per step", int)

@@ -65,8 +65,7 @@ def test_weights_and_ess(log_w):
 @given(log_w=arrays(np.float32, (7,), elements=st.floats(-30, 30, width=32)),
        increment=arrays(np.float32, (7,), elements=st.floats(-30, 30, width=32)))
 def test_conditional_ess_by_hand(log_w, increment):
-    """``(sum w v)^2 / sum w v^2`` in float64, in (0, 1]; 1 for a constant increment; a dead particle (-inf
-    increment) and a NaN count as weight lost."""
+    """``(sum w v)^2 / sum w v^2`` in float64, in (0, 1]."""
     w = np.exp(np.asarray(normalize(jnp.asarray(log_w)), np.float64))
     v = np.exp(increment.astype(np.float64) - increment.max())
     expected = np.sum(w * v) ** 2 / np.sum(w * v * v)
@@ -74,6 +73,10 @@ def test_conditional_ess_by_hand(log_w, increment):
     assert 0.0 < cess <= 1.0
     np.testing.assert_allclose(cess, expected, rtol=1e-4, atol=1e-6)
     assert float(conditional_ess(jnp.asarray(log_w), jnp.full(7, 3.5))) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_conditional_ess_counts_dead_particles_as_weight_lost():
+    """A dead particle (-inf increment) and a NaN one lose their weight; all dead: 0."""
     half = jnp.asarray([0.0, 0.0, -jnp.inf, jnp.nan])  # two of four equal particles die
     assert float(conditional_ess(jnp.zeros(4), half)) == pytest.approx(0.5, abs=1e-6)
     assert float(conditional_ess(jnp.zeros(4), jnp.full(4, -jnp.inf))) == 0.0
