@@ -515,7 +515,7 @@ def test_ctrl_c_while_the_learner_compiles_ends_cleanly(tmp_path):
     process, _, _ = start_server([*SMALL, "--log", str(log)], tmp_path)
     try:
         process.send_signal(signal.SIGINT)  # at once: the learner has only started compiling
-        out = process.communicate(timeout=120)[0]
+        out = process.communicate(timeout=60)[0]  # (once, under load, the server went on serving)
     finally:
         process.kill()
     assert "Segmentation" not in out and "Abort" not in out and "Traceback" not in out, out

@@ -16,9 +16,11 @@ blocking calls run in Starlette's thread pool, so the server stays responsive.
 
 from __future__ import annotations
 
+import contextlib
 import hmac
 import json
 import secrets
+import signal
 import socket
 import threading
 from importlib import resources
@@ -194,8 +196,24 @@ def serve(session: TeachSession, host: str = "127.0.0.1", port: int = 8765, toke
         if server is not None:  # a moment for the other tabs to see the session end, then stop
             threading.Timer(STOP_DELAY_S, lambda: setattr(server, "should_exit", True)).start()
 
+    class Server(uvicorn.Server):  # its signals are caught below, from before the URL is printed
+        @contextlib.contextmanager
+        def capture_signals(self):
+            yield
+
     app = make_app(session, token, on_done)
-    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
+    server = Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
+    caught: list[int] = []
+
+    def on_signal(signum, frame):  # uvicorn's own handling (twice: at once), at any moment of its start-up
+        caught.append(signum)
+        server.force_exit = server.should_exit
+        server.should_exit = True
+
+    # Caught from here on, not from when uvicorn's event loop runs: a Ctrl-C in between (the URL printed, the
+    # loop starting) once left the server running, under load (asyncio's own SIGINT handler is set up there).
+    handled = (signal.SIGINT, signal.SIGTERM) if threading.current_thread() is threading.main_thread() else ()
+    previous = {signum: signal.signal(signum, on_signal) for signum in handled}
     if not is_loopback(host):
         announce(f"birl-jax teach: warning: --host {host} listens beyond this machine; the page and its token travel "
                  "in clear (plain HTTP): anyone on the network path can read the token and answer. Use it on a "
@@ -207,6 +225,10 @@ def serve(session: TeachSession, host: str = "127.0.0.1", port: int = 8765, toke
         server.run(sockets=[sock])
     finally:
         sock.close()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    for signum in reversed(caught):  # as uvicorn does: each signal's own effect, now that the server stopped
+        signal.raise_signal(signum)
     return result or None
 
 
