@@ -103,6 +103,8 @@ class LearnerConfig:
         predicted it alike and well: ``moves.adaptive_movers``; about 2x the default's steady
         rate on the full-size sweep, but it learns slower on the 4 x 4 sweep, so it is not the
         default: benchmarks/README.md).
+      rejuvenation_warmup: under ``"adaptive"``, the number of first steps that make every reward
+        move (the exploration of the first steps, which the adaptive count slows); 0: none.
       prior_proposals: the fraction of reward proposals drawn afresh from the task's
         prior (an independence Metropolis-Hastings move: it crosses between modes that
         no chain of local mutations connects) instead of ``task.mutate``; 0 for local
@@ -137,6 +139,8 @@ class LearnerConfig:
     reward_moves: int | None = option(None, "reward particles moved per step", int, shown="n_reward // 10, at least 1")
     rejuvenation: str = option("fixed", "fixed (reward_moves every step) or adaptive (fewer where the "
                                "particles predicted a step alike and well: faster, learns slower)", str)
+    rejuvenation_warmup: int = option(0, "steps in which every reward move is made before the adaptive count "
+                                      "applies (rejuvenation adaptive)", int)
     prior_proposals: float = option(0.1, "fraction of reward proposals drawn from the prior (0: local only)",
                                     float)
     mixture_moves: int = option(2, "MH sweeps over the mixtures per step", int)
@@ -167,7 +171,7 @@ class LearnerConfig:
             require_integer(name(field), getattr(self, field), low=1)
         require_integer(name("reward_moves"), self.reward_moves, 0, self.n_reward, none_ok=True,
                         bounds=f"in [0, n_reward = {self.n_reward}]")
-        for field in ("mixture_moves", "table_moves", "n_unknown"):
+        for field in ("mixture_moves", "table_moves", "n_unknown", "rejuvenation_warmup"):
             require_integer(name(field), getattr(self, field), low=0)
         choices = {"scheme": SCHEMES, "coupling": COUPLINGS, "mixture_prior": MIXTURE_PRIORS,
                    "reward_scoring": REWARD_SCORINGS,

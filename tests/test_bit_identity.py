@@ -43,10 +43,11 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DATA = os.path.join(ROOT, "tests", "data", "bit_identity")
 COMMON = ["--seed", "0", "--batch-runs", "2", "--chunk-runs", "4"]
 CASES = {
-    # The 4 x 4 object task, 2 profiles x 2 strategies x 4 runs x 60 steps (pure prior, history scheme,
-    # profile-table pairs, collapsed scoring: the default learner).
+    # The 4 x 4 object task, 2 profiles x 4 runs x 60 steps of active queries (pure prior, history scheme,
+    # profile-table pairs, collapsed scoring: the default learner). Random queries are object3_map's: a second
+    # strategy here doubled the case's compilation, recorded and compared (25 s each, cold).
     "object4_pairs": ["--task", "object_collecting", "--size", "4", "--profiles", "3,5", "--strategies",
-                      "active,random", "--runs", "4", "--steps", "60", "--n-reward", "50"],
+                      "active", "--runs", "4", "--steps", "60", "--n-reward", "50"],
     # The joint coupling on a chain task (tables enumerated).
     "chain_joint": ["--task", "chain", "--n-unknown", "2", "--coupling", "joint", "--profiles", "3,5",
                     "--strategies", "active", "--runs", "4", "--steps", "40", "--n-reward", "40"],

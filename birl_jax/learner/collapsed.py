@@ -145,13 +145,15 @@ def _step_terms(vocabulary: Vocabulary, epsilon, features: Features, utterance, 
     return _StepTerms(terms.known, row, jnp.where(word < vocabulary.num_unknown, terms.words[row], 0.0))
 
 
-def _apply(terms: CollapsedTerms, step: _StepTerms, sign) -> CollapsedTerms:
-    """``terms`` plus ``sign`` times one step's: the unknown word's row updated in place, and its word score."""
-    known = terms.known + sign * step.known
+def _apply(terms: CollapsedTerms, added: _StepTerms, removed: _StepTerms) -> CollapsedTerms:
+    """``terms`` plus one step's and less another's: both unknown words' rows updated in place by one
+    scatter (in that order where they are the same row), then their word scores."""
+    known = terms.known + added.known - removed.known
     if terms.words.shape[0] == 0:  # no unknown words
         return terms._replace(known=known)
-    words = terms.words.at[step.row].add(sign * step.words)
-    return CollapsedTerms(known, words, terms.word_scores.at[step.row].set(word_scores(words[step.row])))
+    rows = jnp.stack([added.row, removed.row])
+    words = terms.words.at[rows].add(jnp.stack([added.words, -removed.words]))
+    return CollapsedTerms(known, words, terms.word_scores.at[rows].set(word_scores(words[rows])))
 
 
 def add_step(vocabulary: Vocabulary, epsilon, terms: CollapsedTerms, newest: Features, history: History,
@@ -165,7 +167,7 @@ def add_step(vocabulary: Vocabulary, epsilon, terms: CollapsedTerms, newest: Fea
     last = before.states.shape[0] - 1
     added = _step_terms(vocabulary, epsilon, newest, history.utterances[history.count - 1], jnp.bool_(True))
     removed = _step_terms(vocabulary, epsilon, replaced, before.utterances[last], before.count == last + 1)
-    return _apply(_apply(terms, added, 1.0), removed, -1.0)
+    return _apply(terms, added, removed)
 
 
 def scores(terms: CollapsedTerms, profile_log_prior) -> jax.Array:

@@ -117,7 +117,7 @@ def make_stages(spec: LearnerSpec, coupling: Coupling, scoring: RewardScoring) -
 
     def move(rng_key, state: LearnerState, recorded: Recorded, reweighted: Reweighted, allowed):
         terms, score = scoring.for_proposals(state, recorded.history, recorded.mixture)
-        movers = adaptive_movers(spec, state.rewards.log_weights, reweighted.increment) \
+        movers = adaptive_movers(spec, state.rewards.log_weights, reweighted.increment, recorded.history.count) \
             if spec.config.rejuvenation == "adaptive" else None
         return move_rewards(rng_key, spec, reweighted.rewards, recorded.history, score, allowed=allowed, terms=terms,
                             num_movers=movers)

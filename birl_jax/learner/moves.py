@@ -64,7 +64,7 @@ ADAPTIVE_SURPRISE = 0.25  # or where the particles gave the step's utterance a p
 ADAPTIVE_FLOOR = 4  # and at least a quarter of them
 
 
-def adaptive_movers(spec: LearnerSpec, log_weights: jax.Array, increment: jax.Array) -> jax.Array:
+def adaptive_movers(spec: LearnerSpec, log_weights: jax.Array, increment: jax.Array, step=None) -> jax.Array:
     """``[]`` int32: how many reward particles move at a step under ``rejuvenation = "adaptive"``.
 
     All ``reward_moves`` where the particles found the step's utterance surprising (their predictive
@@ -77,10 +77,15 @@ def adaptive_movers(spec: LearnerSpec, log_weights: jax.Array, increment: jax.Ar
     whatever the count: each move is a Metropolis-Hastings kernel that leaves the step's target invariant,
     the movers are drawn independently of their values, and the count is a function of the particle system
     before the moves.
+
+    ``step``: ``[]`` the number of steps taken, this one included (``history.count``); the first
+    ``rejuvenation_warmup`` steps move every mover (None: no warm-up).
     """
     num_moves = spec.config.num_reward_moves
     lost = 1.0 - conditional_ess(log_weights, increment)
     surprised = log_evidence_increment(log_weights, increment) < math.log(ADAPTIVE_SURPRISE)
+    if step is not None:
+        surprised = surprised | (step <= spec.config.rejuvenation_warmup)
     count = jnp.where(surprised, num_moves, jnp.ceil(num_moves * lost / ADAPTIVE_FULL_AT))
     return jnp.clip(count, max(1, num_moves // ADAPTIVE_FLOOR), num_moves).astype(jnp.int32)
 

@@ -112,11 +112,11 @@ def test_only_the_adaptive_count_of_movers_moves():
 def test_adaptive_movers_follow_what_the_step_told_the_particles():
     """A quarter of ``reward_moves`` where the increments are equal and the utterance was likely (e^-1 > 1/4),
     all of them where it was surprising (e^-3) or once the step keeps 99 % of the particle system or less,
-    proportionally between."""
-    spec = resolve(TASK, dataclasses.replace(CONFIG, n_reward=6, reward_moves=4))
+    proportionally between; all of them in the first ``rejuvenation_warmup`` steps."""
+    spec = resolve(TASK, dataclasses.replace(CONFIG, n_reward=6, reward_moves=4, rejuvenation_warmup=5))
     from birl_jax.particles import conditional_ess
 
-    count = jax.jit(lambda increment: moves.adaptive_movers(spec, jnp.zeros(6), increment))
+    count = jax.jit(lambda increment, step: moves.adaptive_movers(spec, jnp.zeros(6), increment, step))
     cases = [([0.0] * 6, 1), ([0.0, 0, 0, 0, 0, -1e-3], 1), ([0.0, 0, 0, 0, 0, -0.5], 4),
              ([0.0, -9, -9, -9, -9, -9], 4), ([-3.0] * 6, 4), ([-1.0] * 6, 1)]
     for increment, expected in cases:
@@ -124,7 +124,8 @@ def test_adaptive_movers_follow_what_the_step_told_the_particles():
         lost = 1 - float(conditional_ess(jnp.zeros(6), increment))
         surprised = np.log(np.mean(np.exp(np.asarray(increment, np.float64)))) < math.log(moves.ADAPTIVE_SURPRISE)
         rule = 4 if surprised else min(4, max(1, math.ceil(4 * lost / moves.ADAPTIVE_FULL_AT)))
-        assert int(count(increment)) == expected == rule, increment
+        assert int(count(increment, 6)) == expected == rule, increment
+        assert int(count(increment, 1)) == int(count(increment, 5)) == 4, increment  # the warm-up: every move
 
 
 def test_query_cache_follows_the_slots_a_move_writes():
