@@ -97,14 +97,16 @@ class LearnerConfig:
         the learner (a baseline that knows the words): the one table, never moved.
       reward_moves: reward particles moved per step (static, so shapes stay fixed);
         default ``max(1, n_reward // 10)``, at most ``n_reward``.
-      rejuvenation: how many reward particles move at a step: ``"fixed"`` (the default,
-        ``reward_moves`` every step) or ``"adaptive"`` (``reward_moves`` where the step's
+      rejuvenation: how many reward particles move at a step: ``"adaptive"`` (the default:
+        ``reward_moves`` in the first ``rejuvenation_warmup`` steps and where the step's
         utterance surprised the particles or reweighted them, down to a quarter where they all
-        predicted it alike and well: ``moves.adaptive_movers``; about 2x the default's steady
-        rate on the full-size sweep, but it learns slower on the 4 x 4 sweep, so it is not the
-        default: benchmarks/README.md).
+        predicted it alike and well: ``moves.adaptive_movers``) or ``"fixed"`` (``reward_moves``
+        every step, the learner before issue 26's third round). On the full-size sweep the
+        default's steady rate is about 1.2x the fixed one's, and on the 4 x 4 sweep and runs
+        0-9 of the full experiment it learns as fast (benchmarks/README.md).
       rejuvenation_warmup: under ``"adaptive"``, the number of first steps that make every reward
-        move (the exploration of the first steps, which the adaptive count slows); 0: none.
+        move: without it (0) the adaptive count slowed the first steps' exploration, 4.5 points
+        fewer runs solved at step 50 on the 4 x 4 sweep.
       prior_proposals: the fraction of reward proposals drawn afresh from the task's
         prior (an independence Metropolis-Hastings move: it crosses between modes that
         no chain of local mutations connects) instead of ``task.mutate``; 0 for local
@@ -137,10 +139,10 @@ class LearnerConfig:
     n_unknown: int = option(10, "unknown words in the default vocabulary", int)
     known_table: tuple[int, ...] | None = None
     reward_moves: int | None = option(None, "reward particles moved per step", int, shown="n_reward // 10, at least 1")
-    rejuvenation: str = option("fixed", "fixed (reward_moves every step) or adaptive (fewer where the "
-                               "particles predicted a step alike and well: faster, learns slower)", str)
-    rejuvenation_warmup: int = option(0, "steps in which every reward move is made before the adaptive count "
-                                      "applies (rejuvenation adaptive)", int)
+    rejuvenation: str = option("adaptive", "adaptive (every reward move in the warm-up and where a step surprised "
+                               "or reweighted the particles, a quarter where they predicted it alike and well) "
+                               "or fixed (reward_moves every step)", str)
+    rejuvenation_warmup: int = option(100, "first steps that make every reward move (rejuvenation adaptive)", int)
     prior_proposals: float = option(0.1, "fraction of reward proposals drawn from the prior (0: local only)",
                                     float)
     mixture_moves: int = option(2, "MH sweeps over the mixtures per step", int)

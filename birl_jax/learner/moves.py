@@ -83,10 +83,10 @@ def adaptive_movers(spec: LearnerSpec, log_weights: jax.Array, increment: jax.Ar
     """
     num_moves = spec.config.num_reward_moves
     lost = 1.0 - conditional_ess(log_weights, increment)
-    surprised = log_evidence_increment(log_weights, increment) < math.log(ADAPTIVE_SURPRISE)
+    every_move = log_evidence_increment(log_weights, increment) < math.log(ADAPTIVE_SURPRISE)  # surprised
     if step is not None:
-        surprised = surprised | (step <= spec.config.rejuvenation_warmup)
-    count = jnp.where(surprised, num_moves, jnp.ceil(num_moves * lost / ADAPTIVE_FULL_AT))
+        every_move = every_move | (step <= spec.config.rejuvenation_warmup)
+    count = jnp.where(every_move, num_moves, jnp.ceil(num_moves * lost / ADAPTIVE_FULL_AT))
     return jnp.clip(count, max(1, num_moves // ADAPTIVE_FLOOR), num_moves).astype(jnp.int32)
 
 
