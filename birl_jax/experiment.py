@@ -275,10 +275,14 @@ def describe(config: RunConfig) -> dict[str, Any]:
 
 def upgrade_description(description: dict[str, Any]) -> dict[str, Any]:
     """A stored ``run_config`` in today's form: ``learner.warm_start`` (always false, a field since removed)
-    dropped. Sweeps compare and read stored configurations through it, so older sweeps still resume and merge."""
+    dropped; ``learner.rejuvenation`` and ``rejuvenation_warmup``, where missing, those of the code that wrote
+    it (``"fixed"``: every move at every step; no warm-up), not today's defaults. Sweeps compare and read stored
+    configurations through it, so older sweeps still resume, merge and rerun as they ran."""
     learner = dict(description["learner"])
     if learner.pop("warm_start", False):
         raise ValueError("run_config.learner.warm_start true: warm-started proposals are no longer supported")
+    learner.setdefault("rejuvenation", "fixed")
+    learner.setdefault("rejuvenation_warmup", 0)
     return {**description, "learner": learner}
 
 

@@ -320,6 +320,15 @@ def test_a_stored_run_config_reads_back():
     assert sweep_identity({"run_config": older}) == sweep_identity({"run_config": stored})
     with pytest.raises(SweepError, match="warm_start true"):
         sweep_identity({"run_config": {**stored, "learner": {**stored["learner"], "warm_start": True}}})
+    # one written before the rejuvenation fields reads back as the learner that wrote it (every move at every
+    # step), not as today's default, and so differs from today's default for --resume and merge
+    before = {key: value for key, value in stored["learner"].items() if not key.startswith("rejuvenation")}
+    old_learner = config_from_description(task, {**stored, "learner": before}).learner
+    assert (old_learner.rejuvenation, old_learner.rejuvenation_warmup) == ("fixed", 0)
+    assert sweep_identity({"run_config": {**stored, "learner": before}}) != sweep_identity({"run_config": stored})
+    fixed = json.loads(json.dumps(describe(RunConfig(learner=LearnerConfig(rejuvenation="fixed",
+                                                                            rejuvenation_warmup=0)))))
+    assert sweep_identity({"run_config": {**stored, "learner": before}}) == sweep_identity({"run_config": fixed})
 
 
 def test_rerun_reproduces_then_varies_a_sweep(reference, capsys):
