@@ -41,7 +41,9 @@ import pytest
 REFERENCE_COMMIT = "df37516d4ce369825609116d6ab7d8a7e7b6c550"
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DATA = os.path.join(ROOT, "tests", "data", "bit_identity")
-COMMON = ["--seed", "0", "--batch-runs", "2", "--chunk-runs", "4"]
+# One run per group: the programs compile faster than vmapped pairs (about 5 s a case, recorded and compared);
+# that a run in a batch gives the numbers of the run alone is tests/learner/test_against_exact.py's.
+COMMON = ["--seed", "0", "--batch-runs", "1", "--chunk-runs", "4"]
 CASES = {
     # The 4 x 4 object task, 2 profiles x 4 runs x 60 steps of active queries (pure prior, history scheme,
     # profile-table pairs, collapsed scoring: the default learner). Random queries are object3_map's: a second
