@@ -196,40 +196,50 @@ def serve(session: TeachSession, host: str = "127.0.0.1", port: int = 8765, toke
         if server is not None:  # a moment for the other tabs to see the session end, then stop
             threading.Timer(STOP_DELAY_S, lambda: setattr(server, "should_exit", True)).start()
 
-    class Server(uvicorn.Server):  # its signals are caught below, from before the URL is printed
+    class Server(uvicorn.Server):  # its signals are caught by ``_stopping_on_signals``, not by uvicorn
         @contextlib.contextmanager
         def capture_signals(self):
             yield
 
     app = make_app(session, token, on_done)
     server = Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
+    with _stopping_on_signals(server):
+        if not is_loopback(host):
+            announce(f"birl-jax teach: warning: --host {host} listens beyond this machine; the page and its token "
+                     "travel in clear (plain HTTP): anyone on the network path can read the token and answer. Use "
+                     "it on a network you trust, or keep the default 127.0.0.1 and forward the port over SSH")
+        announce(f"birl-jax teach: open http://{shown_host}:{actual}/?token={token}")
+        announce(f"birl-jax teach: logging to {session.log_path}; compiling the learner...")
+        threading.Thread(target=_prepare_quietly, args=(session, announce), daemon=True).start()
+        try:
+            server.run(sockets=[sock])
+        finally:
+            sock.close()
+    return result or None
+
+
+@contextlib.contextmanager
+def _stopping_on_signals(server):
+    """SIGINT and SIGTERM stop ``server`` as uvicorn's own handling does (the second at once), from here on, not
+    from when its event loop runs: a Ctrl-C in between (the URL printed, the loop starting) once left the server
+    serving, under load (asyncio's own SIGINT handler is set up there). Once it has stopped, each signal caught
+    has its usual effect (a SIGINT raises ``KeyboardInterrupt``)."""
     caught: list[int] = []
 
-    def on_signal(signum, frame):  # uvicorn's own handling (twice: at once), at any moment of its start-up
+    def on_signal(signum, frame):
         caught.append(signum)
         server.force_exit = server.should_exit
         server.should_exit = True
 
-    # Caught from here on, not from when uvicorn's event loop runs: a Ctrl-C in between (the URL printed, the
-    # loop starting) once left the server running, under load (asyncio's own SIGINT handler is set up there).
     handled = (signal.SIGINT, signal.SIGTERM) if threading.current_thread() is threading.main_thread() else ()
     previous = {signum: signal.signal(signum, on_signal) for signum in handled}
-    if not is_loopback(host):
-        announce(f"birl-jax teach: warning: --host {host} listens beyond this machine; the page and its token travel "
-                 "in clear (plain HTTP): anyone on the network path can read the token and answer. Use it on a "
-                 "network you trust, or keep the default 127.0.0.1 and forward the port over SSH")
-    announce(f"birl-jax teach: open http://{shown_host}:{actual}/?token={token}")
-    announce(f"birl-jax teach: logging to {session.log_path}; compiling the learner...")
-    threading.Thread(target=_prepare_quietly, args=(session, announce), daemon=True).start()
     try:
-        server.run(sockets=[sock])
+        yield
     finally:
-        sock.close()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
-    for signum in reversed(caught):  # as uvicorn does: each signal's own effect, now that the server stopped
+    for signum in reversed(caught):
         signal.raise_signal(signum)
-    return result or None
 
 
 def _prepare_quietly(session: TeachSession, announce) -> None:
