@@ -76,10 +76,10 @@ def adaptive_movers(spec: LearnerSpec, log_weights: jax.Array, increment: jax.Ar
     predicted alike and well (late in a run) a quarter, which keeps them exploring. The sampler stays valid
     whatever the count: each move is a Metropolis-Hastings kernel that leaves the step's target invariant,
     the movers are drawn independently of their values, and the count is a function of the particle system
-    before the moves.
+    before the moves (and of the step count).
 
-    ``step``: ``[]`` the number of steps taken, this one included (``history.count``); the first
-    ``rejuvenation_warmup`` steps move every mover (None: no warm-up).
+    ``step``: ``[]`` the steps in the history, this one included (``history.count``); while it is at most
+    ``rejuvenation_warmup`` every mover moves (None: no warm-up).
     """
     num_moves = spec.config.num_reward_moves
     lost = 1.0 - conditional_ess(log_weights, increment)
