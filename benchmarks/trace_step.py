@@ -30,8 +30,7 @@ import time
 
 
 def self_times(trace_file: str) -> tuple[collections.Counter, collections.Counter]:
-    """``(microseconds of self time, number of events)`` per event name, over every thread of a
-    ``trace.json.gz``."""
+    """``(microseconds of self time, number of runs)`` per op name, over every thread of a ``trace.json.gz``."""
     with gzip.open(trace_file) as f:
         events = [e for e in json.load(f)["traceEvents"] if e.get("ph") == "X"]
     by_thread = collections.defaultdict(list)
@@ -45,11 +44,12 @@ def self_times(trace_file: str) -> tuple[collections.Counter, collections.Counte
         for event in thread:
             while stack and stack[-1]["ts"] + stack[-1]["dur"] <= event["ts"]:
                 stack.pop()
+            name = event["name"].removeprefix("end: ")  # an asynchronous op's completion: its time is the op's
             if stack:
-                totals[stack[-1]["name"]] -= event["dur"]
-            totals[event["name"]] += event["dur"]
-            counts[event["name"]] += 1
-            stack.append(event)
+                totals[stack[-1]["_name"]] -= event["dur"]
+            totals[name] += event["dur"]
+            counts[name] += name == event["name"]
+            stack.append({**event, "_name": name})
     return totals, counts
 
 
@@ -106,11 +106,11 @@ def main() -> None:
         jax.profiler.stop_trace()
         totals, counts = self_times(glob.glob(f"{folder}/**/*.trace.json.gz", recursive=True)[0])
     made_by, lines = op_names(traced.as_text())
-    ops = {name: us for name, us in totals.items() if name.replace("end: ", "") in lines}
+    ops = {name: us for name, us in totals.items() if name in lines}
     per_step = 1e-3 / args.steps  # microseconds in the trace -> ms per step
     by_operation: collections.Counter = collections.Counter()
     for name, us in ops.items():
-        by_operation[made_by.get(name.replace("end: ", ""), "(no op name)")] += us
+        by_operation[made_by.get(name, "(no op name)")] += us
     print(f"{args.filled} filled, {args.steps} steps: {1e3 * wall:.2f} ms a step (wall), "
           f"{per_step * sum(ops.values()):.2f} ms of op self time")
     print("\n| ms a step | JAX operation |\n|---|---|")
@@ -118,7 +118,7 @@ def main() -> None:
         print(f"| {per_step * us:.3f} | {name} |")
     print("\n| ms a step | runs a step | HLO op |\n|---|---|---|")
     for name, us in collections.Counter(ops).most_common(args.top):
-        print(f"| {per_step * us:.3f} | {counts[name] / args.steps:g} | `{lines[name.replace('end: ', '')][:110]}` |")
+        print(f"| {per_step * us:.3f} | {counts[name] / args.steps:g} | `{lines[name][:110]}` |")
 
 
 if __name__ == "__main__":

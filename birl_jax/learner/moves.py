@@ -64,7 +64,7 @@ ADAPTIVE_SURPRISE = 0.25  # or where the particles gave the step's utterance a p
 ADAPTIVE_FLOOR = 4  # and at least a quarter of them
 
 
-def adaptive_movers(spec: LearnerSpec, log_weights: jax.Array, increment: jax.Array, step=None) -> jax.Array:
+def adaptive_movers(spec: LearnerSpec, log_weights: jax.Array, increment: jax.Array, step) -> jax.Array:
     """``[]`` int32: how many reward particles move at a step under ``rejuvenation = "adaptive"``.
 
     All ``reward_moves`` where the particles found the step's utterance surprising (their predictive
@@ -79,13 +79,12 @@ def adaptive_movers(spec: LearnerSpec, log_weights: jax.Array, increment: jax.Ar
     before the moves (and of the step count).
 
     ``step``: ``[]`` the steps in the history, this one included (``history.count``); while it is at most
-    ``rejuvenation_warmup`` every mover moves (None: no warm-up).
+    ``rejuvenation_warmup`` every mover moves.
     """
     num_moves = spec.config.num_reward_moves
     lost = 1.0 - conditional_ess(log_weights, increment)
-    every_move = log_evidence_increment(log_weights, increment) < math.log(ADAPTIVE_SURPRISE)  # surprised
-    if step is not None:
-        every_move = every_move | (step <= spec.config.rejuvenation_warmup)
+    surprised = log_evidence_increment(log_weights, increment) < math.log(ADAPTIVE_SURPRISE)
+    every_move = surprised | (step <= spec.config.rejuvenation_warmup)
     count = jnp.where(every_move, num_moves, jnp.ceil(num_moves * lost / ADAPTIVE_FULL_AT))
     return jnp.clip(count, max(1, num_moves // ADAPTIVE_FLOOR), num_moves).astype(jnp.int32)
 
