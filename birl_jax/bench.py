@@ -14,8 +14,9 @@ ends in ``block_until_ready``; times are medians of ``repeats`` calls.
   28 MB of 1000 particles' rewards on the object task do here; a roof measured
   over 256 MiB of DRAM read 0.85 to 1.99).
 - **The step stage by stage**, on the state of a real run after each
-  ``filled`` count of steps, as the run pays it: inside the run's own scan (a
-  stretch of ``STRETCH`` steps timed, divided by its length), the step is cut
+  ``filled`` count of steps, as the run pays it: inside a loop of the run's own
+  step (a stretch of ``STRETCH`` steps timed, divided by its length; the whole
+  step's loop also takes the run to each count), the step is cut
   after each of its pieces: the robot's question (``experiment.make_ask``),
   the teacher, each of the learner kernel's own stages
   (``learner.history.Stages``; another scheme's learner is one piece), then
@@ -165,29 +166,28 @@ def _prefix_step(task, steps, stop: int) -> Callable:
     return step
 
 
-def _scanned(step: Callable) -> Callable:
-    """``jit(advance)``: ``STRETCH`` steps of ``step(context, carry, t) -> carry`` in a scan from ``times``."""
-    return jax.jit(lambda context, carry, times: jax.lax.scan(lambda c, s: (step(context, c, s), None), carry,
-                                                             times)[0])
+def _looped(step: Callable) -> Callable:
+    """``jit(advance)``: ``advance(context, carry, start, stop)`` runs ``step(context, carry, t) -> carry`` for
+    ``t = start .. stop - 1`` in one loop (dynamic bounds: one program whatever the stretch)."""
+    return jax.jit(lambda context, carry, start, stop: jax.lax.fori_loop(
+        start, stop, lambda t, c: step(context, c, t), carry))
 
 
 def _cuts(task, steps) -> dict[str, Callable]:
-    """The jitted scanned step cut after each piece, by the piece's name (the last: the whole run step)."""
+    """The jitted looped step cut after each piece, by the piece's name (the last: the whole run step)."""
     whole = lambda context, carry, t: steps.step(context, carry, t)[0]  # noqa: E731
     history = steps.learner.spec.config.scheme == "history"
     names = PIECES[:-1] if history else (ASK, TEACHER, "learner step", METRICS)
     cuts = [_prefix_step(task, steps, stop) for stop in range(1, len(names))] + [whole]
-    return dict(zip(names, map(_scanned, cuts)))
+    return dict(zip(names, map(_looped, cuts)))
 
 
 def _piece_seconds(cuts: dict[str, Callable], context, carry, t, repeats: int) -> dict[str, float]:
     """Each piece's cost as the run's scan pays it: the step cut after that piece less the step cut before it,
     their sum, and the whole step timed apart (the last cut again), seconds per step."""
-    times = jnp.arange(STRETCH, dtype=jnp.int32) + t
-
     def seconds(advance):
-        jax.block_until_ready(advance(context, carry, times))  # compiled on the first count, then warm
-        return median_time(lambda: advance(context, carry, times), repeats) / STRETCH
+        jax.block_until_ready(advance(context, carry, t, t + STRETCH))  # compiled on the first count, then warm
+        return median_time(lambda: advance(context, carry, t, t + STRETCH), repeats) / STRETCH
 
     cumulative = [seconds(advance) for advance in cuts.values()]
     pieces = dict(zip(cuts, np.diff([0.0, *cumulative]).tolist()))
@@ -205,14 +205,11 @@ def profile_step(task, config: RunConfig, filled: Sequence[int] = (10, 150, 300)
     steps = make_run_steps(task, make_learner(task, config.learner), config)
     context, carry, _ = jax.jit(steps.start)(jax.random.key_data(run_key(0, 0)), jnp.asarray(pure_mixture(profile)))
 
-    @jax.jit
-    def advance(context, carry, start, stop):  # dynamic bounds: one compilation for every stretch
-        return jax.lax.fori_loop(start, stop, lambda t, c: steps.step(context, c, t)[0], carry)
-
     cuts = _cuts(task, steps)  # compiled once, timed at every filled count
+    advance = list(cuts.values())[-1]  # the whole step's cut: it also takes the run to each filled count
     out, done = {}, 0
     for count in sorted(filled):
-        carry = advance(context, carry, done, count)
+        carry = advance(context, carry, jnp.int32(done), jnp.int32(count))
         done = count
         out[count] = _piece_seconds(cuts, context, carry, jnp.int32(count), repeats)
     return out
