@@ -183,8 +183,9 @@ def _cuts(task, steps) -> dict[str, Callable]:
 
 
 def _piece_seconds(cuts: dict[str, Callable], context, carry, t, repeats: int) -> dict[str, float]:
-    """Each piece's cost as the run's scan pays it: the step cut after that piece less the step cut before it,
-    their sum, and the whole step timed apart (the last cut again), seconds per step."""
+    """Each piece's cost as the run pays it (a ``STRETCH``-step loop of its step from ``t``): the step cut after
+    that piece less the step cut before it, their sum, and the whole step timed apart (the last cut again),
+    seconds per step."""
     def seconds(advance):
         jax.block_until_ready(advance(context, carry, t, t + STRETCH))  # compiled on the first count, then warm
         return median_time(lambda: advance(context, carry, t, t + STRETCH), repeats) / STRETCH
