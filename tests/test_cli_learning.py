@@ -11,6 +11,9 @@ from birl_jax.cli import main
 from birl_jax.metrics import METRIC_NAMES
 
 TINY = ["--n-reward", "20", "--reward-moves", "4", "--n-tables", "16", "--n-unknown", "2"]
+# The chain runs below share this length: a run's program is compiled for its number of steps, and runs of one
+# length (and strategy) share one program, compiled once for the whole suite (the persistent cache).
+STEPS = ["--steps", "5"]
 
 
 def test_run_prints_metrics_and_writes_a_plot(tmp_path, capsys):
@@ -35,15 +38,15 @@ def test_run_says_how_many_steps_no_particle_explained(capsys, monkeypatch):
         return result
 
     monkeypatch.setattr(birl_jax.runner, "run_batch", two_impossible)
-    assert main(["run", "--task", "chain", "--epsilon", "0", "--steps", "6", "--print-every", "6", *TINY]) == 0
+    assert main(["run", "--task", "chain", *STEPS, "--print-every", "5", *TINY]) == 0
     line = [line for line in capsys.readouterr().out.splitlines() if line.startswith("impossible steps:")]
-    assert len(line) == 1 and "2 of 6: no particle could explain them" in line[0] and "dropped" in line[0]
+    assert len(line) == 1 and "2 of 5: no particle could explain them" in line[0] and "dropped" in line[0]
 
 
 def test_sweep_writes_the_contract_files(tmp_path, capsys):
     out = tmp_path / "sweep"
     assert main(["sweep", "--task", "chain", "--profiles", "1,3", "--strategies", "active,random", "--runs", "3",
-                 "--steps", "5", "--seed", "0", "--chunk-runs", "2", "--out", str(out), *TINY]) == 0
+                 *STEPS, "--seed", "0", "--chunk-runs", "2", "--out", str(out), *TINY]) == 0
     metrics = np.load(out / "metrics.npz")
     assert sorted(metrics.files) == sorted(METRIC_NAMES)
     with zipfile.ZipFile(out / "metrics.npz") as archive:  # deflated: the full experiment's file is committed
@@ -78,7 +81,7 @@ def test_sweep_writes_the_contract_files(tmp_path, capsys):
 
 
 def test_sweep_is_a_pure_function_of_config_and_seed(tmp_path):
-    args = ["sweep", "--task", "chain", "--profiles", "3", "--strategies", "random", "--runs", "2", "--steps", "4",
+    args = ["sweep", "--task", "chain", "--profiles", "3", "--strategies", "random", "--runs", "2", *STEPS,
             *TINY]
     assert main([*args, "--out", str(tmp_path / "a"), "--chunk-runs", "1"]) == 0
     assert main([*args, "--out", str(tmp_path / "b"), "--chunk-runs", "2"]) == 0
@@ -89,13 +92,13 @@ def test_sweep_is_a_pure_function_of_config_and_seed(tmp_path):
 
 def test_config_file_and_flag_override(tmp_path):
     config = tmp_path / "sweep.toml"
-    config.write_text('profiles = [2]\nstrategies = "random"\nruns = 2\nsteps = 3\nn_reward = 12\nreward_moves = 2\n'
-                      'n_tables = 8\nn_unknown = 1\n')
+    config.write_text('profiles = [2]\nstrategies = "random"\nruns = 2\nsteps = 5\nn_reward = 20\nreward_moves = 4\n'
+                      'n_tables = 16\nn_unknown = 2\n')  # TINY and STEPS: the program of the other chain sweeps
     out = tmp_path / "out"
     assert main(["sweep", "--task", "chain", "--config", str(config), "--runs", "1", "--out", str(out)]) == 0
     resolved = json.loads((out / "config.json").read_text())
     assert resolved["runs"] == 1 and resolved["profiles"] == [2]
-    assert resolved["run_config"]["learner"]["n_reward"] == 12
+    assert resolved["run_config"]["learner"]["n_reward"] == 20 and resolved["run_config"]["steps"] == 5
 
 
 def test_replay_particles_json(tmp_path, capsys):
@@ -150,7 +153,7 @@ def test_bad_config_file(tmp_path, capsys):
 def test_query_plan_walks_and_compares_paired(tmp_path, capsys):
     out = tmp_path / "walking"
     assert main(["sweep", "--task", "chain", "--profiles", "3", "--strategies", "active,random", "--query", "plan",
-                 "--runs", "3", "--steps", "6", "--out", str(out), *TINY]) == 0
+                 "--runs", "3", *STEPS, "--out", str(out), *TINY]) == 0
     conditions = json.loads((out / "conditions.json").read_text())
     assert [c["strategy"] for c in conditions] == ["plan", "walk"]
     capsys.readouterr()
@@ -166,9 +169,9 @@ def test_a_sweep_that_failed_before_its_first_chunk_does_not_block_the_retry(tmp
     (out / "chunks").mkdir(parents=True)
     (out / "config.json").write_text(json.dumps({"runs": 99}))  # what a crash while compiling leaves
     assert main(["sweep", "--task", "chain", "--profiles", "3", "--strategies", "random", "--runs", "1",
-                 "--steps", "3", "--out", str(out), *TINY]) == 0
+                 *STEPS, "--out", str(out), *TINY]) == 0
     assert "no chunk yet (a start that failed): starting afresh" in capsys.readouterr().err
     assert json.loads((out / "config.json").read_text())["runs"] == 1
     assert main(["sweep", "--task", "chain", "--profiles", "3", "--strategies", "random", "--runs", "1",
-                 "--steps", "3", "--out", str(out), *TINY]) == 2  # now it holds results: refused without --resume
+                 *STEPS, "--out", str(out), *TINY]) == 2  # now it holds results: refused without --resume
     assert "--resume" in capsys.readouterr().err
