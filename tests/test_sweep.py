@@ -180,7 +180,7 @@ def _copy_as(source, target, **changes):
 
 def test_merge_of_disjoint_run_ranges_equals_one_sweep(reference, tmp_path, capsys):
     first, second, merged = (str(tmp_path / name) for name in ("first", "second", "merged"))
-    active = [*SWEEP, "--strategies", "active"]  # one runner to compile per sweep
+    active = [*SWEEP, "--strategies", "active", "--chunk-runs", "2"]  # the reference's program: no compilation
     assert main([*active, "--runs", "1", "--out", first]) == 0
     assert main([*active, "--runs", "3", "--first-run", "1", "--out", second]) == 0
     assert main(["merge", second, first, "--out", merged]) == 0
@@ -337,9 +337,10 @@ def test_rerun_reproduces_then_varies_a_sweep(reference, capsys):
     assert main(["rerun", reference, "--runs", "1:1,3", "0:2"]) == 0
     out = capsys.readouterr().out
     assert out.count("bit-identical to the sweep") == 2 and "learner changes: none" in out
-    assert main(["rerun", reference, "--runs", "1:1-3", "--set", "prior_proposals=0.5", "--json"]) == 0
+    # two runs, as the reference's chunks hold (its program then serves the rerun as swept: no compilation)
+    assert main(["rerun", reference, "--runs", "1:2-3", "--set", "prior_proposals=0.5", "--json"]) == 0
     records = json.loads(capsys.readouterr().out)
-    assert records["set"] == {"prior_proposals": 0.5} and [r["run"] for r in records["records"]] == [1, 2, 3]
+    assert records["set"] == {"prior_proposals": 0.5} and [r["run"] for r in records["records"]] == [2, 3]
     assert main(["rerun", reference, "--runs", "1:1", "--set", "n_particles=3"]) == 2
     assert "n_particles not a learner field; allowed:" in capsys.readouterr().err
     assert main(["rerun", reference, "--runs", "1:1", "--set", "prior_proposals=2"]) == 2
