@@ -18,11 +18,12 @@ STEPS = ["--steps", "5"]
 
 def test_run_prints_metrics_and_writes_a_plot(tmp_path, capsys):
     plot = tmp_path / "run.png"
-    assert main(["run", "--task", "object_collecting", "--size", "2", "--n-classes", "1", "--profile", "3",
-                 "--steps", "4", "--print-every", "2", "--plot", str(plot), *TINY]) == 0
+    # the notebook's tiny run (tests/test_notebook.py): the two share their program
+    assert main(["run", "--task", "object_collecting", "--size", "2", "--profile", "3", "--steps", "6",
+                 "--print-every", "3", "--plot", str(plot), "--n-reward", "20", "--n-unknown", "2"]) == 0
     out = capsys.readouterr().out
     lines = [line.split() for line in out.splitlines() if line.strip()[:1].isdigit()]
-    assert [int(line[0]) for line in lines] == [0, 2, 4]
+    assert [int(line[0]) for line in lines] == [0, 3, 6]
     assert plot.exists() and plot.stat().st_size > 1000
     assert "impossible steps" not in out
 
