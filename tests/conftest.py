@@ -14,6 +14,9 @@ os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")
 # the same programs: JAX's persistent cache turns the repeats into disk reads. Same program, same bits.
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
                       os.path.join(os.path.dirname(os.path.dirname(__file__)), ".pytest_cache", "jax"))
+# Programs of every size: the two xdist workers and the subprocesses compile many of the same small ones (5 % of
+# the CPU time on the eager-heavy files, measured cold; benchmarks/README.md).
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 settings.register_profile(
     "default", deadline=None, max_examples=25,

@@ -189,16 +189,16 @@ def test_planner_conditions_and_their_errors(tmp_path, capsys):
 
     # several worlds in one sweep: each condition names its task, worlds outermost; comparisons per world
     both = tmp_path / "worlds"
-    args = [*base, str(both), "--planners", "greedy,signal-uncertainty"]
+    args = [*base, str(both), "--planners", "random,signal-uncertainty"]  # gridworld:3's: compiled above
     args[args.index("gridworld:3")] = "gridworld:3,gridworld:2"
     assert main(args) == 0
     conditions = json.loads((both / "conditions.json").read_text())
     assert [(c["task"], c["planner"]) for c in conditions] == [
-        ("gridworld:3", "greedy"), ("gridworld:3", "signal-uncertainty"),
-        ("gridworld:2", "greedy"), ("gridworld:2", "signal-uncertainty")]
+        ("gridworld:3", "random"), ("gridworld:3", "signal-uncertainty"),
+        ("gridworld:2", "random"), ("gridworld:2", "signal-uncertainty")]
     assert np.load(both / "metrics.npz")["tasks_right"].shape == (4, 2, 21)
     capsys.readouterr()
-    assert main(["summary", str(both), "--compare", "signal-uncertainty,greedy", "--json"]) == 0
+    assert main(["summary", str(both), "--compare", "signal-uncertainty,random", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)["comparison"]["rows"]
     assert [row["task"] for row in rows] == ["gridworld:3", "gridworld:2"] and rows[0]["pairs"] == 2
     assert main(["run", "--task", "gridworld:3,gridworld:2", "--signals", EASY, "--steps", "5"]) == 2
