@@ -16,7 +16,8 @@ import numpy as np
 from birl_jax.mdp import optimal_action_mask, value_iteration
 
 # A small session, so that a test compiles quickly: 3 x 3 grid, 60 reward particles, two unknown words.
-SMALL = ["--size", "3", "--n-reward", "60", "--words", "ba,ko"]
+# test_teach.small_options' session: the servers and terminals started below load the in-process tests' programs
+SMALL = ["--size", "3", "--n-reward", "60", "--max-steps", "40", "--words", "ba,ko"]
 WRONG_WORD = "ba"  # the scripted teacher says "ba" for WRONG: a word the learner must learn
 
 
