@@ -68,9 +68,10 @@ def median_time(fn: Callable[[], Any], repeats: int) -> float:
 
 
 def median_seconds(fn: Callable, *args, repeats: int = 5) -> tuple[float, float]:
-    """``(compile seconds, median run seconds)`` of ``jit(fn)(*args)``, compiled ahead of time."""
+    """``(compile seconds, median run seconds)`` of ``jit(fn)(*args)``, compiled ahead of time (``fn`` itself
+    where it is jitted already: the very program, e.g. a sweep's, not one that wraps it)."""
     start = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
+    compiled = (fn if hasattr(fn, "lower") else jax.jit(fn)).lower(*args).compile()
     compile_s = time.perf_counter() - start
     jax.block_until_ready(compiled(*args))  # warm-up
     return compile_s, median_time(lambda: compiled(*args), repeats)

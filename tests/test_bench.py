@@ -8,13 +8,14 @@ import pytest
 from birl_jax.bench import PIECES, WHOLE
 from birl_jax.cli import main
 
-TINY = ["--task", "chain", "--n-reward", "16", "--reward-moves", "4", "--n-unknown", "2", "--steps", "12",
-        "--runs", "1", "--repeats", "1"]
+# tests/test_cli_learning.py's chain learner (the joint coupling) and length: its run program is this one's
+TINY = ["--task", "chain", "--n-reward", "20", "--reward-moves", "4", "--n-tables", "16", "--n-unknown", "2",
+        "--steps", "10", "--runs", "1", "--repeats", "1"]
 
 
 def test_bench_json_has_the_contract_keys(capsys):
     """One bench on a tiny chain: the keys, every stage of the kernel timed, their sum beside the whole step."""
-    assert main(["bench", *TINY, "--coupling", "mean", "--filled", "6", "--json"]) == 0
+    assert main(["bench", *TINY, "--filled", "6", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     for key in ("seed_steps_per_s", "compile_s", "vi_backups_per_s", "roof_fraction", "roof_bytes_per_s"):
         assert isinstance(result[key], float) and result[key] > 0, key

@@ -12,8 +12,9 @@ from birl_jax.metrics import METRIC_NAMES
 
 TINY = ["--n-reward", "20", "--reward-moves", "4", "--n-tables", "16", "--n-unknown", "2"]
 # The chain runs below share this length: a run's program is compiled for its number of steps, and runs of one
-# length (and strategy) share one program, compiled once for the whole suite (the persistent cache).
-STEPS = ["--steps", "5"]
+# length (and strategy) share one program, compiled once for the whole suite (the persistent cache); the bench's
+# test (tests/test_bench.py) times this one too.
+STEPS = ["--steps", "10"]
 
 
 def test_run_prints_metrics_and_writes_a_plot(tmp_path, capsys):
@@ -39,9 +40,9 @@ def test_run_says_how_many_steps_no_particle_explained(capsys, monkeypatch):
         return result
 
     monkeypatch.setattr(birl_jax.runner, "run_batch", two_impossible)
-    assert main(["run", "--task", "chain", *STEPS, "--print-every", "5", *TINY]) == 0
+    assert main(["run", "--task", "chain", *STEPS, "--print-every", "10", *TINY]) == 0
     line = [line for line in capsys.readouterr().out.splitlines() if line.startswith("impossible steps:")]
-    assert len(line) == 1 and "2 of 5: no particle could explain them" in line[0] and "dropped" in line[0]
+    assert len(line) == 1 and "2 of 10: no particle could explain them" in line[0] and "dropped" in line[0]
 
 
 def test_sweep_writes_the_contract_files(tmp_path, capsys):
@@ -53,7 +54,7 @@ def test_sweep_writes_the_contract_files(tmp_path, capsys):
     with zipfile.ZipFile(out / "metrics.npz") as archive:  # deflated: the full experiment's file is committed
         assert {info.compress_type for info in archive.infolist()} == {zipfile.ZIP_DEFLATED}
     for name in METRIC_NAMES:
-        assert metrics[name].shape == (4, 3, 6)
+        assert metrics[name].shape == (4, 3, 11)
         assert np.all(np.isfinite(metrics[name]))
     conditions = json.loads((out / "conditions.json").read_text())
     assert [(c["profile"], c["strategy"]) for c in conditions] == [(1, "active"), (1, "random"), (3, "active"), (3, "random")]
@@ -93,13 +94,13 @@ def test_sweep_is_a_pure_function_of_config_and_seed(tmp_path):
 
 def test_config_file_and_flag_override(tmp_path):
     config = tmp_path / "sweep.toml"
-    config.write_text('profiles = [2]\nstrategies = "random"\nruns = 2\nsteps = 5\nn_reward = 20\nreward_moves = 4\n'
+    config.write_text('profiles = [2]\nstrategies = "random"\nruns = 2\nsteps = 10\nn_reward = 20\nreward_moves = 4\n'
                       'n_tables = 16\nn_unknown = 2\n')  # TINY and STEPS: the program of the other chain sweeps
     out = tmp_path / "out"
     assert main(["sweep", "--task", "chain", "--config", str(config), "--runs", "1", "--out", str(out)]) == 0
     resolved = json.loads((out / "config.json").read_text())
     assert resolved["runs"] == 1 and resolved["profiles"] == [2]
-    assert resolved["run_config"]["learner"]["n_reward"] == 20 and resolved["run_config"]["steps"] == 5
+    assert resolved["run_config"]["learner"]["n_reward"] == 20 and resolved["run_config"]["steps"] == 10
 
 
 def test_replay_particles_json(tmp_path, capsys):
