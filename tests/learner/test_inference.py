@@ -208,7 +208,7 @@ def test_replay_is_finite_or_refused(steps, epsilon):
 def test_a_noiseless_learner_taught_by_a_noisy_teacher_drops_nothing_and_carries_no_nan():
     """A learner told epsilon = 0, a teacher at 0.5: the noise floor explains the contradictions as noise."""
     config = RunConfig(learner=LearnerConfig(n_reward=16, reward_moves=4, n_tables=16, n_unknown=1, epsilon=0.0),
-                       steps=15, teacher_epsilon=0.5)
+                       steps=15, teacher_epsilon=0.5, batch_runs=1)  # one run a group: batching is not what is tested
     metrics, _, info = run_batch(make_runner(chain(5), config), 0, [0, 1], pure_mixture(3))
     assert not info["impossible"].any()
     for name, value in metrics.items():
@@ -220,7 +220,7 @@ def test_a_noiseless_teacher_is_learned():
     """epsilon 0, learner and teacher, every profile: no step dropped, every run solved (before the noise floor the
     particles froze at the first answer none of them explained: 199 of 200 steps dropped on the chain)."""
     config = RunConfig(learner=LearnerConfig(n_reward=100, reward_moves=10, epsilon=0.0), steps=30,
-                       teacher_epsilon=0.0)
+                       teacher_epsilon=0.0, batch_runs=1)  # the two runs alone (the default groups 8 of them)
     runner = make_runner(chain(5), config)
     for profile in range(1, 9):
         metrics, _, info = run_batch(runner, 0, [0, 1], pure_mixture(profile))
@@ -351,7 +351,7 @@ def test_diagnosis_tells_a_lock_in_from_an_ambiguity(tmp_path):
 
     task = chain(5)
     config = RunConfig(learner=LearnerConfig(n_reward=20, reward_moves=4, n_unknown=1), steps=12,
-                       known=("profile", "words"))  # the diagnosis of a baseline that knows the protocol
+                       known=("profile", "words"), batch_runs=1)  # the diagnosis of a baseline that knows the protocol
     out = tmp_path / "s"
     run_sweep(task, config, [3], ["active"], runs=1, seed=0, out=str(out))
     # --known is recorded, and a resumed sweep of it compares equal to the stored configuration
