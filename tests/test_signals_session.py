@@ -113,10 +113,11 @@ def test_config_errors_name_the_field():
 
 
 def test_run_and_sweep_commands(tmp_path, capsys):
-    assert main(["run", "--task", "gridworld:3", "--signals", EASY, "--steps", "40", "--print-every", "20",
+    # 30 steps, as the sweep below and the logged session: the same length shares programs (persistent cache)
+    assert main(["run", "--task", "gridworld:3", "--signals", EASY, "--steps", "30", "--print-every", "15",
                  "--plot", str(tmp_path / "run.png")]) == 0
     out = capsys.readouterr().out
-    assert [int(line.split()[0]) for line in out.splitlines() if line.strip()[:1].isdigit()] == [0, 20, 40]
+    assert [int(line.split()[0]) for line in out.splitlines() if line.strip()[:1].isdigit()] == [0, 15, 30]
     assert (tmp_path / "run.png").stat().st_size > 1000
     assert main(["run", "--task", "gridworld:3", "--signals", EASY, "--strategy", "active"]) == 2
     assert "--strategy: a world task's robot is driven by --planner" in capsys.readouterr().err
@@ -159,15 +160,15 @@ def test_run_and_sweep_commands(tmp_path, capsys):
 
 def test_a_logged_session_replays_to_the_run_s_posterior(tmp_path, capsys, easy):
     log = tmp_path / "session.jsonl"
-    assert main(["run", "--task", "gridworld:3", "--signals", EASY, "--steps", "60", "--log", str(log)]) == 0
+    assert main(["run", "--task", "gridworld:3", "--signals", EASY, "--steps", "30", "--log", str(log)]) == 0
     lines = log.read_text().splitlines()
-    assert json.loads(lines[0])["format"] == "birl_jax.signals.session" and len(lines) == 61
+    assert json.loads(lines[0])["format"] == "birl_jax.signals.session" and len(lines) == 31
     step = json.loads(lines[5])
     assert len(step["signal"]) == 2 and {"state", "action", "meaning", "target"} <= set(step)
     capsys.readouterr()
     assert main(["replay", str(log), "--json"]) == 0
     replayed = json.loads(capsys.readouterr().out)
-    run = run_batch(signals_runner(gridworld(3), easy, SignalsConfig(signals=EASY, steps=60)), 0, [0], np.zeros(8))
+    run = run_batch(signals_runner(gridworld(3), easy, SignalsConfig(signals=EASY, steps=30)), 0, [0], np.zeros(8))
     np.testing.assert_array_equal(np.asarray(replayed["log_lik"], np.float32), run.info["final_log_lik"][0])
     assert replayed["tasks_right"] == run.metrics["tasks_right"][0, -1]
     assert abs(sum(replayed["posterior"]) - 1) < 1e-5
