@@ -337,7 +337,7 @@ def test_rerun_reproduces_then_varies_a_sweep(reference, capsys):
     assert main(["rerun", reference, "--runs", "1:1,3", "0:2"]) == 0
     out = capsys.readouterr().out
     assert out.count("bit-identical to the sweep") == 2 and "learner changes: none" in out
-    # two runs, as the reference's chunks hold (its program then serves the rerun as swept: no compilation)
+    # two runs per program, as the reference's chunks: the changed learner's is the one program compiled here
     assert main(["rerun", reference, "--runs", "1:2-3", "--set", "prior_proposals=0.5", "--json"]) == 0
     records = json.loads(capsys.readouterr().out)
     assert records["set"] == {"prior_proposals": 0.5} and [r["run"] for r in records["records"]] == [2, 3]

@@ -220,7 +220,7 @@ def test_a_noiseless_teacher_is_learned():
     """epsilon 0, learner and teacher, every profile: no step dropped, every run solved (before the noise floor the
     particles froze at the first answer none of them explained: 199 of 200 steps dropped on the chain)."""
     config = RunConfig(learner=LearnerConfig(n_reward=100, reward_moves=10, epsilon=0.0), steps=30,
-                       teacher_epsilon=0.0, batch_runs=1)  # the two runs alone (the default groups 8 of them)
+                       teacher_epsilon=0.0, batch_runs=1)  # the two runs alone (the default groups 4 here)
     runner = make_runner(chain(5), config)
     for profile in range(1, 9):
         metrics, _, info = run_batch(runner, 0, [0, 1], pure_mixture(profile))
