@@ -46,3 +46,28 @@ def test_cpu_devices_is_refused_once_jax_has_started_with_another_count(capsys, 
     monkeypatch.delenv("JAX_NUM_CPU_DEVICES")
     assert main(["bench", *TINY, "--cpu-devices", "3"]) == 2
     assert "--cpu-devices: JAX has already started in this process with 1 CPU devices" in capsys.readouterr().err
+
+
+def test_median_seconds_compiles_a_jitted_program_itself():
+    """A program already jitted (a sweep's) is lowered as it is, not inside another jit, so that its compilation
+    is the one a sweep makes (and a cached one serves it); a plain function is jitted."""
+    import jax
+    import jax.numpy as jnp
+
+    from birl_jax.bench import median_seconds
+
+    class Program:  # a jitted program that counts how often it is lowered
+        def __init__(self):
+            self.jitted, self.lowered = jax.jit(lambda x: x * 2.0), 0
+
+        def lower(self, *args):
+            self.lowered += 1
+            return self.jitted.lower(*args)
+
+        def __call__(self, *args):
+            raise AssertionError("timed through its own compiled program, not called")
+
+    program, x = Program(), jnp.arange(4.0)
+    compile_s, seconds = median_seconds(program, x, repeats=2)
+    assert program.lowered == 1 and compile_s > 0 and seconds > 0
+    assert median_seconds(lambda y: y + 1.0, x, repeats=2)[1] > 0
