@@ -3,9 +3,11 @@
 import json
 import math
 
+import jax
+import jax.numpy as jnp
 import pytest
 
-from birl_jax.bench import PIECES, WHOLE
+from birl_jax.bench import PIECES, WHOLE, median_seconds
 from birl_jax.cli import main
 
 # tests/test_cli_learning.py's chain learner (the joint coupling) and length: its run program is this one's
@@ -40,8 +42,6 @@ def test_bench_refuses_bad_values(capsys):
 
 
 def test_cpu_devices_is_refused_once_jax_has_started_with_another_count(capsys, monkeypatch):
-    import jax
-
     jax.devices()  # started, with one CPU device (tests/conftest.py)
     monkeypatch.delenv("JAX_NUM_CPU_DEVICES")
     assert main(["bench", *TINY, "--cpu-devices", "3"]) == 2
@@ -51,11 +51,6 @@ def test_cpu_devices_is_refused_once_jax_has_started_with_another_count(capsys, 
 def test_median_seconds_compiles_a_jitted_program_itself():
     """A program already jitted (a sweep's) is lowered as it is, not inside another jit, so that its compilation
     is the one a sweep makes (and a cached one serves it); a plain function is jitted."""
-    import jax
-    import jax.numpy as jnp
-
-    from birl_jax.bench import median_seconds
-
     class Program:  # a jitted program that counts how often it is lowered
         def __init__(self):
             self.jitted, self.lowered = jax.jit(lambda x: x * 2.0), 0
