@@ -35,8 +35,9 @@ from birl_jax.particles import (
 )
 
 __all__ = ["ADAPTIVE_FLOOR", "ADAPTIVE_FULL_AT", "ADAPTIVE_SURPRISE", "SOLVE_CHUNK", "Proposed", "adaptive_movers",
-           "classify", "free_slots", "metropolis_accept", "metropolis_sweeps", "move_rewards", "propose_mixtures",
-           "propose_rewards", "propose_tables", "record_features", "reweight_resample_move", "same_hypotheses", "solve",
+           "classify", "draw_table_proposal", "free_slots", "metropolis_accept", "metropolis_sweeps", "move_rewards", "propose_mixtures",
+           "propose_rewards", "propose_tables", "record_features", "redraw_word", "reweight_resample_move",
+           "same_hypotheses", "solve",
            "solve_misses"]
 
 
@@ -181,9 +182,13 @@ def record_features(spec: LearnerSpec, rewards: RewardFilter, history: History) 
 
 def metropolis_accept(rng_key, log_target_new, log_target_old, log_proposal_ratio=0.0) -> jax.Array:
     """Accept mask of a Metropolis-Hastings step (NaN-safe: NaN proposals are rejected)."""
+    return _accept(jax.random.uniform(rng_key, log_target_new.shape), log_target_new, log_target_old,
+                   log_proposal_ratio)
+
+
+def _accept(uniforms, log_target_new, log_target_old, log_proposal_ratio=0.0) -> jax.Array:
     log_alpha = log_target_new - log_target_old + log_proposal_ratio
-    u = jax.random.uniform(rng_key, log_target_new.shape)
-    return jnp.log(u) < jnp.where(jnp.isnan(log_alpha), -jnp.inf, log_alpha)
+    return jnp.log(uniforms) < jnp.where(jnp.isnan(log_alpha), -jnp.inf, log_alpha)
 
 
 def free_slots(slot: jax.Array, num_slots: int, num: int, offset, reserved: jax.Array | None = None) -> jax.Array:
@@ -293,32 +298,39 @@ def _write_slots(spec: LearnerSpec, rewards: RewardFilter, written, proposals, q
 
 
 def metropolis_sweeps(rng_key, values: jax.Array, log_lik: jax.Array, propose: Callable, score: Callable,
-                      num_sweeps: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+                      num_sweeps: int, draw: Callable | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
     """``num_sweeps`` Metropolis-Hastings sweeps over every particle of a stack at once.
 
     Args:
       values: ``[P, ...]`` the particles; log_lik ``[P]`` their current log targets.
-      propose: ``(key, values) -> (proposals, log q(old | new) - log q(new | old))``.
+      propose: ``(key, values) -> (proposals, log q(old | new) - log q(new | old))``; with ``draw``,
+        ``(draw(key), values) -> ...``.
       score: ``values -> [P]`` log targets.
+      draw: ``key -> the random numbers of one sweep's proposal`` (they must not depend on the values).
+        Every sweep's numbers are drawn at once before the loop, as are the acceptance uniforms: the same
+        numbers as drawn sweep by sweep (``vmap`` over the sweeps' keys), in a few random-number calls
+        instead of several per sweep (each a loop of small ops on CPU). Without it, the key itself.
 
     Returns:
       ``(values, log_lik, mean acceptance rate)``; 0 when ``num_sweeps`` is 0.
     """
     if num_sweeps == 0:
         return values, log_lik, jnp.float32(0.0)
+    propose_keys, accept_keys = jnp.moveaxis(jax.vmap(jax.random.split)(jax.random.split(rng_key, num_sweeps)), 1, 0)
+    draws = propose_keys if draw is None else jax.vmap(draw)(propose_keys)
+    uniforms = jax.vmap(lambda key: jax.random.uniform(key, log_lik.shape))(accept_keys)
 
-    def sweep(carry, key):  # a loop, not unrolled: the program compiles one sweep whatever num_sweeps is
+    def sweep(carry, drawn):  # a loop, not unrolled: the program compiles one sweep whatever num_sweeps is
         values, log_lik, rate = carry
-        propose_key, accept_key = jax.random.split(key)
-        proposal, log_ratio = propose(propose_key, values)
+        numbers, u = drawn
+        proposal, log_ratio = propose(numbers, values)
         new = score(proposal)
-        accept = metropolis_accept(accept_key, new, log_lik, log_ratio)
+        accept = _accept(u, new, log_lik, log_ratio)
         values = jnp.where(accept.reshape(accept.shape + (1,) * (values.ndim - 1)), proposal, values)
         log_lik = jnp.where(accept, new, log_lik)
         return (values, log_lik, rate + jnp.mean(accept) / num_sweeps), None
 
-    (values, log_lik, rate), _ = jax.lax.scan(sweep, (values, log_lik, jnp.float32(0.0)),
-                                              jax.random.split(rng_key, num_sweeps))
+    (values, log_lik, rate), _ = jax.lax.scan(sweep, (values, log_lik, jnp.float32(0.0)), (draws, uniforms))
     return values, log_lik, rate
 
 
@@ -341,15 +353,24 @@ def propose_mixtures(rng_key, mixtures: jax.Array, concentration: float) -> tupl
 
 def propose_tables(rng_key, tables: jax.Array, num_meanings: int) -> tuple[jax.Array, float]:
     """Redraw the meaning of one uniformly chosen word of each table ``[P_g, n_unknown]`` (symmetric: ratio 0)."""
+    return redraw_word(draw_table_proposal(rng_key, tables.shape, num_meanings), tables)
+
+
+def draw_table_proposal(rng_key, shape: tuple[int, int], num_meanings: int) -> tuple[jax.Array, jax.Array]:
+    """The random numbers of ``propose_tables`` for tables of ``shape``: ``(word [P_g], meaning [P_g])``."""
     word_key, meaning_key = jax.random.split(rng_key)
-    num, width = tables.shape
-    word = jax.random.randint(word_key, (num,), 0, width)
-    meaning = jax.random.randint(meaning_key, (num,), 0, num_meanings)
-    return jnp.where(jnp.arange(width) == word[:, None], meaning[:, None], tables), 0.0
+    num, width = shape
+    return (jax.random.randint(word_key, (num,), 0, width), jax.random.randint(meaning_key, (num,), 0, num_meanings))
+
+
+def redraw_word(drawn: tuple[jax.Array, jax.Array], tables: jax.Array) -> tuple[jax.Array, float]:
+    """``propose_tables`` from its random numbers ``drawn = (word, meaning)``, each ``[P_g]``."""
+    word, meaning = drawn
+    return jnp.where(jnp.arange(tables.shape[1]) == word[:, None], meaning[:, None], tables), 0.0
 
 
 def reweight_resample_move(resample_key, move_key, spec: LearnerSpec, particles, score: Callable, propose: Callable,
-                           num_sweeps: int):
+                           num_sweeps: int, draw: Callable | None = None):
     """One SMC step of a small stack (mixtures or tables) whose target moved to ``score``.
 
     Reweight each particle by the change of its score, resample on low ESS,
@@ -357,6 +378,7 @@ def reweight_resample_move(resample_key, move_key, spec: LearnerSpec, particles,
 
     Args:
       particles: a ``MixtureFilter`` or ``TableFilter`` ``(values[P, ...], log_lik[P], log_weights[P])``.
+      propose, draw: the sweeps' proposal (``metropolis_sweeps``).
 
     Returns:
       ``(particles, ESS before resampling, acceptance rate)``.
@@ -367,5 +389,5 @@ def reweight_resample_move(resample_key, move_key, spec: LearnerSpec, particles,
     ess = effective_sample_size(log_w)
     ancestors, log_w, _ = resample_if_needed(resample_key, log_w, spec.config.ess_threshold, spec.config.resampling)
     values, log_lik, rate = metropolis_sweeps(move_key, values[ancestors], new_log_lik[ancestors], propose, score,
-                                              num_sweeps)
+                                              num_sweeps, draw)
     return type(particles)(values, log_lik, log_w), ess, rate

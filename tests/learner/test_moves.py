@@ -36,6 +36,26 @@ def test_metropolis_sweeps_keep_their_target():
     assert float(zero) == 0.0 and same is start
 
 
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 1000), num_sweeps=st.integers(1, 5), width=st.integers(1, 4))
+def test_sweeps_drawn_at_once_give_the_numbers_drawn_sweep_by_sweep(seed, num_sweeps, width):
+    """With ``draw``, every sweep's proposal and acceptance numbers are drawn before the loop: the same
+    chains, bit for bit, as the sweeps that draw them one by one (the keyed path, ``draw=None``)."""
+    key, start_key = jax.random.split(jax.random.key(seed))
+    start = jax.random.randint(start_key, (64, width), 0, 5)
+    weights = jnp.arange(1, width + 1, dtype=jnp.float32)
+
+    def score(tables):
+        return -0.3 * jnp.sum(tables * weights, axis=1)
+
+    keyed = moves.metropolis_sweeps(key, start, score(start), lambda k, v: moves.propose_tables(k, v, 5), score,
+                                    num_sweeps)
+    drawn = moves.metropolis_sweeps(key, start, score(start), moves.redraw_word, score, num_sweeps,
+                                    draw=lambda k: moves.draw_table_proposal(k, start.shape, 5))
+    for a, b in zip(keyed, drawn, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_metropolis_accept_rejects_nan_and_takes_better():
     new = jnp.asarray([jnp.nan, 0.0, -jnp.inf, 5.0])
     accept = moves.metropolis_accept(jax.random.key(0), new, jnp.zeros(4))
