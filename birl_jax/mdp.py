@@ -14,6 +14,7 @@ task (``benchmarks/bench_vi.py``), this is several times faster than a
 
 from __future__ import annotations
 
+import functools
 from functools import partial
 
 import jax
@@ -29,6 +30,7 @@ __all__ = [
     "max_over_actions",
     "optimal_action_mask",
     "policy_evaluation",
+    "short_logsumexp",
     "sum_over_actions",
     "value_iteration",
 ]
@@ -49,7 +51,9 @@ class FiniteMDP:
     With ``share_rows`` the distinct successor distributions are found once
     (``expectation_index[S, A]``, ``row_state[D, K]``, ``row_prob[D, K]``) and a
     backup takes each expectation once: the same values, fewer gathers (1.6x
-    faster value iteration on the object task). The row count D then depends on
+    faster value iteration on the object task), and the actions that keep every
+    state where it is (``stay_actions``, static) read the values with no gather
+    at all (5 % faster again). The row count D and those actions then depend on
     the dynamics, so two MDPs of one shape but other structure compile apart;
     without it (the default) only the shapes do.
     """
@@ -97,9 +101,11 @@ class FiniteMDP:
         self.next_prob = jnp.asarray(next_prob, jnp.float32)
         self.gamma = jnp.asarray(gamma_value, jnp.float32)
         self.expectation_index = self.row_state = self.row_prob = None
+        self.stay_actions: tuple[int, ...] = ()
         if share_rows:
-            self.expectation_index, self.row_state, self.row_prob = (
-                jnp.asarray(x) for x in _shared_successor_rows(next_state, np.asarray(self.next_prob)))
+            index, row_state, row_prob = _shared_successor_rows(next_state, np.asarray(self.next_prob))
+            self.expectation_index, self.row_state, self.row_prob = (jnp.asarray(x) for x in (index, row_state, row_prob))
+            self.stay_actions = tuple(a for a in range(index.shape[1]) if np.all(index[:, a] == np.arange(num_states)))
 
     @property
     def num_states(self) -> int:
@@ -115,14 +121,14 @@ class FiniteMDP:
 
     def tree_flatten(self):
         return (self.next_state, self.next_prob, self.gamma, self.expectation_index, self.row_state,
-                self.row_prob), None
+                self.row_prob), self.stay_actions
 
     @classmethod
     def tree_unflatten(cls, aux, leaves):
-        del aux
         mdp = object.__new__(cls)
         (mdp.next_state, mdp.next_prob, mdp.gamma, mdp.expectation_index, mdp.row_state,
          mdp.row_prob) = leaves
+        mdp.stay_actions = aux
         return mdp
 
     def dense_transitions(self) -> np.ndarray:
@@ -185,9 +191,11 @@ def _expected_next(mdp: FiniteMDP, values: jax.Array) -> list[jax.Array]:
     """``E[V(next(s, a))]`` for every s, a list over actions: ``values[S, B]`` -> ``[S, B]`` each."""
     if mdp.row_state is None:  # per (state, action)
         return [_expectation(mdp.next_prob[:, a], mdp.next_state[:, a], values) for a in range(mdp.num_actions)]
-    # the values themselves (deterministic pairs), then each shared row's expectation: [S + D, B]
+    # the values themselves (deterministic pairs), then each shared row's expectation: [S + D, B]; an action
+    # that keeps every state where it is (``stay_actions``, found when the rows are shared) reads the values
+    # without a gather (the same values)
     table = jnp.concatenate([values, _expectation(mdp.row_prob, mdp.row_state, values)], axis=0)
-    return [table[mdp.expectation_index[:, a]] for a in range(mdp.num_actions)]
+    return [values if a in mdp.stay_actions else table[mdp.expectation_index[:, a]] for a in range(mdp.num_actions)]
 
 
 def _q_values(mdp: FiniteMDP, rewards_asb: jax.Array, values: jax.Array) -> list[jax.Array]:
@@ -337,6 +345,16 @@ def sum_over_actions(x: jax.Array) -> jax.Array:
     for a in range(1, x.shape[-1]):
         total = total + x[..., a]
     return total
+
+
+def short_logsumexp(x: jax.Array, axis: int) -> jax.Array:
+    """``jax.nn.logsumexp(x, axis)`` for a short ``axis``, as chains of elementwise maxima and additions (see
+    ``max_over_actions``): XLA on CPU reduces a short axis slowly where it is, or becomes (under ``vmap``),
+    the innermost. The same arithmetic but for the order of the sum (the last bits)."""
+    parts = [jnp.take(x, i, axis=axis) for i in range(x.shape[axis])]
+    best = functools.reduce(jnp.maximum, parts)
+    best = jax.lax.stop_gradient(jnp.where(jnp.isfinite(best), best, 0.0))
+    return jnp.log(functools.reduce(jnp.add, [jnp.exp(part - best) for part in parts])) + best
 
 
 def boltzmann_policy(Q: jax.Array, eta) -> jax.Array:

@@ -13,6 +13,7 @@ from birl_jax.mdp import (
     greedy_policy,
     optimal_action_mask,
     policy_evaluation,
+    short_logsumexp,
     value_iteration,
 )
 from tests.conftest import (
@@ -258,15 +259,19 @@ def test_mdp_is_a_pytree_that_vmaps():
 
 
 @settings(max_examples=15)
-@given(seed=st.integers(0, 10_000), soft=st.booleans())
-def test_shared_successor_rows_give_the_same_bits(seed, soft):
-    """Rows shared between (state, action) pairs are summed in the same order: bit-identical values."""
+@given(seed=st.integers(0, 10_000), soft=st.booleans(), stay=st.booleans())
+def test_shared_successor_rows_give_the_same_bits(seed, soft, stay):
+    """Rows shared between (state, action) pairs are summed in the same order, and an action that keeps every
+    state where it is reads the values themselves: bit-identical values."""
     rng = np.random.default_rng(seed)
     next_state, next_prob = random_mdp_arrays(rng, 7, 3, 3)
     next_state[:3, 1], next_prob[:3, 1] = next_state[4, 2], next_prob[4, 2]  # some shared rows
     next_prob[5, 0] = [1.0, 0.0, 0.0]  # a deterministic pair
+    if stay:  # action 2 keeps every state where it is
+        next_state[:, 2, 0], next_prob[:, 2] = np.arange(7), [1.0, 0.0, 0.0]
     plain, shared = FiniteMDP(next_state, next_prob, 0.9), FiniteMDP(next_state, next_prob, 0.9, share_rows=True)
     assert shared.row_state.shape[0] < 7 * 3 and plain.row_state is None
+    assert shared.stay_actions == ((2,) if stay else ()) and plain.stay_actions == ()
     R = jnp.asarray(rng.normal(size=(4, 7, 3)), jnp.float32)
     temperature = 0.5 if soft else None
     np.testing.assert_array_equal(value_iteration(plain, R, max_iters=30, temperature=temperature)[0],
@@ -277,8 +282,10 @@ def test_shared_successor_rows_give_the_same_bits(seed, soft):
 
 
 def test_object_task_shares_its_move_rows(object_task):
-    """The 4096 (state, move) pairs of the 8 x 8 task lead to 256 distributions (cell moved to, object held)."""
+    """The 4096 (state, move) pairs of the 8 x 8 task lead to 256 distributions (cell moved to, object held);
+    "stay" keeps every state where it is."""
     assert object_task.mdp.row_state.shape == (256, 4)
+    assert object_task.mdp.stay_actions == (object_task.action_names.index("stay"),)
     expected = object_task.mdp.next_state[..., :, None]
     index = np.asarray(object_task.mdp.expectation_index)
     rows = np.asarray(object_task.mdp.row_state)
@@ -304,3 +311,20 @@ def test_policy_evaluation_to_a_tolerance_and_warm_started():
         policy_evaluation(mdp, R, policy, tol=-1.0)
     with pytest.raises(ValueError, match="policy_evaluation: init_values"):
         policy_evaluation(mdp, R, policy, tol=tol, init_values=jnp.zeros(3))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), axis=st.integers(-3, 2), dead=st.booleans())
+def test_short_logsumexp_is_logsumexp(seed, axis, dead):
+    """The unrolled log-sum-exp equals ``jax.nn.logsumexp`` to float32 rounding, ``-inf`` everywhere included."""
+    rng = np.random.default_rng(seed)
+    x = (rng.normal(size=(5, 8, 3)) * 40).astype(np.float32)
+    if dead:
+        x[1] = -np.inf
+        x[:, 2] = -np.inf
+    expected = np.asarray(jax.nn.logsumexp(jnp.asarray(x), axis=axis))
+    got = np.asarray(short_logsumexp(jnp.asarray(x), axis))
+    assert got.shape == expected.shape
+    np.testing.assert_array_equal(np.isneginf(got), np.isneginf(expected))
+    finite = np.isfinite(expected)
+    np.testing.assert_allclose(got[finite], expected[finite], rtol=2e-6, atol=1e-6)
