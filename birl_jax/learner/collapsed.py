@@ -39,6 +39,7 @@ from birl_jax.feedback import NUM_PROFILES
 from birl_jax.language import Vocabulary
 from birl_jax.learner.scoring import feature_steps, filled_sum, profile_meanings
 from birl_jax.learner.state import Features, History
+from birl_jax.mdp import short_logsumexp
 
 __all__ = ["CollapsedTerms", "add_step", "empty_terms", "history_terms", "inverse_synonyms", "scores",
            "collapsed_reward_scores", "word_scores"]
@@ -57,8 +58,10 @@ class CollapsedTerms(NamedTuple):
 
 def word_scores(words: jax.Array) -> jax.Array:
     """``[..., 8, N]``: ``log (1/F) sum_f exp(words[..., f, :])``, each word's meaning summed out of its terms
-    ``[..., 8, F, N]``."""
-    return jax.nn.logsumexp(words, axis=-2) - math.log(words.shape[-2])
+    ``[..., 8, F, N]`` (``short_logsumexp``: a proposal's terms are mapped slot by slot, ``moves.by_column``, which
+    makes the meaning axis the innermost; reduced there, it was a fifth of a proposal chunk's time outside value
+    iteration)."""
+    return short_logsumexp(words, axis=-2) - math.log(words.shape[-2])
 
 
 def _with_word_scores(terms: CollapsedTerms) -> CollapsedTerms:

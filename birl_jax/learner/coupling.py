@@ -32,7 +32,7 @@ import jax.numpy as jnp
 from birl_jax.feedback import NUM_PROFILES
 from birl_jax.learner import collapsed
 from birl_jax.learner.config import LearnerSpec
-from birl_jax.learner.moves import propose_mixtures, propose_tables, reweight_resample_move
+from birl_jax.learner.moves import draw_table_proposal, propose_mixtures, redraw_word, reweight_resample_move
 from birl_jax.learner.scoring import (
     emission_at_steps,
     feature_steps,
@@ -47,6 +47,7 @@ from birl_jax.learner.scoring import (
     valid_steps,
 )
 from birl_jax.learner.state import Features, History, MixtureFilter, RewardFilter, TableFilter, slot_weights
+from birl_jax.mdp import short_logsumexp
 from birl_jax.particles import effective_sample_size, normalize
 
 __all__ = ["Coupling", "ProtocolKeys", "ProtocolUpdate", "make_coupling"]
@@ -234,9 +235,8 @@ def joint_update(spec: LearnerSpec, keys: ProtocolKeys, features: Features, weig
 def _move_tables(spec: LearnerSpec, rng_key, tables: TableFilter, score: Callable):
     """Reweight, resample and MH-move the table particles under ``score``: ``(tables, ess, rate)``."""
     resample_key, move_key = jax.random.split(rng_key)
-    return reweight_resample_move(resample_key, move_key, spec, tables, score,
-                                  functools.partial(propose_tables, num_meanings=spec.num_meanings),
-                                  spec.table_moves)
+    draw = functools.partial(draw_table_proposal, shape=tables.tables.shape, num_meanings=spec.num_meanings)
+    return reweight_resample_move(resample_key, move_key, spec, tables, score, redraw_word, spec.table_moves, draw)
 
 
 def pairs_update(spec: LearnerSpec, keys: ProtocolKeys, features: Features, weights, history: History,
@@ -250,13 +250,12 @@ def pairs_update(spec: LearnerSpec, keys: ProtocolKeys, features: Features, weig
     pbar = filled_profile_meaning_average(features, weights, history, block)  # [T, 8, F]
     terms = utterance_log_terms(vocabulary, history, pbar, epsilon, block)  # [U, F, C, 8]
 
-    def table_scores(t):
-        pairs = table_log_lik_from_terms(vocabulary, t, terms)
-        return jax.nn.logsumexp(pairs + log_prior, axis=1)
+    def table_scores(t):  # [P_g]: the profiles summed out (a short innermost axis: ``short_logsumexp``)
+        return short_logsumexp(table_log_lik_from_terms(vocabulary, t, terms) + log_prior, axis=1)
 
     tables, ess_g, accept_g = _move_tables(spec, keys.tables, tables, table_scores)
     pair = table_log_lik_from_terms(vocabulary, tables.tables, terms)  # [P_g, 8]
-    table_marginal = jax.nn.logsumexp(pair + log_prior, axis=1, keepdims=True)  # [P_g, 1]
+    table_marginal = short_logsumexp(pair + log_prior, axis=1)[:, None]  # [P_g, 1]
     log_posterior = normalize(tables.log_weights)[:, None] + pair + log_prior - table_marginal  # [P_g, 8]
     profile_log_weights = jax.nn.logsumexp(log_posterior, axis=0)  # [8]
     mixtures = mixtures._replace(log_weights=profile_log_weights, log_lik=profile_log_weights)
