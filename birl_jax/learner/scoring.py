@@ -137,12 +137,9 @@ def profile_meaning_average(features: Features, slot_weights: jax.Array) -> jax.
     """``pbar[t, k, f] = sum_s w_s p_k(f | x_t, a_t, R_s)``: ``[T, 8, F]``."""
     p = features.p_correct  # [T, N]
     num_t, num_actions, _ = features.named.shape
-    # sums over the slots, the innermost axis, fused with their products: matrix-vector products over the
-    # product [T, A, N] wrote it and read it again (1.3x slower on a block of 32 steps x 1100 slots)
-    correct_weights = p * slot_weights  # [T, N]
-    named_correct = jnp.sum(features.named * correct_weights[:, None], axis=-1)  # [T, A]
-    named_wrong = jnp.sum(features.named * slot_weights, axis=-1) - named_correct
-    p_bar = jnp.sum(correct_weights, axis=-1)  # [T]
+    named_correct = (p[:, None] * features.named) @ slot_weights  # [T, A]
+    named_wrong = features.named @ slot_weights - named_correct
+    p_bar = p @ slot_weights  # [T]
 
     def answer(response, named, prob):  # [T, F]
         fixed = jnp.zeros((num_t, 3))
