@@ -55,15 +55,13 @@ def _entropy(p: jax.Array) -> jax.Array:
     return -sum_over_actions(jnp.where(p > 0, p * jnp.log(jnp.where(p > 0, p, 1.0)), 0.0))
 
 
-def _uniform_over(masks: jax.Array) -> jax.Array:
-    masks = masks.astype(jnp.float32)
-    return masks / sum_over_actions(masks)[..., None]
-
-
 def policy_cache(masks: jax.Array) -> QueryCache:
-    """The cache of optimal-action masks ``[N, Q, A]``."""
-    policies = _uniform_over(masks)
-    return QueryCache(policies, _entropy(policies))
+    """The cache of optimal-action masks ``[N, Q, A]``.
+
+    Each policy is uniform over its optimal actions, so its entropy is the log of their number: one log per
+    (slot, state) instead of one per action (the logs were most of a proposal chunk's query cache)."""
+    counts = sum_over_actions(masks.astype(jnp.float32))  # [N, Q], at least 1
+    return QueryCache(masks / counts[..., None], jnp.log(counts))
 
 
 def query_cache(q_values: jax.Array, query_states: jax.Array, tie_tol: float = DEFAULT_TIE_TOL) -> QueryCache:

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from birl_jax.acquisition import choose_query, entropy, mutual_information
+from birl_jax.acquisition import choose_query, entropy, mutual_information, policy_cache
 from birl_jax.metrics import make_truth, run_metrics
 from birl_jax.tasks import chain
 from birl_jax.teacher import pure_mixture
@@ -36,6 +36,18 @@ def test_criteria_by_hand(weights, mi, ent):
     w = jnp.asarray(weights, jnp.float32)
     np.testing.assert_allclose(mutual_information(jnp.asarray(MASKS), w), mi, atol=1e-6)
     np.testing.assert_allclose(entropy(jnp.asarray(MASKS), w), ent, atol=1e-6)
+
+
+def test_the_query_cache_holds_each_policy_and_its_entropy():
+    """A slot's cached policy is uniform over its optimal actions, and its entropy ``-sum p log p`` (in NumPy)."""
+    masks = np.random.default_rng(0).random((30, 5, 7)) < 0.4
+    masks[np.arange(30), :, np.arange(30) % 7] = True  # at least one optimal action
+    cache = policy_cache(jnp.asarray(masks))
+    policies = masks / masks.sum(-1, keepdims=True)
+    np.testing.assert_allclose(cache.policies, policies, rtol=1e-6)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        expected = -np.sum(np.where(masks, policies * np.log(policies), 0.0), axis=-1)
+    np.testing.assert_allclose(cache.entropies, expected, rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("num_slots, positive", [(150, 70), (40, 0)])  # two chunks, the last shifted; none
