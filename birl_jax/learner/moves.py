@@ -35,10 +35,9 @@ from birl_jax.particles import (
 )
 
 __all__ = ["ADAPTIVE_FLOOR", "ADAPTIVE_FULL_AT", "ADAPTIVE_SURPRISE", "SOLVE_CHUNK", "Proposed", "adaptive_movers",
-           "classify", "draw_table_proposal", "free_slots", "metropolis_accept", "metropolis_sweeps", "move_rewards", "propose_mixtures",
-           "propose_rewards", "propose_tables", "record_features", "redraw_word", "reweight_resample_move",
-           "same_hypotheses", "solve",
-           "solve_misses"]
+           "classify", "draw_table_proposal", "free_slots", "metropolis_accept", "metropolis_sweeps", "move_rewards",
+           "propose_mixtures", "propose_rewards", "propose_tables", "record_features", "redraw_word",
+           "reweight_resample_move", "same_hypotheses", "solve", "solve_misses"]
 
 
 def solve(spec: LearnerSpec, hypotheses, init_values=None) -> jax.Array:
