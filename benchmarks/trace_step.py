@@ -116,9 +116,10 @@ def main() -> None:
     print("\n| ms a step | JAX operation |\n|---|---|")
     for name, us in by_operation.most_common(args.top):
         print(f"| {per_step * us:.3f} | {name} |")
-    print("\n| ms a step | runs a step | HLO op |\n|---|---|---|")
+    print("\n| ms a step | runs a step | HLO op | JAX operation |\n|---|---|---|---|")
     for name, us in collections.Counter(ops).most_common(args.top):
-        print(f"| {per_step * us:.3f} | {counts[name] / args.steps:g} | `{lines[name][:110]}` |")
+        print(f"| {per_step * us:.3f} | {counts[name] / args.steps:g} | `{lines[name][:110]}` | "
+              f"{made_by.get(name, '(no op name)')[:120]} |")
 
 
 if __name__ == "__main__":
