@@ -15,9 +15,12 @@ process of its own (``PYTHONPATH``), compiles the program that sweep runs
 particles, profile 3, active queries, ``--batch-runs 1``, one run per CPU device
 as the sweep puts them) once, then times ``--repeats`` calls to it, each ending in
 ``block_until_ready``: the median is the steady state, apart from the
-compilation (reported too). Trees alternate, ``--rounds`` times, so that a
-change in the machine's speed hits each; the table gives every round's rate
-and their median.
+compilation (reported too). Trees alternate, ``--rounds`` times, in the order
+A B, then B A, so that a change in the machine's speed hits each; the table
+gives every round's rate and their median, and each round's ratio to the old
+tree measured beside it with the median of those ratios (this shared machine's
+speed has changed by a factor of 2 within minutes, more than the spread of
+the ratios).
 """
 
 from __future__ import annotations
@@ -78,7 +81,8 @@ def main() -> None:
         trees[f"new {text}" if learner else "new"] = (ROOT, learner)
     results: dict[str, list[dict]] = {name: [] for name in trees}
     for round_ in range(args.rounds):
-        for name, (tree, learner) in trees.items():
+        order = list(trees.items())
+        for name, (tree, learner) in order if round_ % 2 == 0 else order[::-1]:  # ABBA: a drift hits both
             result = measure(tree, args.runs, args.steps, args.n_reward, args.repeats, learner, args.size)
             results[name].append(result)
             print(f"round {round_ + 1}, {name}: {result['seed_steps_per_s']:.1f} seed-steps/s, "
@@ -87,14 +91,18 @@ def main() -> None:
     old_compile = statistics.median(r["compile_s"] for r in results["old"])
     print(f"\n{args.runs} runs x {args.steps} steps, {args.n_reward} reward particles, medians of {args.repeats} "
           f"calls; {args.rounds} rounds\n")
-    print("| tree | seed-steps/s, each round | median | vs old | compile s (median) | vs old |")
-    print("|---|---|---|---|---|---|")
+    # The machine's speed can change by a factor 2 within minutes (a shared server): each round's ratio to the
+    # old tree measured beside it, and their median, are the figures to quote.
+    print("| tree | seed-steps/s, each round | median | vs old | vs old, each round | median of the rounds' ratios "
+          "| compile s (median) | vs old |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, rows in results.items():
         rate = statistics.median(r["seed_steps_per_s"] for r in rows)
         compile_s = statistics.median(r["compile_s"] for r in rows)
         rounds = ", ".join(f"{r['seed_steps_per_s']:.1f}" for r in rows)
-        print(f"| {name} | {rounds} | {rate:.1f} | {rate / old:.2f}x | {compile_s:.1f} | "
-              f"{compile_s / old_compile:.2f}x |")
+        ratios = [r["seed_steps_per_s"] / o["seed_steps_per_s"] for r, o in zip(rows, results["old"], strict=True)]
+        print(f"| {name} | {rounds} | {rate:.1f} | {rate / old:.2f}x | {', '.join(f'{x:.2f}' for x in ratios)} | "
+              f"{statistics.median(ratios):.2f}x | {compile_s:.1f} | {compile_s / old_compile:.2f}x |")
 
 
 if __name__ == "__main__":
