@@ -38,7 +38,7 @@ import tempfile
 import numpy as np
 import pytest
 
-REFERENCE_COMMIT = "df37516d4ce369825609116d6ab7d8a7e7b6c550"
+REFERENCE_COMMIT = "aa36bc7dd1d4c74164d8b93d720ce9972ad95a0c"
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DATA = os.path.join(ROOT, "tests", "data", "bit_identity")
 # One run per group: the programs compile faster than vmapped pairs (about 5 s a case, recorded and compared);
