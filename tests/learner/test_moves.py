@@ -37,10 +37,12 @@ def test_metropolis_sweeps_keep_their_target():
 
 
 @settings(max_examples=10, deadline=None)
-@given(seed=st.integers(0, 1000), num_sweeps=st.integers(1, 5), width=st.integers(1, 4))
-def test_sweeps_drawn_at_once_give_the_numbers_drawn_sweep_by_sweep(seed, num_sweeps, width):
+@given(seed=st.integers(0, 1000))
+def test_sweeps_drawn_at_once_give_the_numbers_drawn_sweep_by_sweep(seed):
     """With ``draw``, every sweep's proposal and acceptance numbers are drawn before the loop: the same
-    chains, bit for bit, as the sweeps that draw them one by one (the keyed path, ``draw=None``)."""
+    chains, bit for bit, as the sweeps that draw them one by one (the keyed path, ``draw=None``). One shape
+    (3 sweeps of 64 tables of 3 words), so that the examples share their compiled programs."""
+    num_sweeps, width = 3, 3
     key, start_key = jax.random.split(jax.random.key(seed))
     start = jax.random.randint(start_key, (64, width), 0, 5)
     weights = jnp.arange(1, width + 1, dtype=jnp.float32)
