@@ -14,8 +14,7 @@ task (``benchmarks/bench_vi.py``), this is several times faster than a
 
 from __future__ import annotations
 
-import functools
-from functools import partial
+from functools import partial, reduce
 
 import jax
 import jax.numpy as jnp
@@ -104,8 +103,10 @@ class FiniteMDP:
         self.stay_actions: tuple[int, ...] = ()
         if share_rows:
             index, row_state, row_prob = _shared_successor_rows(next_state, np.asarray(self.next_prob))
-            self.expectation_index, self.row_state, self.row_prob = (jnp.asarray(x) for x in (index, row_state, row_prob))
-            self.stay_actions = tuple(a for a in range(index.shape[1]) if np.all(index[:, a] == np.arange(num_states)))
+            self.expectation_index, self.row_state, self.row_prob = (
+                jnp.asarray(x) for x in (index, row_state, row_prob))
+            self.stay_actions = tuple(a for a in range(index.shape[1])
+                                      if np.all(index[:, a] == np.arange(num_states)))
 
     @property
     def num_states(self) -> int:
@@ -195,7 +196,8 @@ def _expected_next(mdp: FiniteMDP, values: jax.Array) -> list[jax.Array]:
     # that keeps every state where it is (``stay_actions``, found when the rows are shared) reads the values
     # without a gather (the same values)
     table = jnp.concatenate([values, _expectation(mdp.row_prob, mdp.row_state, values)], axis=0)
-    return [values if a in mdp.stay_actions else table[mdp.expectation_index[:, a]] for a in range(mdp.num_actions)]
+    return [values if a in mdp.stay_actions else table[mdp.expectation_index[:, a]]
+            for a in range(mdp.num_actions)]
 
 
 def _q_values(mdp: FiniteMDP, rewards_asb: jax.Array, values: jax.Array) -> list[jax.Array]:
@@ -352,9 +354,9 @@ def short_logsumexp(x: jax.Array, axis: int) -> jax.Array:
     ``max_over_actions``): XLA on CPU reduces a short axis slowly where it is, or becomes (under ``vmap``),
     the innermost. The same arithmetic but for the order of the sum (the last bits)."""
     parts = [jnp.take(x, i, axis=axis) for i in range(x.shape[axis])]
-    best = functools.reduce(jnp.maximum, parts)
+    best = reduce(jnp.maximum, parts)
     best = jax.lax.stop_gradient(jnp.where(jnp.isfinite(best), best, 0.0))
-    return jnp.log(functools.reduce(jnp.add, [jnp.exp(part - best) for part in parts])) + best
+    return jnp.log(reduce(jnp.add, [jnp.exp(part - best) for part in parts])) + best
 
 
 def boltzmann_policy(Q: jax.Array, eta) -> jax.Array:
