@@ -351,8 +351,8 @@ def sum_over_actions(x: jax.Array) -> jax.Array:
 
 def short_logsumexp(x: jax.Array, axis: int) -> jax.Array:
     """``jax.nn.logsumexp(x, axis)`` for a short ``axis``, as chains of elementwise maxima and additions (see
-    ``max_over_actions``): XLA on CPU reduces a short axis slowly where it is, or becomes (under ``vmap``),
-    the innermost. The same arithmetic but for the order of the sum (the last bits)."""
+    ``max_over_actions``): XLA on CPU reduces a short axis slowly where it is the innermost one, as it can
+    become under ``vmap``. The same arithmetic but for the order of the sum (the last bits)."""
     parts = [jnp.take(x, i, axis=axis) for i in range(x.shape[axis])]
     best = reduce(jnp.maximum, parts)
     best = jax.lax.stop_gradient(jnp.where(jnp.isfinite(best), best, 0.0))
