@@ -205,9 +205,15 @@ def test_a_failed_fit_says_so(tmp_path, capsys):
     log = tmp_path / "s.jsonl"
     assert main(["simulate", "--task", "chain", "--steps", "30", "--out", str(log)]) == 0
     capsys.readouterr()
-    assert main(["fit", str(log), "--lr", "10", "--json"]) == 0
+    assert main(["fit", str(log), "--lr", "50", "--json"]) == 0
     captured = capsys.readouterr()
     warnings = json.loads(captured.out)["warnings"]
     assert any("ended lower than it started" in w for w in warnings) and "warning:" in captured.err
+    assert main(["fit", str(log), "--lr", "1000", "--json"]) == 0  # diverged: said, and NaN is null in the JSON
+    captured = capsys.readouterr()
+    document = json.loads(captured.out)
+    assert document["warnings"][0].startswith("the fit diverged") and document["epsilon"] is None
+    assert main(["fit", str(log), "--lr", "1000"]) == 0
+    assert "epsilon: nan" in capsys.readouterr().out
     assert main(["fit", str(log), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["warnings"] == []

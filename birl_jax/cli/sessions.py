@@ -218,7 +218,7 @@ def _print_fit(report, session, log: str, method: str) -> None:
     print(f"birl-jax fit: {log} ({session.num_steps} steps, {method}), {report.iterations} iterations"
           + ("" if report.converged else " (the step limit: not converged)"))
     for name in ("epsilon", "eta"):
-        value = result[name]
+        value = getattr(report, name)  # NaN where the fit diverged (None in the JSON)
         if value is None:
             print(f"  {name}: the hard model")
             continue
