@@ -38,6 +38,7 @@ import jax.numpy as jnp
 from birl_jax.configs import ACTION_CHOICES, STRATEGIES, TELEPORT_STRATEGIES, WALKING_OF, WALKING_STRATEGIES
 from birl_jax.mdp import DEFAULT_TIE_TOL, FiniteMDP, optimal_action_mask, sum_over_actions, value_iteration
 from birl_jax.particles import over_positive
+from birl_jax.sampling import categorical_from_uniform, index_from_bits, uniform_choice
 
 __all__ = ["ACTION_CHOICES", "CRITERIA", "STRATEGIES", "TELEPORT_STRATEGIES", "WALKING_OF", "WALKING_STRATEGIES",
            "QueryCache", "action_information", "choose_action", "choose_query", "entropy", "move",
@@ -112,11 +113,11 @@ def choose_query(rng_key, strategy: str, query_states, q_values, slot_weights, *
       cache: the slots' ``QueryCache`` if kept (else computed from ``q_values``).
     """
     if strategy == "random":
-        return query_states[jax.random.randint(rng_key, (), 0, query_states.shape[0])]
+        return query_states[index_from_bits(jax.random.bits(rng_key), query_states.shape[0])]
     cache = query_cache(q_values, query_states, tie_tol) if cache is None else cache
     scores = CRITERIA[criterion](cache, slot_weights)
     best = scores >= jnp.max(scores) - 1e-6
-    return query_states[jax.random.categorical(rng_key, jnp.where(best, 0.0, -jnp.inf))]
+    return query_states[uniform_choice(jax.random.bits(rng_key, best.shape), best)]
 
 
 def choose_action(rng_key, choice: str, q_at_x, slot_weights, *, temperature: float = 10.0,
@@ -132,13 +133,13 @@ def choose_action(rng_key, choice: str, q_at_x, slot_weights, *, temperature: fl
     """
     if choice == "boltzmann":
         policy = slot_weights @ jax.nn.softmax(temperature * q_at_x, axis=-1)
-        return jax.random.categorical(rng_key, jnp.log(policy)).astype(jnp.int32)
+        return categorical_from_uniform(jax.random.uniform(rng_key), policy)
     greedy = jnp.argmax(slot_weights @ q_at_x).astype(jnp.int32)
     if choice == "greedy":
         return greedy
-    explore_key, action_key = jax.random.split(rng_key)
-    uniform = jax.random.randint(action_key, (), 0, q_at_x.shape[-1])
-    return jnp.where(jax.random.bernoulli(explore_key, epsilon), uniform, greedy).astype(jnp.int32)
+    explore, action = jax.random.uniform(rng_key, (2,))
+    uniform = categorical_from_uniform(action, jnp.ones(q_at_x.shape[-1], jnp.float32))
+    return jnp.where(explore < epsilon, uniform, greedy).astype(jnp.int32)
 
 
 def action_information(cache: QueryCache, slot_weights: jax.Array) -> jax.Array:
@@ -165,10 +166,10 @@ def plan_action(rng_key, mdp: FiniteMDP, query_states, cache: QueryCache, slot_w
         action_information(cache, slot_weights))
     q_here = plan_values(mdp, bonus)[position]
     best = q_here >= jnp.max(q_here) - 1e-6 * jnp.maximum(jnp.abs(jnp.max(q_here)), 1e-12)
-    return jax.random.categorical(rng_key, jnp.where(best, 0.0, -jnp.inf)).astype(jnp.int32)
+    return uniform_choice(jax.random.bits(rng_key, best.shape), best)
 
 
 def move(rng_key, mdp: FiniteMDP, state, action) -> jax.Array:
     """A successor of ``(state, action)`` drawn from ``mdp``'s dynamics (int32 ``[]``)."""
-    k = jax.random.categorical(rng_key, jnp.log(mdp.next_prob[state, action]))
+    k = categorical_from_uniform(jax.random.uniform(rng_key), mdp.next_prob[state, action])
     return mdp.next_state[state, action, k].astype(jnp.int32)

@@ -26,6 +26,7 @@ import numpy as np
 
 from birl_jax.configs import TASK_NAMES
 from birl_jax.mdp import FiniteMDP
+from birl_jax.sampling import coin_from_bits, index_from_bits
 from birl_jax.validation import require_integer
 
 __all__ = [
@@ -63,9 +64,10 @@ def _grid_step(cell, direction: str, size: int):
     return row * size + col
 
 
-def _random_neighbour(rng_key, cell, size: int, directions: tuple[str, ...]):
-    """A neighbouring cell in a uniformly drawn direction (symmetric, walls stay)."""
-    choice = jax.random.randint(rng_key, jnp.shape(cell), 0, len(directions))
+def _random_neighbour(words, cell, size: int, directions: tuple[str, ...]):
+    """A neighbouring cell in a direction drawn uniformly from uint32 ``words`` (shaped like ``cell``;
+    symmetric, walls stay)."""
+    choice = index_from_bits(words, len(directions))
     options = jnp.stack([_grid_step(cell, d, size) for d in directions], axis=-1)
     return jnp.take_along_axis(options, choice[..., None], axis=-1)[..., 0]
 
@@ -160,6 +162,8 @@ class _GoalTask(Task):
         return self.num_states
 
     def sample_hypotheses(self, rng_key, n: int):
+        # jax.random's own draws, unlike mutate's: a (seed, run)'s true task (experiment.true_hypothesis) and
+        # prior particles stay the ones every earlier result was computed on
         return GoalHypothesis(jax.random.randint(rng_key, (n,), 0, self.num_states))
 
     def reward(self, hypotheses) -> jax.Array:
@@ -168,11 +172,12 @@ class _GoalTask(Task):
         return jnp.broadcast_to(at_goal[..., None], goal.shape + (self.num_states, self.num_actions))
 
     def mutate(self, rng_key, hypotheses):
+        """A neighbour of the goal half the time, else a goal redrawn uniformly (one call of random words)."""
         goal = jnp.asarray(hypotheses.goal, jnp.int32)
-        local_key, redraw_key, pick_key = jax.random.split(rng_key, 3)
-        local = self._neighbour(local_key, goal)
-        redrawn = jax.random.randint(redraw_key, goal.shape, 0, self.num_states)
-        return GoalHypothesis(jnp.where(jax.random.bernoulli(pick_key, 0.5, goal.shape), local, redrawn))
+        local_words, redraw_words, pick_words = jax.random.bits(rng_key, (3,) + goal.shape)
+        local = self._neighbour(local_words, goal)
+        redrawn = index_from_bits(redraw_words, self.num_states)
+        return GoalHypothesis(jnp.where(coin_from_bits(pick_words), local, redrawn))
 
     def all_hypotheses(self):
         return GoalHypothesis(jnp.arange(self.num_states, dtype=jnp.int32))
@@ -201,8 +206,8 @@ class _ChainTask(_GoalTask):
         self.mdp = FiniteMDP(succ[:, :, None], np.ones((n, 3, 1)), 0.9)
         self.query_states = jnp.arange(n, dtype=jnp.int32)
 
-    def _neighbour(self, rng_key, goal):
-        step = jnp.where(jax.random.bernoulli(rng_key, 0.5, goal.shape), 1, -1)
+    def _neighbour(self, words, goal):
+        step = jnp.where(coin_from_bits(words), 1, -1)
         return jnp.clip(goal + step, 0, self.num_states - 1)
 
     def decode_state(self, state: int) -> dict[str, int]:
@@ -222,8 +227,8 @@ class _GridTask(_GoalTask):
         self.mdp = FiniteMDP(succ[:, :, None], np.ones((size * size, 5, 1)), 0.9)
         self.query_states = jnp.arange(size * size, dtype=jnp.int32)
 
-    def _neighbour(self, rng_key, goal):
-        return _random_neighbour(rng_key, goal, self.size, tuple(_GRID_MOVES))
+    def _neighbour(self, words, goal):
+        return _random_neighbour(words, goal, self.size, tuple(_GRID_MOVES))
 
     def decode_state(self, state: int) -> dict[str, int]:
         state = self.check_state(state)
@@ -285,6 +290,7 @@ class _ObjectCollectingTask(Task):
         return 2**self.n_classes * (self.size * self.size) ** self.n_classes
 
     def sample_hypotheses(self, rng_key, n: int):
+        # jax.random's own draws, as the goal tasks' (their comment says why)
         collect_key, dest_key = jax.random.split(rng_key)
         shape = (n, self.n_classes)
         return ObjectHypothesis(
@@ -328,19 +334,18 @@ class _ObjectCollectingTask(Task):
 
         A moved cell goes to a neighbouring cell half the time and is redrawn
         uniformly otherwise. Symmetric, as docs/model.md section 5 records.
+        Every draw comes from one call of random words, five per class.
         """
         collect = jnp.asarray(hypotheses.collect, bool)
         dest = jnp.asarray(hypotheses.dest, jnp.int32)
-        batch = collect.shape[:-1]
-        keys = jax.random.split(rng_key, 5)
-        which = jax.random.randint(keys[0], batch, 0, self.n_classes)
-        chosen = jax.nn.one_hot(which, self.n_classes, dtype=bool)
-        flip = jax.random.bernoulli(keys[1], 0.5, batch)[..., None]
-        local = jax.random.bernoulli(keys[2], 0.5, batch)[..., None]
+        which_words, flip_words, local_words, neighbour_words, cell_words = jax.random.bits(
+            rng_key, (5,) + dest.shape)  # the first three use one class's words
+        chosen = jax.nn.one_hot(index_from_bits(which_words[..., 0], self.n_classes), self.n_classes, dtype=bool)
+        flip = coin_from_bits(flip_words[..., :1])
         moved = jnp.where(
-            local,
-            _random_neighbour(keys[3], dest, self.size, tuple(_GRID_MOVES)),
-            jax.random.randint(keys[4], dest.shape, 0, self.size * self.size),
+            coin_from_bits(local_words[..., :1]),
+            _random_neighbour(neighbour_words, dest, self.size, tuple(_GRID_MOVES)),
+            index_from_bits(cell_words, self.size * self.size),
         )
         new_collect = jnp.where(chosen & flip, ~collect, collect)
         new_dest = jnp.where(chosen & ~flip, moved, dest)

@@ -24,6 +24,7 @@ from birl_jax.feedback import NAME_ACTION, NUM_PROFILES, PROFILE_TABLE, SAY_CORR
 from birl_jax.language import Vocabulary
 from birl_jax.mdp import DEFAULT_TIE_TOL, optimal_action_mask, value_iteration
 from birl_jax.options import DEFAULT_EPSILON
+from birl_jax.sampling import categorical_from_uniform
 from birl_jax.validation import require_integer
 
 __all__ = ["Teacher", "TeacherConfig", "make_teacher", "pure_mixture"]
@@ -46,29 +47,32 @@ class Teacher(NamedTuple):
     eta: jax.Array | None = None  # [] float32, the soft teacher's rationality; None: the hard teacher
 
     def respond(self, rng_key, state, action) -> jax.Array:
-        """The utterance index the learner hears after ``action`` in ``state`` (int32 ``[]``)."""
+        """The utterance index the learner hears after ``action`` in ``state`` (int32 ``[]``).
+
+        Every draw (profile, named action, utterance, noise, the random utterance, the soft judge) is made
+        from one call of six uniforms.
+        """
+        u = jax.random.uniform(rng_key, (6,))
         if self.eta is None:
-            profile_key, name_key, word_key, noise_key, random_key = jax.random.split(rng_key, 5)
             mask = self.optimal_mask[state]
             correct = mask[action]
-            name_logits = jnp.where(mask, 0.0, -jnp.inf)
+            name_weights = mask.astype(jnp.float32)
         else:
-            profile_key, name_key, word_key, noise_key, random_key, judge_key = jax.random.split(rng_key, 6)
             q = self.q_values[state]
-            correct = jax.random.bernoulli(judge_key, jnp.exp(self.eta * (q[action] - jnp.max(q))))
-            name_logits = self.eta * q
+            correct = u[5] < jnp.exp(self.eta * (q[action] - jnp.max(q)))
+            name_weights = jax.nn.softmax(self.eta * q)
         num_actions = self.optimal_mask.shape[-1]
-        profile = jax.random.categorical(profile_key, jnp.log(self.mixture))
+        profile = categorical_from_uniform(u[0], self.mixture)
         response = jnp.asarray(PROFILE_TABLE)[profile, jnp.where(correct, 0, 1)]
-        named = jax.random.categorical(name_key, name_logits)
+        named = categorical_from_uniform(u[1], name_weights)
         meaning = jnp.select(
             [response == NAME_ACTION, response == SAY_CORRECT, response == SAY_WRONG],
             [named, num_actions, num_actions + 1],
             num_actions + 2,
         )
-        said = jax.random.categorical(word_key, jnp.where(self.utterance_meanings == meaning, 0.0, -jnp.inf))
-        heard = jax.random.randint(random_key, (), 0, self.utterance_meanings.shape[0])
-        return jnp.where(jax.random.bernoulli(noise_key, self.epsilon), heard, said).astype(jnp.int32)
+        said = categorical_from_uniform(u[2], (self.utterance_meanings == meaning).astype(jnp.float32))
+        heard = categorical_from_uniform(u[3], jnp.ones(self.utterance_meanings.shape, jnp.float32))
+        return jnp.where(u[4] < self.epsilon, heard, said).astype(jnp.int32)
 
 
 def make_teacher(

@@ -145,8 +145,8 @@ TABLE_I = {1: ("A", "A"), 2: ("A", "NONE"), 3: ("A", "WRONG"), 4: ("NONE", "A"),
 
 
 def test_heard_symbols_by_hand_on_a_logged_run():
-    """A noisy (epsilon 0.3) teacher mixing profiles 3 and 7 on chain(5), six unknown words (one per meaning):
-    from the logged ``(x, a, g)`` and the truth alone, a word counts as heard when its true meaning is one the
+    """Two runs of a noisy (epsilon 0.3) teacher mixing profiles 3 and 7 on chain(5), six unknown words (one per
+    meaning): from the logged ``(x, a, g)`` and the truth alone, a word counts as heard when its true meaning is one the
     teacher could have meant (an optimal action's name after a correct action under profile 3, WRONG after a
     wrong one, CORRECT or NONE under profile 7); ``heard_symbols`` counts the words heard 3 times or more,
     ``heard_symbols_correct`` those of them whose most probable meaning is the true one."""
@@ -163,37 +163,39 @@ def test_heard_symbols_by_hand_on_a_logged_run():
     meanings = vocabulary.meanings  # the 3 action names, CORRECT, WRONG, NONE
     mixture = np.zeros(8, np.float32)
     mixture[[2, 6]] = 0.5
-    context, carry, first = jax.jit(pieces.start)(jax.random.key_data(run_key(0, 3)), jnp.asarray(mixture))
-    assert float(first["heard_symbols"]) == 0.0 and float(first["heard_symbols_correct"]) == 0.0
-    mask = np.asarray(context.truth.optimal_mask)
-    true_meaning = {vocabulary.unknown_indices[i]: meanings[f] for i, f in enumerate(np.asarray(context.truth.table))}
-    counts = dict.fromkeys(true_meaning, 0)
-    step = jax.jit(pieces.step)
+    start, step = jax.jit(pieces.start), jax.jit(pieces.step)
     noise_excluded = kinds = 0
     seen_values = set()
-    for t in range(config.steps):
-        carry, (metrics, (x, a, g), _) = step(context, carry, t)
-        x, a, g = int(x), int(a), int(g)
-        could_mean = set()
-        for profile in (3, 7):
-            response = TABLE_I[profile][0 if mask[x, a] else 1]
-            could_mean |= {meanings[b] for b in np.nonzero(mask[x])[0]} if response == "A" else {response}
-        if g in counts:
-            if true_meaning[g] in could_mean:
-                counts[g] += 1
-            else:
-                noise_excluded += 1
-        assert np.asarray(carry.heard_counts).tolist() == [counts[w] for w in vocabulary.unknown_indices], t
-        heard = {w for w, n in counts.items() if n >= 3}
-        argmax = np.argmax(np.asarray(pieces.learner.meaning_marginals(carry.state)), axis=-1)
-        correct = {w for i, w in enumerate(vocabulary.unknown_indices)
-                   if argmax[i] == np.asarray(context.truth.table)[i]}
-        assert float(metrics["heard_symbols"]) == len(heard), t
-        assert float(metrics["heard_symbols_correct"]) == len(heard & correct), t
-        kinds = max(kinds, len(heard))
-        seen_values.add((len(heard), len(heard & correct)))
+    for run in (3, 4):  # two runs, so that the counts surely move (the check below)
+        context, carry, first = start(jax.random.key_data(run_key(0, run)), jnp.asarray(mixture))
+        assert float(first["heard_symbols"]) == 0.0 and float(first["heard_symbols_correct"]) == 0.0
+        mask = np.asarray(context.truth.optimal_mask)
+        true_meaning = {vocabulary.unknown_indices[i]: meanings[f]
+                        for i, f in enumerate(np.asarray(context.truth.table))}
+        counts = dict.fromkeys(true_meaning, 0)
+        for t in range(config.steps):
+            carry, (metrics, (x, a, g), _) = step(context, carry, t)
+            x, a, g = int(x), int(a), int(g)
+            could_mean = set()
+            for profile in (3, 7):
+                response = TABLE_I[profile][0 if mask[x, a] else 1]
+                could_mean |= {meanings[b] for b in np.nonzero(mask[x])[0]} if response == "A" else {response}
+            if g in counts:
+                if true_meaning[g] in could_mean:
+                    counts[g] += 1
+                else:
+                    noise_excluded += 1
+            assert np.asarray(carry.heard_counts).tolist() == [counts[w] for w in vocabulary.unknown_indices], t
+            heard = {w for w, n in counts.items() if n >= 3}
+            argmax = np.argmax(np.asarray(pieces.learner.meaning_marginals(carry.state)), axis=-1)
+            correct = {w for i, w in enumerate(vocabulary.unknown_indices)
+                       if argmax[i] == np.asarray(context.truth.table)[i]}
+            assert float(metrics["heard_symbols"]) == len(heard), t
+            assert float(metrics["heard_symbols_correct"]) == len(heard & correct), t
+            kinds = max(kinds, len(heard))
+            seen_values.add((run, len(heard), len(heard & correct)))
     assert noise_excluded > 0  # the noise said some words with a meaning that did not fit
-    assert kinds >= 2 and len(seen_values) >= 3  # the counts moved along the run
+    assert kinds >= 2 and len(seen_values) >= 4  # the counts moved along the runs
 
 
 def _stochastic_mdp(seed: int, states: int = 5, actions: int = 3, successors: int = 2):

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from scipy import stats
 
 from birl_jax.mdp import optimal_action_mask, value_iteration
-from birl_jax.tasks import GoalHypothesis, chain, grid, make_task, object_collecting
+from birl_jax.tasks import GoalHypothesis, ObjectHypothesis, chain, grid, make_task, object_collecting
 
 UP, DOWN, LEFT, RIGHT, STAY, COLLECT, RELEASE = range(7)
 
@@ -155,6 +156,49 @@ def test_object_mutation_changes_exactly_one_component(object_task):
     col_step = np.abs(np.asarray(moved.dest % 8 - hyps.dest % 8))
     local = (row_step + col_step == 1).sum()
     assert local > 0.15 * 2000  # about a quarter of moves go to a neighbour
+
+
+def exact_object_mutation(collect, dest, size):
+    """{(collect flags, delivery cells): probability} of one object-task mutation, enumerated in NumPy: a class
+    uniformly; half the time its flag flipped, else its cell moved to a neighbour (walls stay) or redrawn."""
+    out, classes = {}, len(collect)
+
+    def add(c, d, p):
+        out[tuple(c), tuple(d)] = out.get((tuple(c), tuple(d)), 0.0) + p
+
+    for k in range(classes):
+        flipped = list(collect)
+        flipped[k] = not flipped[k]
+        add(flipped, dest, 0.5 / classes)
+        row, col = divmod(dest[k], size)
+        for d_row, d_col in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            moved = list(dest)
+            moved[k] = min(max(row + d_row, 0), size - 1) * size + min(max(col + d_col, 0), size - 1)
+            add(collect, moved, 0.5 / classes * 0.5 / 4)
+        for cell in range(size * size):
+            moved = list(dest)
+            moved[k] = cell
+            add(collect, moved, 0.5 / classes * 0.5 / size**2)
+    return out
+
+
+def test_object_mutation_draws_the_enumerated_distribution_and_is_symmetric():
+    """40 000 mutations of one hypothesis (a class in a corner) against the exact distribution (a chi-square
+    test at 1e-4), and that distribution equal to the reverse moves' (a symmetric proposal)."""
+    task, n = object_collecting(size=3, n_classes=2), 40_000
+    start = ([True, False], [0, 4])
+    hyps = ObjectHypothesis(jnp.tile(jnp.asarray(start[0]), (n, 1)), jnp.tile(jnp.asarray(start[1], jnp.int32), (n, 1)))
+    moved = task.mutate(jax.random.key(7), hyps)
+    drawn = [(tuple(c), tuple(d)) for c, d in zip(np.asarray(moved.collect).tolist(), np.asarray(moved.dest).tolist())]
+    exact = exact_object_mutation(*start, size=3)
+    assert set(drawn) <= set(exact)
+    keys = sorted(exact)
+    counts = np.asarray([drawn.count(k) for k in keys])
+    expected = n * np.asarray([exact[k] for k in keys])
+    assert stats.chisquare(counts, expected).pvalue > 1e-4
+    for (collect, dest), p in exact.items():
+        assert exact_object_mutation(list(collect), list(dest), 3)[tuple(start[0]), tuple(start[1])] == \
+            pytest.approx(p)
 
 
 @given(seed=st.integers(0, 10_000))

@@ -33,11 +33,13 @@ from birl_jax.particles import (
     log_evidence_increment,
     resample_if_needed,
 )
+from birl_jax.sampling import index_from_bits
 
-__all__ = ["ADAPTIVE_FLOOR", "ADAPTIVE_FULL_AT", "ADAPTIVE_SURPRISE", "SOLVE_CHUNK", "Proposed", "adaptive_movers",
-           "classify", "draw_table_proposal", "free_slots", "metropolis_accept", "metropolis_sweeps", "move_rewards",
-           "propose_mixtures", "propose_rewards", "propose_tables", "record_features", "redraw_word",
-           "reweight_resample_move", "same_hypotheses", "solve", "solve_misses"]
+__all__ = ["ADAPTIVE_FLOOR", "ADAPTIVE_FULL_AT", "ADAPTIVE_SURPRISE", "SOLVE_CHUNK", "Proposed",
+           "adaptive_movers", "classify", "draw_movers", "draw_table_proposal", "free_slots",
+           "metropolis_accept", "metropolis_sweeps", "move_rewards", "propose_mixtures", "propose_rewards",
+           "propose_tables", "record_features", "redraw_word", "reweight_resample_move", "same_hypotheses",
+           "solve", "solve_misses"]
 
 
 def solve(spec: LearnerSpec, hypotheses, init_values=None) -> jax.Array:
@@ -228,6 +230,13 @@ def propose_rewards(rng_key, spec: LearnerSpec, hypotheses):
                         fresh, local)
 
 
+def draw_movers(rng_key, n_reward: int, num_moves: int) -> jax.Array:
+    """``[num_moves]`` distinct particle indices, a uniform random ordered subset of ``0..n_reward-1``: the
+    particles with the smallest of ``n_reward`` random words (one call; a stable sort, as
+    ``jax.random.permutation`` does)."""
+    return jnp.argsort(jax.random.bits(rng_key, (n_reward,)))[:num_moves].astype(jnp.int32)
+
+
 def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: History,
                  score: Callable[[Features], jax.Array], *, accept_all: bool = False,
                  allowed: jax.Array | bool = True, terms: Callable | None = None, num_movers=None,
@@ -254,7 +263,7 @@ def move_rewards(rng_key, spec: LearnerSpec, rewards: RewardFilter, history: His
     if num_moves == 0:
         return rewards, jnp.float32(0.0), jnp.int32(0)
     pick_key, mutate_key, accept_key = jax.random.split(rng_key, 3)
-    movers = jax.random.permutation(pick_key, config.n_reward)[:num_moves]
+    movers = draw_movers(pick_key, config.n_reward, num_moves)
     parents = rewards.slot[movers]
     proposals = propose_rewards(mutate_key, spec, jax.tree.map(lambda x: x[parents], rewards.hypotheses))
     num_active = num_moves if num_movers is None else jnp.clip(num_movers, 1, num_moves)
@@ -315,7 +324,7 @@ def metropolis_sweeps(rng_key, values: jax.Array, log_lik: jax.Array, propose: C
     """
     if num_sweeps == 0:
         return values, log_lik, jnp.float32(0.0)
-    propose_keys, accept_keys = jnp.moveaxis(jax.vmap(jax.random.split)(jax.random.split(rng_key, num_sweeps)), 1, 0)
+    propose_keys, accept_keys = jax.random.split(rng_key, (2, num_sweeps))
     draws = propose_keys if draw is None else jax.vmap(draw)(propose_keys)
     uniforms = jax.vmap(lambda key: jax.random.uniform(key, log_lik.shape))(accept_keys)
 
@@ -356,10 +365,11 @@ def propose_tables(rng_key, tables: jax.Array, num_meanings: int) -> tuple[jax.A
 
 
 def draw_table_proposal(rng_key, shape: tuple[int, int], num_meanings: int) -> tuple[jax.Array, jax.Array]:
-    """The random numbers of ``propose_tables`` for tables of ``shape``: ``(word [P_g], meaning [P_g])``."""
-    word_key, meaning_key = jax.random.split(rng_key)
+    """The random numbers of ``propose_tables`` for tables of ``shape``: ``(word [P_g], meaning [P_g])``, from
+    one call of random words."""
     num, width = shape
-    return (jax.random.randint(word_key, (num,), 0, width), jax.random.randint(meaning_key, (num,), 0, num_meanings))
+    word_words, meaning_words = jax.random.bits(rng_key, (2, num))
+    return index_from_bits(word_words, width), index_from_bits(meaning_words, num_meanings)
 
 
 def redraw_word(drawn: tuple[jax.Array, jax.Array], tables: jax.Array) -> tuple[jax.Array, float]:

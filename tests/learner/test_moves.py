@@ -126,7 +126,7 @@ def test_only_the_adaptive_count_of_movers_moves():
     full, full_rate, full_solved = moves.move_rewards(jax.random.key(1), spec, rewards, history, always)
     two, rate, solved = moves.move_rewards(jax.random.key(1), spec, rewards, history, always, num_movers=2)
     assert float(full_rate) == float(rate) == 1.0 and int(solved) <= min(2, int(full_solved))
-    movers = np.asarray(jax.random.permutation(jax.random.split(jax.random.key(1), 3)[0], 6))
+    movers = np.asarray(moves.draw_movers(jax.random.split(jax.random.key(1), 3)[0], 6, 6))
     np.testing.assert_array_equal(two.slot[movers[:2]], full.slot[movers[:2]])  # the same first two moves
     np.testing.assert_array_equal(two.slot[movers[2:]], rewards.slot[movers[2:]])  # the others stay
 
