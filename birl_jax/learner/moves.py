@@ -39,7 +39,7 @@ __all__ = ["ADAPTIVE_FLOOR", "ADAPTIVE_FULL_AT", "ADAPTIVE_SURPRISE", "SOLVE_CHU
            "adaptive_movers", "classify", "draw_movers", "draw_table_proposal", "free_slots",
            "metropolis_accept", "metropolis_sweeps", "move_rewards", "propose_mixtures", "propose_rewards",
            "propose_tables", "record_features", "redraw_word", "reweight_resample_move", "same_hypotheses",
-           "solve", "solve_misses"]
+           "solve", "solve_misses", "step_features"]
 
 
 def solve(spec: LearnerSpec, hypotheses, init_values=None) -> jax.Array:
@@ -166,6 +166,13 @@ def solve_misses(spec: LearnerSpec, proposals, proposed: Proposed, rewards: Rewa
     return jax.lax.fori_loop(0, num_chunks, chunk, (rewards, jnp.full(num, -jnp.inf)))
 
 
+def step_features(spec: LearnerSpec, q_values: jax.Array, state, action) -> Features:
+    """The action models of every slot (Q-values ``[N, S, A]``) at one history step: ``Features[1, ..., N]``,
+    the row the slots' cache holds for that step."""
+    named, p_correct = action_model(q_values[:, state, :], action, spec.config.eta, spec.config.tie_tol)
+    return Features(named.T[None], p_correct[None])
+
+
 def record_features(spec: LearnerSpec, rewards: RewardFilter, history: History) -> tuple[RewardFilter, Features]:
     """Add the newest history step's action models to every slot's cache.
 
@@ -174,11 +181,11 @@ def record_features(spec: LearnerSpec, rewards: RewardFilter, history: History) 
       newest step's action models takes them from here, not from the slots' Q.
     """
     i = history.count - 1
-    named, p_correct = action_model(rewards.q_values[:, history.states[i], :], history.actions[i], spec.config.eta,
-                                    spec.config.tie_tol)
+    newest = step_features(spec, rewards.q_values, history.states[i], history.actions[i])
     cache = rewards.features
-    rewards = rewards._replace(features=Features(cache.named.at[i].set(named.T), cache.p_correct.at[i].set(p_correct)))
-    return rewards, Features(named.T[None], p_correct[None])
+    rewards = rewards._replace(features=Features(cache.named.at[i].set(newest.named[0]),
+                                                 cache.p_correct.at[i].set(newest.p_correct[0])))
+    return rewards, newest
 
 
 def metropolis_accept(rng_key, log_target_new, log_target_old, log_proposal_ratio=0.0) -> jax.Array:

@@ -23,6 +23,7 @@ import jax
 from birl_jax.learner import collapsed
 from birl_jax.learner.config import LearnerSpec
 from birl_jax.learner.coupling import Coupling
+from birl_jax.learner.moves import step_features
 from birl_jax.learner.state import Features, History, LearnerState, RewardFilter
 from birl_jax.particles import normalize
 
@@ -49,11 +50,14 @@ def collapsed_scores(spec: LearnerSpec, rewards: RewardFilter, before: LearnerSt
     """The collapsed scoring's step: every slot's cached terms with the newest step added, and its scores ``[N]``.
 
     ``rewards`` already holds the newest step's features (``record_features``);
-    ``before`` is the state before the step, whose last feature row the append
-    overwrote if the history was full.
+    ``before`` is the state before the step, whose last step the append
+    overwrote if the history was full. That step's features are computed again
+    from the slots' Q (the row the cache held): read from the cache, the old row
+    made XLA copy the whole features cache before the append's in-place write,
+    and again at the end of the step (four copies of 1-9 MB a step).
     """
-    last = before.rewards.features
-    replaced = Features(last.named[-1:], last.p_correct[-1:])
+    last = before.history.states.shape[0] - 1
+    replaced = step_features(spec, before.rewards.q_values, before.history.states[last], before.history.actions[last])
     terms = collapsed.add_step(spec.vocabulary, spec.epsilon, rewards.terms, newest, history,
                                before.history, replaced)
     return rewards._replace(terms=terms), collapsed.scores(terms, normalize(before.profile_log_prior))
