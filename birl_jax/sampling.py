@@ -1,4 +1,4 @@
-"""Draws made from one call of random words: indices, coins, uniforms and categorical choices.
+"""Draws made from one call of random words: indices, coins, and categorical and uniform choices.
 
 On CPU every threefry call is a loop of small ops, and its code is compiled at
 every call site; a step's dozens of small draws cost more in calls than in
