@@ -38,7 +38,7 @@ import tempfile
 import numpy as np
 import pytest
 
-REFERENCE_COMMIT = "aa36bc7dd1d4c74164d8b93d720ce9972ad95a0c"
+REFERENCE_COMMIT = "78b5324cfec8c4f3e9eec7bd9f79185f77aff2f7"
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DATA = os.path.join(ROOT, "tests", "data", "bit_identity")
 # One run per group: the programs compile faster than vmapped pairs (about 5 s a case, recorded and compared);
