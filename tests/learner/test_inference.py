@@ -281,7 +281,9 @@ def _conditional(posterior, profile=None, table=None):
 
 @pytest.mark.parametrize("known, coupling", [(("profile",), "mean"), (("words",), "auto"), (("profile", "words"), "auto")])
 def test_known_learners_match_the_exact_conditional(known, coupling):
-    """``auto`` is the joint coupling here; ``mean`` the profile-table pairs with the marginal scoring."""
+    """``auto`` is the joint coupling here; ``mean`` the profile-table pairs with the marginal scoring. The
+    particle marginals averaged over four learner seeds (one seed's Monte Carlo error on this even split of two
+    goals reaches 0.065 in total variation: 0.002-0.065 over eight seeds)."""
     task, profile = chain(5), 5
     vocab, table = default_vocabulary(task.action_names, 2)
     session = _session(task, profile, 2, 25, key=11)
@@ -292,24 +294,25 @@ def test_known_learners_match_the_exact_conditional(known, coupling):
                            known_table=tuple(int(f) for f in table) if "words" in known else None)
     learner = make_learner(task, config)
     profiles = jnp.asarray(pure_mixture(profile) > 0) if "profile" in known else None
-    state = learner.init(jax.random.key(0), profiles)
     step = jax.jit(learner.step)
-    for t in range(session.num_steps):
-        state, _ = step(jax.random.key(t + 1), state, int(session.states[t]), int(session.actions[t]),
-                        int(session.utterances[t]))
-    assert np.all(np.isfinite(np.asarray(state.profile_emission)))
-    weights = np.asarray(learner.slot_weights(state))
-    goals = np.asarray(state.rewards.hypotheses.goal)
-    approx = np.bincount(goals, weights=weights, minlength=5)
-    assert 0.5 * np.abs(approx - task_given).sum() < 0.05
-    mixture = np.asarray(learner.mixture_mean(state))
-    if "profile" in known:
-        assert mixture[profile - 1] == pytest.approx(1.0)
-    else:
-        assert 0.5 * np.abs(mixture - profiles_given).sum() < 0.05
-    if "words" in known:
-        np.testing.assert_allclose(np.asarray(learner.meaning_marginals(state)),
-                                   np.eye(vocab.num_meanings)[table], atol=1e-6)
+    approx, mixtures = [], []
+    for seed in range(0, 4000, 1000):
+        state = learner.init(jax.random.key(seed), profiles)
+        for t in range(session.num_steps):
+            state, _ = step(jax.random.key(seed + t + 1), state, int(session.states[t]), int(session.actions[t]),
+                            int(session.utterances[t]))
+        assert np.all(np.isfinite(np.asarray(state.profile_emission)))
+        weights = np.asarray(learner.slot_weights(state))
+        approx.append(np.bincount(np.asarray(state.rewards.hypotheses.goal), weights=weights, minlength=5))
+        mixtures.append(np.asarray(learner.mixture_mean(state)))
+        if "profile" in known:
+            assert mixtures[-1][profile - 1] == pytest.approx(1.0)
+        if "words" in known:
+            np.testing.assert_allclose(np.asarray(learner.meaning_marginals(state)),
+                                       np.eye(vocab.num_meanings)[table], atol=1e-6)
+    assert 0.5 * np.abs(np.mean(approx, axis=0) - task_given).sum() < 0.05
+    if "profile" not in known:
+        assert 0.5 * np.abs(np.mean(mixtures, axis=0) - profiles_given).sum() < 0.05
 
 
 # ---------------------------------------------------------------------------------------------
