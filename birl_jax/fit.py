@@ -367,8 +367,8 @@ class FitReport(NamedTuple):
 
     @property
     def warnings(self) -> list[str]:
-        """What says the fit failed or is suspect: a parameter or the evidence not finite (diverged), an evidence
-        lower at the end than at the start, a fitted parameter at the edge of its range."""
+        """What says the fit failed or is suspect: a parameter or the evidence not finite (diverged), an
+        evidence lower at the end than at the start, a fitted parameter at the edge of its range."""
         out = []
         values = [self.epsilon, self.log_evidence] + ([] if self.eta is None else [self.eta])
         if not all(map(math.isfinite, values)):
@@ -387,8 +387,8 @@ class FitReport(NamedTuple):
         def finite(x):
             return None if x is None or not math.isfinite(x) else float(x)
 
-        return {"epsilon": finite(self.epsilon), "eta": finite(self.eta), "log_evidence": finite(self.log_evidence),
-                "log_evidence_start": finite(self.log_evidence_start),
+        return {"epsilon": finite(self.epsilon), "eta": finite(self.eta),
+                "log_evidence": finite(self.log_evidence), "log_evidence_start": finite(self.log_evidence_start),
                 "stderr": {k: finite(v) for k, v in self.stderr.items()},
                 "interval": {k: None if v is None or not all(map(math.isfinite, v)) else [float(x) for x in v]
                              for k, v in self.interval.items()},

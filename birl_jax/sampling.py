@@ -24,7 +24,8 @@ __all__ = ["categorical_from_uniform", "coin_from_bits", "index_from_bits", "uni
 
 
 def index_from_bits(words: jax.Array, n) -> jax.Array:
-    """``[...]`` int32 uniform on ``0..n-1`` from uint32 ``words [...]`` (``n`` at most ``2**31``, static or not)."""
+    """``[...]`` int32 uniform on ``0..n-1`` from uint32 ``words [...]`` (``n`` at most ``2**31``, static or
+    traced)."""
     return (words % jnp.asarray(n, jnp.uint32)).astype(jnp.int32)
 
 
@@ -34,7 +35,8 @@ def coin_from_bits(words: jax.Array) -> jax.Array:
 
 
 def categorical_from_uniform(u: jax.Array, weights: jax.Array) -> jax.Array:
-    """An index ``[]`` int32 drawn with probability ``weights[i] / sum(weights)`` from a uniform ``u`` in [0, 1).
+    """An index ``[]`` int32 drawn with probability ``weights[i] / sum(weights)``, from a uniform ``u`` in
+    [0, 1).
 
     ``weights [K]`` are non-negative with a positive sum. The index is the first
     whose cumulative weight exceeds ``u * sum``; rounding at the top end falls on

@@ -145,9 +145,9 @@ TABLE_I = {1: ("A", "A"), 2: ("A", "NONE"), 3: ("A", "WRONG"), 4: ("NONE", "A"),
 
 
 def test_heard_symbols_by_hand_on_a_logged_run():
-    """Two runs of a noisy (epsilon 0.3) teacher mixing profiles 3 and 7 on chain(5), six unknown words (one per
-    meaning): from the logged ``(x, a, g)`` and the truth alone, a word counts as heard when its true meaning is one the
-    teacher could have meant (an optimal action's name after a correct action under profile 3, WRONG after a
+    """Two runs of a noisy (epsilon 0.3) teacher mixing profiles 3 and 7 on chain(5), six unknown words (one
+    per meaning): from the logged ``(x, a, g)`` and the truth alone, a word counts as heard when its true
+    meaning is one the teacher could have meant (an optimal action's name after a correct action under profile 3, WRONG after a
     wrong one, CORRECT or NONE under profile 7); ``heard_symbols`` counts the words heard 3 times or more,
     ``heard_symbols_correct`` those of them whose most probable meaning is the true one."""
     import dataclasses

@@ -130,9 +130,10 @@ def test_the_exact_posterior_cannot_tell_interchangeable_words_apart():
     flat = ~np.asarray(task.all_hypotheses().collect[:, 0])  # dest does not matter: all nine alike
     for collect in ([False], [True]):
         hypothesis = task.hypothesis(jnp.asarray(collect), jnp.asarray([4]))  # the centre: every move counts
-        session = simulate_session(task, vocabulary, table, pure_mixture(1), steps=400, rng_key=jax.random.key(5),
-                                   hypothesis=hypothesis)  # 400 steps: the pair's share is 0.994-1.0 over eight
-        #                                                     sessions (0.55-1.0 at 200: some leave other tables mass)
+        # 400 steps: the swapped pair's share is 0.994-1.0 over eight sessions (0.55-1.0 at 200 steps, where
+        # some sessions leave other tables mass)
+        session = simulate_session(task, vocabulary, table, pure_mixture(1), steps=400,
+                                   rng_key=jax.random.key(5), hypothesis=hypothesis)
         post = exact_posterior(task, vocabulary, session.states, session.actions, session.utterances, 0.1)
         true_index = post.hypothesis_labels.index(task.label(hypothesis))
         i, j = _swap_table_index(post.tables, UP, DOWN)

@@ -187,9 +187,11 @@ def test_object_mutation_draws_the_enumerated_distribution_and_is_symmetric():
     test at 1e-4), and that distribution equal to the reverse moves' (a symmetric proposal)."""
     task, n = object_collecting(size=3, n_classes=2), 40_000
     start = ([True, False], [0, 4])
-    hyps = ObjectHypothesis(jnp.tile(jnp.asarray(start[0]), (n, 1)), jnp.tile(jnp.asarray(start[1], jnp.int32), (n, 1)))
+    hyps = ObjectHypothesis(jnp.tile(jnp.asarray(start[0]), (n, 1)),
+                            jnp.tile(jnp.asarray(start[1], jnp.int32), (n, 1)))
     moved = task.mutate(jax.random.key(7), hyps)
-    drawn = [(tuple(c), tuple(d)) for c, d in zip(np.asarray(moved.collect).tolist(), np.asarray(moved.dest).tolist())]
+    drawn = [(tuple(c), tuple(d))
+             for c, d in zip(np.asarray(moved.collect).tolist(), np.asarray(moved.dest).tolist())]
     exact = exact_object_mutation(*start, size=3)
     assert set(drawn) <= set(exact)
     keys = sorted(exact)

@@ -57,7 +57,8 @@ def collapsed_scores(spec: LearnerSpec, rewards: RewardFilter, before: LearnerSt
     and again at the end of the step (four copies of 1-9 MB a step).
     """
     last = before.history.states.shape[0] - 1
-    replaced = step_features(spec, before.rewards.q_values, before.history.states[last], before.history.actions[last])
+    replaced = step_features(spec, before.rewards.q_values, before.history.states[last],
+                             before.history.actions[last])
     terms = collapsed.add_step(spec.vocabulary, spec.epsilon, rewards.terms, newest, history,
                                before.history, replaced)
     return rewards._replace(terms=terms), collapsed.scores(terms, normalize(before.profile_log_prior))
