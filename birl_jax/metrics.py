@@ -37,6 +37,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from birl_jax.families import PARTICLE
 from birl_jax.feedback import NAME_ACTION, PROFILE_TABLE, SAY_CORRECT, SAY_NONE, SAY_WRONG
 from birl_jax.mdp import (
     DEFAULT_TIE_TOL,
@@ -49,18 +50,7 @@ from birl_jax.mdp import (
 __all__ = ["HEARD_TIMES", "METRIC_NAMES", "MetricValues", "Truth", "distinguishable_meanings", "expressible_meanings",
            "heard_increment", "initial_metric_values", "make_truth", "run_metrics", "teacher_meanings", "warm_run_metrics"]
 
-METRIC_NAMES = (
-    "policy_loss",
-    "wrong_action_fraction",
-    "true_profile_weight",
-    "mixture_tv",
-    "symbols_correct",
-    "identifiable_symbols_correct",
-    "heard_symbols",
-    "heard_symbols_correct",
-    "heard_distinguishable_symbols",
-    "heard_distinguishable_symbols_correct",
-)
+METRIC_NAMES = PARTICLE.metric_names  # what a run records per step (``[steps + 1]``), its home: families
 HEARD_TIMES = 3
 
 

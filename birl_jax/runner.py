@@ -13,14 +13,16 @@ the width fixed, a run's numbers are bit-identical whether it runs alone, in a
 batch of 1000, in any chunk, or on any number of devices or hosts; only
 ``batch_runs`` (recorded in the config) changes the last bits.
 
-What a runner needs of a run, so that another learner family runs through it
-(and through ``sweep``, ``--resume``, ``summary`` and ``plot``) unchanged:
-``one_run(key_data[2], mixture[8]) -> (metrics, log, info)``, pure and
-jittable, with ``metrics`` a dict of ``[steps + 1]`` float arrays (the names
-``summary`` and ``plot`` read: ``metrics.METRIC_NAMES``), ``log`` a tuple of
-``[steps]`` arrays (``(states, actions, utterances)``) and ``info`` a dict of
-per-step diagnostics (``[steps, ...]``) and final values. ``make_runner``
-builds it from ``experiment.make_run``; ``runner_of`` takes any such function.
+What a runner needs of a run, so that any learner family (``birl_jax.families``)
+runs through it and through ``sweep``, ``--resume``, ``summary`` and ``plot``:
+``one_run(key_data[2], inputs) -> (metrics, log, info)``, pure and jittable.
+``inputs`` is any pytree of the family's, the same for every run of a batch
+(the particle learner's: the teacher's profile mixture ``[8]``; the signals
+learner's: ``()``). ``metrics`` is a dict of ``[steps + 1]`` float arrays (the
+family's ``metric_names``), ``log`` a tuple of ``[steps]`` arrays and ``info`` a
+dict of per-step diagnostics (``[steps, ...]``) and final values.
+``make_runner`` builds it from ``experiment.make_run``; ``runner_of`` takes any
+such function.
 """
 
 from __future__ import annotations
@@ -30,7 +32,8 @@ import glob
 import math
 import re
 from collections.abc import Callable
-from typing import NamedTuple
+from functools import partial
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -38,7 +41,6 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from birl_jax.experiment import RunConfig, make_run, resolve_run_config, run_key
-from birl_jax.feedback import NUM_PROFILES
 from birl_jax.learner import Learner, make_learner
 
 __all__ = ["RunResult", "Runner", "default_batch_runs", "make_runner", "program_inputs", "run_batch", "run_local",
@@ -95,17 +97,19 @@ def default_batch_runs(task, config: RunConfig, device=None, learner: Learner | 
 
 @dataclasses.dataclass(frozen=True)
 class Runner:
-    """A compiled batch of runs: ``program(key_data[R, 2], mixtures[R, 8]) -> (metrics, log, info)``.
+    """A compiled batch of runs: ``program(key_data[R, 2], inputs[R, ...]) -> (metrics, log, info)``.
 
     ``R`` must be a multiple of ``multiple = batch_runs * devices``; ``run_batch``
     pads. ``mesh`` is the one-axis device mesh ``("runs",)`` the runs are sharded on.
+    ``config`` is the family's run configuration (the particle learner's ``RunConfig``,
+    the signals learner's ``SignalsConfig``).
     ``learner`` is the runs' learner, built once (None for a run ``runner_of`` was given).
     """
 
     program: Callable
     mesh: Mesh
     batch_runs: int
-    config: RunConfig
+    config: Any
     learner: Learner | None = None
 
     @property
@@ -117,21 +121,24 @@ def _in_groups(one_run: Callable, width: int) -> Callable:
     """``one_run`` over a device's runs: ``lax.map`` over groups of ``width``, ``vmap`` inside a group (none for
     groups of one: a batched loop inside a run, whose trip count depends on the run, would select its whole
     carry at every trip)."""
-    group_run = jax.vmap(one_run) if width > 1 else \
-        lambda *group: jax.tree.map(lambda x: x[None], one_run(*(x[0] for x in group)))
+    def alone(key_data, inputs):
+        first = jax.tree.map(lambda x: x[0], (key_data, inputs))
+        return jax.tree.map(lambda x: x[None], one_run(*first))
 
-    def on_one_device(key_data, mixtures):
+    group_run = jax.vmap(one_run) if width > 1 else alone
+
+    def on_one_device(key_data, inputs):
         groups = key_data.shape[0] // width
-        grouped = jax.tree.map(lambda x: x.reshape(groups, width, *x.shape[1:]), (key_data, mixtures))
+        grouped = jax.tree.map(lambda x: x.reshape(groups, width, *x.shape[1:]), (key_data, inputs))
         out = jax.lax.map(lambda group: group_run(*group), grouped)
         return jax.tree.map(lambda x: x.reshape(groups * width, *x.shape[2:]), out)
 
     return on_one_device
 
 
-def runner_of(one_run: Callable, config: RunConfig, batch_runs: int, devices=None,
+def runner_of(one_run: Callable, config: Any, batch_runs: int, devices=None,
               learner: Learner | None = None) -> Runner:
-    """The runner of any pure ``one_run(key_data[2], mixture[8]) -> (metrics, log, info)`` (the module's
+    """The runner of any pure ``one_run(key_data[2], inputs) -> (metrics, log, info)`` (the module's
     interface), ``batch_runs`` vectorised together, sharded over ``devices`` (default: all, of every process)."""
     mesh = Mesh(np.asarray(jax.devices() if devices is None else devices), ("runs",))
     runs = PartitionSpec("runs")
@@ -173,23 +180,23 @@ def _local_rows(array: jax.Array) -> tuple[np.ndarray, np.ndarray]:
     return rows, np.concatenate([np.asarray(shard.data) for shard in shards])
 
 
-def program_inputs(runner: Runner, seed: int, run_indices, mixture) -> tuple[tuple[jax.Array, jax.Array], int]:
-    """``((key_data[R', 2], mixtures[R', 8]), R)``: the runner program's arguments for the given runs.
+def program_inputs(runner: Runner, seed: int, run_indices, inputs=()) -> tuple[tuple[jax.Array, Any], int]:
+    """``((key_data[R', 2], inputs[R', ...]), R)``: the runner program's arguments for the given runs.
 
-    The batch is padded to ``R'``, a multiple of ``runner.multiple``, with
-    copies of its last run; both arrays are sharded over the runner's mesh.
+    ``inputs`` (any pytree, the same for every run: the particle learner's profile mixture ``[8]``)
+    is broadcast over the runs. The batch is padded to ``R'``, a multiple of ``runner.multiple``, with
+    copies of its last run; every array is sharded over the runner's mesh.
     """
     run_indices = np.asarray(run_indices, np.int32).reshape(-1)
     count = run_indices.shape[0]
     padded = -(-count // runner.multiple) * runner.multiple
     indices = np.concatenate([run_indices, np.full(padded - count, run_indices[-1], np.int32)])
     key_data = np.asarray(jax.random.key_data(jax.vmap(lambda r: run_key(seed, r))(jnp.asarray(indices))))
-    mixtures = np.broadcast_to(np.asarray(mixture, np.float32), (count, NUM_PROFILES))
-    mixtures = np.concatenate([mixtures, np.broadcast_to(mixtures[-1:], (padded - count, NUM_PROFILES))])
-    return (_global_array(runner, key_data), _global_array(runner, mixtures)), count
+    per_run = jax.tree.map(lambda leaf: np.broadcast_to(np.asarray(leaf), (padded, *np.shape(leaf))), inputs)
+    return (_global_array(runner, key_data), jax.tree.map(partial(_global_array, runner), per_run)), count
 
 
-def run_local(runner: Runner, seed: int, run_indices, mixture, *, with_info: bool = False):
+def run_local(runner: Runner, seed: int, run_indices, inputs=(), *, with_info: bool = False):
     """The runs of a batch that this process's devices compute: ``(rows, metrics, log[, info])``.
 
     ``rows`` are positions in ``run_indices`` (all of them on one process);
@@ -198,8 +205,8 @@ def run_local(runner: Runner, seed: int, run_indices, mixture, *, with_info: boo
     in the order of ``rows``. The batch is padded to ``runner.multiple`` runs;
     padding rows are dropped.
     """
-    inputs, count = program_inputs(runner, seed, run_indices, mixture)
-    metrics, log, info = runner.program(*inputs)
+    arguments, count = program_inputs(runner, seed, run_indices, inputs)
+    metrics, log, info = runner.program(*arguments)
     rows, _ = _local_rows(log[0])
     real = rows < count
 
@@ -230,15 +237,16 @@ class RunResult(NamedTuple):
     info: dict[str, np.ndarray]
 
 
-def run_batch(runner: Runner, seed: int, run_indices, mixture) -> RunResult:
-    """The given run indices under one teacher mixture (``[8]`` or ``[R, 8]``), as one ``RunResult``.
+def run_batch(runner: Runner, seed: int, run_indices, inputs=()) -> RunResult:
+    """The given run indices with the family's run ``inputs`` (the particle learner's: one teacher mixture
+    ``[8]``), as one ``RunResult``.
 
     On several processes, the rows another process computed are NaN (log:
     -1, diagnostics False, -1 or NaN by dtype); ``run_local`` returns only
     this process's rows.
     """
     count = np.asarray(run_indices).size
-    rows, metrics, log, info = run_local(runner, seed, run_indices, mixture, with_info=True)
+    rows, metrics, log, info = run_local(runner, seed, run_indices, inputs, with_info=True)
 
     def full(values, fill):
         out = np.full((count, *values.shape[1:]), fill, values.dtype)

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from birl_jax.families import PARTICLE
 from birl_jax.feedback import NUM_PROFILES
 from birl_jax.language import Vocabulary
 from birl_jax.options import DEFAULT_EPSILON
@@ -29,7 +30,7 @@ from birl_jax.validation import is_integer
 
 __all__ = ["FORMAT", "Session", "SessionLogError", "read_session", "simulate_session", "write_session"]
 
-FORMAT = "birl-session/1"
+FORMAT = PARTICLE.log_format  # "birl-session/1"
 
 
 class SessionLogError(ValueError):

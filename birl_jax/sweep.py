@@ -34,21 +34,23 @@ import sys
 import time
 import zipfile
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
 
 from birl_jax.experiment import RunConfig, describe, upgrade_description
+from birl_jax.families import PARTICLE, Family
 from birl_jax.learner import Learner, StepInfo
 from birl_jax.metrics import METRIC_NAMES
 from birl_jax.runner import Runner, make_runner, run_local
 from birl_jax.teacher import pure_mixture
 
-__all__ = ["LOG_NAMES", "SweepError", "differing_fields", "merge_sweeps", "read_chunks", "read_diagnostics",
-           "read_partial", "read_sweep", "run_sweep", "sweep_identity", "write_metrics"]
+__all__ = ["ConditionWork", "LOG_NAMES", "SweepError", "differing_fields", "merge_sweeps", "read_chunks",
+           "read_diagnostics", "read_partial", "read_sweep", "run_conditions", "run_sweep", "sweep_conditions",
+           "sweep_identity", "write_metrics"]
 
-LOG_NAMES = ("log_states", "log_actions", "log_utterances")
+LOG_NAMES = PARTICLE.log_names
 
 # config.json keys that describe the machine or the invocation, not the numbers.
 _NOT_IDENTITY = ("chunk_runs", "versions", "device", "devices", "processes", "wall_time_s", "resumed",
@@ -61,10 +63,24 @@ class SweepError(ValueError):
     """A sweep folder that cannot be used as asked (its message names the fields or files)."""
 
 
+def sweep_conditions(config: dict[str, Any]) -> list[dict]:
+    """The conditions a sweep's ``config.json`` lists (a particle sweep written before they were listed: its
+    profiles x strategies, profiles outermost)."""
+    if "conditions" in config:
+        return config["conditions"]
+    known = list(config["run_config"].get("known", []))
+    return [{"profile": p, "strategy": s, "known": known} for p in config["profiles"] for s in config["strategies"]]
+
+
 def sweep_identity(config: dict[str, Any]) -> dict[str, Any]:
-    """The fields of a sweep's ``config.json`` that determine its numbers (its ``run_config`` in today's form:
-    ``experiment.upgrade_description``)."""
+    """The fields of a sweep's ``config.json`` that determine its numbers, in today's form: its ``run_config``
+    upgraded (``experiment.upgrade_description``), and the ``kind`` and ``conditions`` of a particle sweep
+    written before sweeps recorded them."""
     identity = {key: value for key, value in config.items() if key not in _NOT_IDENTITY}
+    if "kind" not in identity and "profiles" in identity:
+        identity = {"kind": "particle", **identity}
+    if "conditions" not in identity and "profiles" in identity and "run_config" in identity:
+        identity["conditions"] = sweep_conditions(identity)
     if "run_config" in identity:
         try:
             identity["run_config"] = upgrade_description(identity["run_config"])
@@ -192,7 +208,7 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
               seed: int, out: str, first_run: int = 0, chunk_runs: int | None = None, resume: bool = False,
               progress: Callable[[int, int], None] | None = None,
               make_runners: Callable = None) -> tuple[dict[str, np.ndarray], list[dict]]:
-    """Run (or resume) a sweep into the folder ``out``; return its ``(metrics, conditions)``.
+    """Run (or resume) a sweep of the particle learner into the folder ``out``; return its ``(metrics, conditions)``.
 
     Args:
       config: the run configuration; ``config.strategy`` is replaced per condition,
@@ -202,9 +218,7 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
       resume: continue the sweep already in ``out`` (redo only missing chunks);
         without it a folder that holds a sweep is refused.
       progress: ``progress(runs_done, runs_total)``, called on process 0 after every chunk.
-      make_runners: ``(task, config, strategies) -> {strategy: Runner}``; default ``strategy_runners``
-        (the particle learner). Another learner family passes its own (``runner.runner_of``); chunks,
-        resume, merge, summary and plot then work on its metrics unchanged.
+      make_runners: ``(task, config, strategies) -> {strategy: Runner}``; default ``strategy_runners``.
 
     Raises:
       SweepError: before any work, if ``out`` holds a sweep and ``resume`` is
@@ -214,42 +228,70 @@ def run_sweep(task, config: RunConfig, profiles: Sequence[int], strategies: Sequ
                   for s in strategies]
     runners = (make_runners or strategy_runners)(task, config, strategies)
     first = next(iter(runners.values()))
-    config, multiple = dataclasses.replace(first.config, strategy=config.strategy), first.multiple
+    config = dataclasses.replace(first.config, strategy=config.strategy)
     identity = {"task": task.spec, "profiles": [int(p) for p in profiles],
-                "strategies": list(strategies), "first_run": first_run, "runs": runs,
+                "strategies": list(strategies), "conditions": conditions, "first_run": first_run, "runs": runs,
                 "steps": config.steps, "seed": seed, "run_config": describe(config),
                 "resolved": resolved_learner(first.learner)}
-    stored, chunk_runs = _check_folder(out, identity, resume, chunk_runs, multiple)
+    work = [ConditionWork(runners[c["strategy"]], pure_mixture(c["profile"])) for c in conditions]
+    metrics = run_conditions(out, PARTICLE, identity, work, chunk_runs=chunk_runs, resume=resume, progress=progress)
+    return metrics, conditions
+
+
+class ConditionWork(NamedTuple):
+    """One condition of a sweep: its runner and its run inputs (any pytree of its family's, ``runner.run_batch``)."""
+
+    runner: Runner
+    inputs: Any = ()
+
+
+def run_conditions(out: str, family: Family, identity: dict[str, Any], work: Sequence[ConditionWork], *,
+                   chunk_runs: int | None = None, resume: bool = False,
+                   progress: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
+    """Run (or resume) the runs of every condition into ``out`` in chunks; return the family's metrics
+    ``[conditions, runs, steps + 1]`` (its ``metric_names``). The one sweep loop of every learner family.
+
+    ``family``: the runs' learner family (``families``): its metric and log names name the chunks' arrays,
+    its ``kind`` is written in ``config.json``. ``identity``: what makes the numbers, stored in ``config.json``
+    and compared on ``--resume``; it holds the ``conditions`` (one per ``work`` entry), ``first_run``, ``runs``,
+    ``steps`` and ``seed``. Each chunk file keeps a condition's metrics, its log (the family's ``log_names``)
+    and its diagnostics (``info_`` + each ``info`` field).
+
+    Raises:
+      SweepError: before any work, if ``out`` holds a sweep and ``resume`` is off, or one of another identity.
+    """
+    identity = {"kind": family.kind, **identity}
+    first_run, runs = identity["first_run"], identity["runs"]
+    stored, chunk_runs = _check_folder(out, identity, resume, chunk_runs, work[0].runner.multiple)
     document = {**identity, "chunk_runs": chunk_runs, **_machine()}
     start_time = time.perf_counter()
     _prepare_folder(out, document if stored is None else None)
-    pending = _pending_chunks(out, len(conditions), first_run, runs, chunk_runs)
-    _run_chunks(out, runners, conditions, pending, seed, runs * len(conditions), progress)
-
-    result = read_chunks(out, len(conditions), first_run, runs, config.steps)
-    if jax.process_index() == 0:
-        _write_sweep(out, result, conditions, {**document, "wall_time_s": round(time.perf_counter() - start_time, 1),
-                                               "resumed": stored is not None})
-    _sync("birl_jax.sweep.written")
-    return result, conditions
-
-
-def _run_chunks(out: str, runners: dict[str, Runner], conditions: list[dict], pending: list, seed: int, total: int,
-                progress: Callable[[int, int], None] | None) -> None:
-    """Compute and write the ``pending`` ``(condition, lo, hi)`` chunks, reporting ``progress`` on process 0."""
+    pending = _pending_chunks(out, len(work), first_run, runs, chunk_runs)
+    total = runs * len(work)
     finished = total - sum(hi - lo for _, lo, hi in pending)
-    if progress is not None and jax.process_index() == 0:
-        progress(finished, total)
+    _report(progress, finished, total)
     for c, lo, hi in pending:
         chunk_start = time.perf_counter()
-        rows, metrics, log, info = run_local(runners[conditions[c]["strategy"]], seed, np.arange(lo, hi),
-                                             pure_mixture(conditions[c]["profile"]), with_info=True)
-        per_run = {**metrics, **dict(zip(LOG_NAMES, log)), **{f"info_{name}": value for name, value in info.items()}}
+        rows, metrics, log, info = run_local(work[c].runner, identity["seed"], np.arange(lo, hi), work[c].inputs,
+                                             with_info=True)
+        per_run = {**metrics, **dict(zip(family.log_names, log)), **{f"info_{k}": v for k, v in info.items()}}
         _write_chunks(out, c, lo, rows, per_run, time.perf_counter() - chunk_start)
         finished += hi - lo
-        if progress is not None and jax.process_index() == 0:
-            progress(finished, total)
+        _report(progress, finished, total)
     _sync("birl_jax.sweep.computed")
+    result = read_chunks(out, len(work), first_run, runs, identity["steps"], family.metric_names)
+    if jax.process_index() == 0:
+        _write_sweep(out, result, identity["conditions"],
+                     {**document, "wall_time_s": round(time.perf_counter() - start_time, 1),
+                      "resumed": stored is not None})
+    _sync("birl_jax.sweep.written")
+    return result
+
+
+def _report(progress: Callable[[int, int], None] | None, finished: int, total: int) -> None:
+    """``progress(finished, total)`` on process 0, if asked for."""
+    if progress is not None and jax.process_index() == 0:
+        progress(finished, total)
 
 
 def _holds_results(out: str) -> bool:
@@ -392,7 +434,7 @@ def read_diagnostics(folder: str, names: Sequence[str] | None = None) -> dict[st
             config = json.load(f)
     except (OSError, ValueError) as err:
         raise SweepError(f"cannot read a sweep in {folder}: {err}") from None
-    num_conditions = len(config["profiles"]) * len(config["strategies"])
+    num_conditions = len(sweep_conditions(config))
     chunks = sorted(name for name in os.listdir(os.path.join(folder, "chunks")) if _CHUNK.fullmatch(name)) \
         if os.path.isdir(os.path.join(folder, "chunks")) else []
     if names is not None:
@@ -416,11 +458,12 @@ def impossible_steps(folder: str) -> int | None:
         return None
 
 
-def read_partial(folder: str, names: Sequence[str] = METRIC_NAMES) -> tuple[dict[str, np.ndarray], list[dict],
-                                                                            dict, np.ndarray]:
+def read_partial(folder: str, names: Sequence[str] | None = None) -> tuple[dict[str, np.ndarray], list[dict],
+                                                                           dict, np.ndarray]:
     """``(metrics [conditions, runs, steps + 1], conditions, config, run indices)`` of a sweep, finished or not:
     its ``metrics.npz`` once assembled, else its chunk files, keeping the runs that have one in every condition
-    (so a running sweep reads as a smaller one) and the ``names`` every chunk holds."""
+    (so a running sweep reads as a smaller one) and the ``names`` every chunk holds (default: its family's
+    ``metric_names``)."""
     if os.path.exists(os.path.join(folder, "metrics.npz")):  # finished: its own files
         metrics, conditions, config = read_sweep(folder)
         first = config.get("first_run", 0)
@@ -428,13 +471,11 @@ def read_partial(folder: str, names: Sequence[str] = METRIC_NAMES) -> tuple[dict
     try:
         with open(os.path.join(folder, "config.json")) as f:
             config = json.load(f)
-        if config.get("kind") == "signals":  # birl_jax.signals.sweep's
-            from birl_jax.signals.session import SIGNAL_METRICS
+        conditions = sweep_conditions(config)
+        if names is None:
+            from birl_jax.families import family_of_sweep
 
-            conditions, names = config["conditions"], SIGNAL_METRICS if names == METRIC_NAMES else names
-        else:
-            conditions = [{"profile": p, "strategy": s, "known": list(config["run_config"].get("known", []))}
-                          for p in config["profiles"] for s in config["strategies"]]
+            names = family_of_sweep(folder).metric_names
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise SweepError(f"cannot read a sweep in {folder}: not a finished sweep, nor a running one ({err!r})") \
             from None

@@ -156,8 +156,8 @@ def test_bonus_planner_sessions_learn_and_are_the_same_alone_and_in_a_batch(easy
     config = SignalsConfig(signals=EASY, planner=planner, steps=60, init_steps=10, learner_alpha=0.01,
                            likelihood="simple", batch_runs=2)
     runner = signals_runner(world, easy, config)
-    batch = run_batch(runner, 0, np.arange(4), np.zeros(8))
-    alone = run_batch(runner, 0, [3], np.zeros(8))
+    batch = run_batch(runner, 0, np.arange(4))
+    alone = run_batch(runner, 0, [3])
     for name, value in alone.metrics.items():
         np.testing.assert_array_equal(value[0], batch.metrics[name][3])
     assert batch.metrics["tasks_right"][:, -1].sum() >= 4 and batch.metrics["tasks_wrong"][:, -1].sum() == 0

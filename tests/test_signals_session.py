@@ -66,8 +66,8 @@ def test_signals_are_drawn_without_replacement_then_cycled():
 def test_a_run_is_the_same_alone_and_in_a_batch(easy):
     config = SignalsConfig(signals=EASY, steps=30, batch_runs=2)
     runner = signals_runner(gridworld(3), easy, config)
-    alone = run_batch(runner, 5, [3], np.zeros(8))
-    batch = run_batch(runner, 5, np.arange(6), np.zeros(8))
+    alone = run_batch(runner, 5, [3])
+    batch = run_batch(runner, 5, np.arange(6))
     for name in SIGNAL_METRICS:
         np.testing.assert_array_equal(alone.metrics[name][0], batch.metrics[name][3])
     np.testing.assert_array_equal(alone.log[2][0], batch.log[2][3])
@@ -168,7 +168,7 @@ def test_a_logged_session_replays_to_the_run_s_posterior(tmp_path, capsys, easy)
     capsys.readouterr()
     assert main(["replay", str(log), "--json"]) == 0
     replayed = json.loads(capsys.readouterr().out)
-    run = run_batch(signals_runner(gridworld(3), easy, SignalsConfig(signals=EASY, steps=30)), 0, [0], np.zeros(8))
+    run = run_batch(signals_runner(gridworld(3), easy, SignalsConfig(signals=EASY, steps=30)), 0, [0])
     np.testing.assert_array_equal(np.asarray(replayed["log_lik"], np.float32), run.info["final_log_lik"][0])
     assert replayed["tasks_right"] == run.metrics["tasks_right"][0, -1]
     assert abs(sum(replayed["posterior"]) - 1) < 1e-5

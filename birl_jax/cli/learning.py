@@ -22,10 +22,10 @@ from birl_jax.cli.options import (
 )
 from birl_jax.cli.runtime import start_distributed, use_cpu_devices
 from birl_jax.configs import NUM_PROFILES, STRATEGIES, WALKING_OF, LearnerConfig, RunConfig, SignalsConfig
+from birl_jax.families import family_of_task
 from birl_jax.progress import working
-from birl_jax.signals.worlds import is_world_spec
 
-__all__ = ["add_learning_options", "register", "run_config"]
+__all__ = ["add_learning_options", "register", "run_config", "run_particle", "sweep_particle"]
 
 # The learner's epsilon is also the simulated teacher's (RunConfig.teacher_epsilon): one flag, --epsilon.
 _TEACHER_FOLLOWS = {"teacher_epsilon": "epsilon"}
@@ -81,15 +81,16 @@ QUERY_HELP = ("teleport (the robot is placed at each query state) or plan (it wa
 
 
 def _cmd_run(args) -> int:
+    """``birl-jax run``: the options resolved and the output paths checked, then the task's family runs it."""
     options = resolve(args)
     options["seed"] = seed_of(options)
     output_file("--plot", args.plot, ".png")
     output_file("--log", args.log)
-    if is_world_spec(options.get("task")):
-        from birl_jax.cli.signals import run_signals
+    return family_of_task(options.get("task")).commands().run(args, options)
 
-        use_cpu_devices(args.cpu_devices)
-        return run_signals(args, options)
+
+def run_particle(args, options: dict) -> int:
+    """``birl-jax run`` of the particle learner: one run, its metrics every ``--print-every`` steps."""
     if args.log:
         raise UsageError("--log: only a world task's run writes a session log (simulate writes the others')")
     if options["profile"] not in range(1, NUM_PROFILES + 1):
@@ -167,23 +168,28 @@ def _sweep_lists(options: dict) -> tuple[list[int], list[str]]:
 
 
 def _cmd_sweep(args) -> int:
+    """``birl-jax sweep``: the folder, seed and first run checked, then the task's family sweeps."""
     options = resolve(args)
     if options.get("out") is None:
         raise UsageError("--out: the output folder is required")
     output_folder("--out", options["out"])
-    if is_world_spec(options.get("task")):
-        from birl_jax.cli.signals import sweep_signals
+    options["seed"] = seed_of(options)
+    integer(options, "first_run", low=0)
+    try:
+        return family_of_task(options.get("task")).commands().sweep(args, options)
+    except ValueError as err:  # a folder that cannot be used as asked, in any family's sweep
+        from birl_jax.sweep import SweepError
 
-        options["seed"] = seed_of(options)
-        integer(options, "first_run", low=0)
-        use_cpu_devices(args.cpu_devices)
-        start_distributed(args)
-        return sweep_signals(args, options)
+        if isinstance(err, SweepError):
+            raise UsageError(str(err)) from None
+        raise
+
+
+def sweep_particle(args, options: dict) -> int:
+    """``birl-jax sweep`` of the particle learner: profiles x strategies, chunked."""
     profiles, strategies = _sweep_lists(options)
     runs, steps = integer(options, "runs"), integer(options, "steps")
     chunk = None if options.get("chunk_runs") is None else integer(options, "chunk_runs")
-    options["seed"] = seed_of(options)
-    integer(options, "first_run", low=0)
     config = run_config(options, steps)
     use_cpu_devices(args.cpu_devices)
     start_distributed(args)
@@ -193,15 +199,12 @@ def _cmd_sweep(args) -> int:
     import jax
 
     from birl_jax.progress import Progress
-    from birl_jax.sweep import SweepError, run_sweep
+    from birl_jax.sweep import run_sweep
 
-    try:
-        with working(f"sweep {options['out']}: compiling and running chunks", on_terminal=False):
-            metrics, _ = run_sweep(task, config, profiles, strategies, runs=runs, seed=options["seed"],
-                                   out=options["out"], first_run=options["first_run"], chunk_runs=chunk,
-                                   resume=args.resume, progress=Progress(config.steps))
-    except SweepError as err:
-        raise UsageError(str(err)) from None
+    with working(f"sweep {options['out']}: compiling and running chunks", on_terminal=False):
+        metrics, _ = run_sweep(task, config, profiles, strategies, runs=runs, seed=options["seed"],
+                               out=options["out"], first_run=options["first_run"], chunk_runs=chunk,
+                               resume=args.resume, progress=Progress(config.steps))
     if jax.process_index() == 0:
         shape = next(iter(metrics.values())).shape
         print(f"wrote {options['out']}/metrics.npz ({shape[0]} conditions x {shape[1]} runs x {shape[2]} steps)")

@@ -9,7 +9,7 @@ import math
 from birl_jax.cli.options import UsageError, non_negative_int, output_file, parse_list
 from birl_jax.progress import working
 
-__all__ = ["register"]
+__all__ = ["plot_particle", "register", "summary_particle"]
 
 
 def _read(folder: str):
@@ -71,18 +71,29 @@ def _summary_rows(args, metrics, conditions):
 
 
 def _cmd_summary(args) -> int:
-    from birl_jax.report import SUMMARY_METRICS, comparison_table, markdown_table
-
+    """``birl-jax summary DIR``: the sweep read (finished or running), then its family's tables."""
     if args.compare is not None and len(parse_list(args.compare, "compare", str)) != 2:
         raise UsageError("--compare: two comma-separated strategies (e.g. active,random; a signal sweep: planners, "
                          f"e.g. signal-and-goal,greedy), got {args.compare!r}")
+    family = _family(args.dir)
     metrics, conditions = _read_running(args.dir)
-    from birl_jax.signals.report import is_signals_sweep
+    return family.commands().summary(args, metrics, conditions)
 
-    if is_signals_sweep(metrics):
-        from birl_jax.cli.signals import summary_signals
 
-        return summary_signals(args, metrics, conditions)
+def _family(folder: str):
+    """The family of a sweep folder (``families.family_of_sweep``), its errors named ``DIR``."""
+    from birl_jax.families import FamilyError, family_of_sweep
+
+    try:
+        return family_of_sweep(folder)
+    except FamilyError as err:
+        raise UsageError(f"DIR: {err}") from None
+
+
+def summary_particle(args, metrics: dict, conditions: list[dict]) -> int:
+    """``summary`` of a particle sweep: each metric at the chosen steps, solved fractions, ``--compare``."""
+    from birl_jax.report import SUMMARY_METRICS, comparison_table, markdown_table
+
     rows, comparison, strategies = _summary_rows(args, metrics, conditions)
     from birl_jax.sweep import impossible_steps
 
@@ -176,19 +187,22 @@ def _n_unknown(folder: str):
 
 
 def _cmd_plot(args) -> int:
-    from birl_jax.plotting import BANDS, SYMBOL_PANELS, figure_series, plot_figure
+    """``birl-jax plot DIR``: the flags and the output checked, the sweep read, then its family's figure."""
+    from birl_jax.plotting import BANDS, SYMBOL_PANELS
 
     for flag, value, allowed in (("--band", args.band, BANDS), ("--symbols", args.symbols, tuple(SYMBOL_PANELS))):
         if value not in allowed:
             raise UsageError(f"{flag}: {value!r} is not allowed; allowed: {', '.join(allowed)}")
     output_file("--out", args.out, ".png")
+    family = _family(args.dir)
     metrics, conditions = _read(args.dir)
-    from birl_jax.signals.report import is_signals_sweep
+    return family.commands().plot(args, metrics, conditions)
 
-    if is_signals_sweep(metrics):
-        from birl_jax.cli.signals import plot_signals_sweep
 
-        return plot_signals_sweep(args, metrics, conditions)
+def plot_particle(args, metrics: dict, conditions: list[dict]) -> int:
+    """``plot`` of a particle sweep: the paper's Figure 2 or 3 for one profile."""
+    from birl_jax.plotting import figure_series, plot_figure
+
     profile = conditions[0]["profile"] if args.profile is None else args.profile
     try:
         series = figure_series(metrics, conditions, figure=args.figure, profile=profile, strategy=args.strategy,

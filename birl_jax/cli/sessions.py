@@ -24,7 +24,7 @@ from birl_jax.cli.options import (
 from birl_jax.configs import NUM_PROFILES, FitConfig, TeacherConfig
 from birl_jax.progress import working
 
-__all__ = ["register"]
+__all__ = ["register", "replay_particle"]
 
 
 def _hypothesis(task, label):
@@ -186,12 +186,16 @@ def _posterior(session, method: str, config, seed: int) -> dict:
 
 
 def _cmd_replay(args) -> int:
+    """``birl-jax replay LOG``: the family whose format the log's header names replays it."""
+    from birl_jax.families import family_of_log
+
+    return family_of_log(args.log).commands().replay(args)
+
+
+def replay_particle(args) -> int:
+    """``replay`` of a particle session log: the posterior after its steps (exact or particles), ``--fit``."""
     import dataclasses
 
-    from birl_jax.cli.signals import is_signals_log, replay_signals
-
-    if is_signals_log(args.log):
-        return replay_signals(args)
     session, options, config, seed = _read_log(args)
     method = options["method"]
     fitted = None

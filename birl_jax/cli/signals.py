@@ -3,16 +3,13 @@ unlabelled teaching signals (``--signals``); ``summary`` and ``plot`` of their s
 
 from __future__ import annotations
 
-import dataclasses
 import json
 
 from birl_jax.cli.options import UsageError, config_from, integer, parse_list, usage_error
+from birl_jax.cli.runtime import start_distributed, use_cpu_devices
 from birl_jax.progress import working
 
-__all__ = ["LOG_FORMAT", "is_signals_log", "plot_signals_sweep", "replay_signals", "run_signals", "summary_signals",
-           "sweep_signals"]
-
-LOG_FORMAT = "birl_jax.signals.session"
+__all__ = ["plot_signals_sweep", "replay_signals", "run_signals", "summary_signals", "sweep_signals"]
 
 _COLUMNS = (("tasks_right", "right", "5.0f"), ("tasks_wrong", "wrong", "5.0f"),
             ("decoder_accuracy", "decoder accuracy", "16.3f"), ("labels_right", "labels right", "12.3f"),
@@ -59,16 +56,15 @@ def run_signals(args, options: dict) -> int:
     """``birl-jax run --task gridworld:5 --signals ...``: one session, its metrics every ``--print-every`` steps."""
     import time
 
-    import numpy as np
-
     from birl_jax.runner import run_batch
     from birl_jax.signals.sweep import signals_runner
 
     steps, every = integer(options, "steps"), integer(options, "print_every")
+    use_cpu_devices(args.cpu_devices)  # before the world's optimal actions start JAX
     world, data, config = _setup(options, steps, "--strategy" if args.strategy is not None else None)
     start = time.perf_counter()
     with working(f"run: compiling and running {config.steps} steps on {world.spec}"):
-        result = run_batch(signals_runner(world, data, config), options["seed"], [0], np.zeros(8))
+        result = run_batch(signals_runner(world, data, config), options["seed"], [0])
     metrics = result.metrics
     print(f"birl-jax run: {world.spec} ({world.num_hypotheses} hypotheses), signals {data.spec} "
           f"({data.signals.shape[0]} x {data.dim}), {config.frame} frame, {config.planner} planner, "
@@ -81,7 +77,9 @@ def run_signals(args, options: dict) -> int:
     for t in sorted(set(range(0, steps + 1, every)) | {steps}):
         print(f"{t:5d}  " + "  ".join(format(float(metrics[name][0, t]), fmt) for name, _, fmt in _COLUMNS))
     if args.log:
-        _write_log(args.log, world, data, config, options["seed"], result)
+        from birl_jax.signals.log import write_log
+
+        write_log(args.log, world, data, config, options["seed"], result)
         print(f"wrote {args.log} ({steps} steps, each with its signal vector)")
     if args.plot:
         from birl_jax.signals.report import plot_signals
@@ -92,76 +90,28 @@ def run_signals(args, options: dict) -> int:
     return 0
 
 
-def _write_log(path: str, world, data, config, seed: int, result) -> None:
-    """The session log: a header (world, signals, configuration, seed, run 0), then one JSON line per step with
-    the robot's state and action, the signal vector sent (every float exact), its meaning and the target."""
-    states, actions, rows = (part[0] for part in result.log)
-    header = {"format": LOG_FORMAT, "version": 1, "task": world.spec, "signals": data.spec, "seed": seed, "run": 0,
-              "config": config.describe()}
-    with open(path, "w") as f:
-        f.write(json.dumps(header) + "\n")
-        for t in range(len(states)):
-            if rows[t] < 0:  # a calibration step: its signal is not the learner's to replay
-                continue
-            f.write(json.dumps({"t": t, "state": int(states[t]), "action": int(actions[t]),
-                                "signal": [float(v) for v in data.signals[rows[t]]],
-                                "meaning": int(result.info["meanings"][0, t]),
-                                "target": int(result.info["target"][0, t])}) + "\n")
-
-
-def is_signals_log(path: str) -> bool:
-    """Whether ``path`` is a signal session's log (its first line's ``format``)."""
-    try:
-        with open(path) as f:
-            return json.loads(f.readline()).get("format") == LOG_FORMAT
-    except (OSError, ValueError, AttributeError, RecursionError):
-        return False
-
-
 def replay_signals(args) -> int:
     """``birl-jax replay LOG`` of a signal session: the learner rerun over the logged signals, with the run's key;
     prints the posterior over hypotheses (``--json``: one object)."""
-    import jax
     import numpy as np
 
-    from birl_jax.experiment import run_key
-    from birl_jax.signals.datasets import SignalSet
-    from birl_jax.signals.session import SignalsConfig, confidence_probs, make_signals_run
-    from birl_jax.signals.worlds import WorldError, parse_world
+    from birl_jax.signals.log import SignalsLogError, read_log, replay_log
+    from birl_jax.signals.worlds import WorldError
 
-    with open(args.log) as f:
-        lines = [json.loads(line) for line in f if line.strip()]
-    header, steps = lines[0], lines[1:]
     try:
-        config = SignalsConfig.from_dict(header["config"])
-        world = parse_world(header["task"])
-    except (KeyError, TypeError, ValueError, WorldError) as err:
-        raise UsageError(f"LOG: {args.log}: not a readable signal session header ({err})") from None
-    if config.calibration:
-        raise UsageError(f"LOG: {args.log}: a calibration session (its calibration signals are not logged); "
-                         "replay takes self-calibrating sessions")
-    if not steps:
-        raise UsageError(f"LOG: {args.log}: no step to replay")
-    signals = np.asarray([step["signal"] for step in steps], np.float32)
-    meanings = np.asarray([step["meaning"] for step in steps], np.int32)
-    data = SignalSet(signals, meanings, header["signals"])
-    one_run = make_signals_run(world, data, dataclasses.replace(config, steps=len(steps)))
-    key = jax.random.key_data(run_key(header["seed"], header.get("run", 0)))
-    state, (metrics, info) = jax.jit(one_run.replay)(
-        key, np.asarray([s["state"] for s in steps], np.int32), np.asarray([s["action"] for s in steps], np.int32),
-        signals, meanings)
-    scores = np.asarray(state.log_lik, np.float64)
-    posterior = np.asarray(confidence_probs(state.log_lik, "normalized"), np.float64)
-    best = int(np.argmax(scores))
-    result = {"steps": len(steps), "best": best, "posterior": posterior.tolist(), "log_lik": scores.tolist(),
-              "confidence": float(np.asarray(confidence_probs(state.log_lik, config.confidence_rule))[best]),
-              "tasks_right": int(state.tasks_right), "tasks_wrong": int(state.tasks_wrong),
-              "decoder_accuracy": float(metrics["decoder_accuracy"][-1])}
+        log = read_log(args.log)
+    except SignalsLogError as err:
+        raise UsageError(f"LOG: {err}") from None
+    try:
+        result = replay_log(log)
+    except (SignalsLogError, WorldError) as err:
+        raise UsageError(f"LOG: {args.log}: {err}") from None
     if args.json:
         print(json.dumps(result, allow_nan=False))
         return 0
+    posterior = np.asarray(result["posterior"])
     top = np.argsort(-posterior)[:5]
-    print(f"birl-jax replay: {args.log}: {world.spec}, {len(steps)} steps; tasks right {result['tasks_right']}, "
+    print(f"birl-jax replay: {args.log}: {log.task}, {result['steps']} steps; tasks right {result['tasks_right']}, "
           f"wrong {result['tasks_wrong']}; most probable hypotheses (goal state: posterior): "
           + ", ".join(f"{int(h)}: {posterior[h]:.3f}" for h in top))
     return 0
@@ -173,8 +123,9 @@ def sweep_signals(args, options: dict) -> int:
     from birl_jax.signals.planners import PLANNERS
     from birl_jax.signals.session import LIKELIHOODS
     from birl_jax.signals.sweep import make_conditions, run_signals_sweep
-    from birl_jax.sweep import SweepError
 
+    use_cpu_devices(args.cpu_devices)
+    start_distributed(args)
     runs, steps = integer(options, "runs"), integer(options, "steps")
     explicit = options.get("strategies") not in (None, "active,random") or args.strategies is not None
     planners = parse_list(options.get("planners") or options.get("planner") or "epsilon-greedy", "planners", str)
@@ -202,14 +153,11 @@ def sweep_signals(args, options: dict) -> int:
     except ValueError as err:
         raise usage_error(err, (type(config),)) from None
     chunk = None if options.get("chunk_runs") is None else integer(options, "chunk_runs")
-    try:
-        with working(f"sweep {options['out']}: compiling and running chunks", on_terminal=False):
-            metrics = run_signals_sweep(worlds if len(worlds) > 1 else worlds[0], data, config, conditions,
-                                        runs=runs, seed=options["seed"], out=options["out"],
-                                        first_run=options["first_run"], chunk_runs=chunk, resume=args.resume,
-                                        progress=Progress(steps))
-    except SweepError as err:
-        raise UsageError(str(err)) from None
+    with working(f"sweep {options['out']}: compiling and running chunks", on_terminal=False):
+        metrics = run_signals_sweep(worlds if len(worlds) > 1 else worlds[0], data, config, conditions,
+                                    runs=runs, seed=options["seed"], out=options["out"],
+                                    first_run=options["first_run"], chunk_runs=chunk, resume=args.resume,
+                                    progress=Progress(steps))
     shape = metrics["tasks_right"].shape
     print(f"wrote {options['out']}/metrics.npz ({shape[0]} conditions x {shape[1]} runs x {shape[2]} steps)")
     return 0

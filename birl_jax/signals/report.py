@@ -14,13 +14,8 @@ import numpy as np
 from birl_jax.signals.planners import LEGACY_PLANNERS
 from birl_jax.stats import bootstrap_interval, paired_comparison, wilson_interval
 
-__all__ = ["compare_planners", "comparison_markdown", "first_targets", "is_signals_sweep", "planner_token",
+__all__ = ["compare_planners", "comparison_markdown", "first_targets", "planner_token",
            "plot_signals", "summary_markdown", "summarize_signals"]
-
-
-def is_signals_sweep(metrics: dict) -> bool:
-    """Whether a sweep's metrics are a signal sweep's (they hold ``tasks_right``)."""
-    return "tasks_right" in metrics
 
 
 def first_targets(tasks_right: np.ndarray, tasks_wrong: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -59,16 +59,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from birl_jax.configs import CONFIDENCE_RULES, LABELS, LIKELIHOODS, TEMPERINGS, SignalsConfig
+from birl_jax.families import SIGNALS
 from birl_jax.signals import decoder, planners
 from birl_jax.signals.datasets import SignalSet
 from birl_jax.signals.frames import meaning_probs, num_meanings
 from birl_jax.signals.worlds import GAMMA, World
 
 __all__ = ["CONFIDENCE_RULES", "LABELS", "LIKELIHOODS", "TEMPERINGS", "SIGNAL_METRICS",
-           "SessionState", "SignalsConfig", "confidence_probs", "make_signals_run"]
+           "SessionState", "SignalsConfig", "confidence_probs", "make_signals_replay", "make_signals_run"]
 
-# What a run records per step ([steps + 1]; index 0 before any signal).
-SIGNAL_METRICS = ("tasks_right", "tasks_wrong", "decoder_accuracy", "labels_right", "target_posterior", "confident")
+SIGNAL_METRICS = SIGNALS.metric_names  # what a run records per step ([steps + 1]; index 0 before any signal)
 
 
 class SessionState(NamedTuple):
@@ -387,19 +387,18 @@ def _tables(world: World, data: SignalSet, config: SignalsConfig, dtype) -> _Tab
 
 
 def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype=jnp.float32):
-    """``one_run(key_data [2], mixture) -> (metrics, log, info)`` for ``runner.runner_of`` (``mixture`` unused).
+    """``one_run(key_data [2], inputs=()) -> (metrics, log, info)`` for ``runner.runner_of`` (no run inputs).
 
     ``metrics[name]`` ``[steps + 1]`` for ``SIGNAL_METRICS``; ``log = (states, actions, signal_rows)`` ``[steps]``
     (``signal_rows``: the row of ``data`` sent, -1 during calibration); ``info``: ``meanings``, ``best`` (the most
     probable hypothesis after the step), ``reached`` (+1 right, -1 wrong, 0), ``target`` (the teacher's, before
-    the step's switch) ``[steps]`` and ``final_log_lik`` ``[H]``. ``one_run.replay`` reruns the learner over a
-    logged session.
+    the step's switch) ``[steps]`` and ``final_log_lik`` ``[H]``.
     """
     tables = _tables(world, data, config, dtype)
     num_hyp, pad = world.num_hypotheses, config.calibration
 
-    def one_run(key_data, mixture=None):
-        del mixture
+    def one_run(key_data, inputs=()):
+        del inputs
         run_key = jax.random.wrap_key_data(key_data)
         state, order = _init(tables, config, jax.random.fold_in(run_key, 2**31 - 1))
         (state, _, _), (metrics, log, info) = jax.lax.scan(functools.partial(_step, tables, config),
@@ -415,9 +414,17 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
         info["final_log_lik"] = state.log_lik
         return metrics, log, info
 
+    return one_run
+
+
+def make_signals_replay(world: World, data: SignalSet, config: SignalsConfig, dtype=jnp.float32):
+    """``replay(key_data [2], states [T], actions [T], signals [T, d], meanings [T]) -> (state, (metrics,
+    info))``: the learner over a logged session with the run's key (the robot's moves and the teacher's
+    signals given, not drawn): its final ``SessionState`` and the per-step ``metrics`` and ``info`` of
+    ``make_signals_run``'s run (``[T]`` each)."""
+    tables = _tables(world, data, config, dtype)
+
     def replay(key_data, states, actions, logged_signals, meanings):
-        """The learner over a logged session (``[T]`` states, actions and meanings, ``[T, d]`` signals) with the
-        run's key: its final ``SessionState`` and the per-step ``metrics`` and ``info`` of ``one_run``."""
         run_key = jax.random.wrap_key_data(key_data)
         state, _ = _init(tables, config, jax.random.fold_in(run_key, 2**31 - 1))
 
@@ -431,5 +438,4 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
         steps = jnp.arange(states.shape[0])
         return jax.lax.scan(one, state, (steps, states, actions, jnp.asarray(logged_signals, dtype), meanings))
 
-    one_run.replay = replay
-    return one_run
+    return replay

@@ -1,4 +1,4 @@
-"""Sweeps of signal sessions through the particle learner's sweep machinery: chunks, ``--resume``, ``metrics.npz``.
+"""Sweeps of signal sessions through the one sweep loop, ``sweep.run_conditions``: chunks, ``--resume``.
 
 A condition is a ``(planner, calibration, likelihood)`` triple (with ``task`` first when the sweep has several
 worlds); the folder layout is ``birl_jax.sweep``'s
@@ -13,21 +13,20 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import time
 from collections.abc import Callable, Sequence
 
-import jax
 import numpy as np
 
-from birl_jax import sweep as base
-from birl_jax.runner import Runner, run_local, runner_of
+from birl_jax.families import SIGNALS
+from birl_jax.runner import Runner, runner_of
 from birl_jax.signals.datasets import SignalSet
-from birl_jax.signals.session import SIGNAL_METRICS, SignalsConfig, make_signals_run
+from birl_jax.signals.session import SignalsConfig, make_signals_run
 from birl_jax.signals.worlds import World
+from birl_jax.sweep import ConditionWork, run_conditions
 
 __all__ = ["SIGNAL_LOG_NAMES", "make_conditions", "planner_condition", "run_signals_sweep", "signals_runner"]
 
-SIGNAL_LOG_NAMES = ("log_states", "log_actions", "log_signals")
+SIGNAL_LOG_NAMES = SIGNALS.log_names
 
 
 def make_conditions(planners: Sequence[str], calibrations: Sequence[int], likelihoods: Sequence[str],
@@ -62,8 +61,8 @@ def signals_runner(world: World, data: SignalSet, config: SignalsConfig, devices
 
 
 def run_signals_sweep(world: World | Sequence[World], data: SignalSet, config: SignalsConfig, conditions: list[dict],
-                      *, runs: int,
-                      seed: int, out: str, first_run: int = 0, chunk_runs: int | None = None, resume: bool = False,
+                      *, runs: int, seed: int, out: str, first_run: int = 0, chunk_runs: int | None = None,
+                      resume: bool = False,
                       progress: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
     """Run (or resume) the sweep into ``out``; return its metrics ``[conditions, runs, steps + 1]``. ``world``: one
     world, or several (each condition then names its ``task``).
@@ -72,34 +71,11 @@ def run_signals_sweep(world: World | Sequence[World], data: SignalSet, config: S
     one of another configuration (the differing fields named).
     """
     worlds = {w.spec: w for w in ([world] if isinstance(world, World) else world)}
-    configs = [dataclasses.replace(config, **{k: v for k, v in condition.items() if k != "task"})
-               for condition in conditions]
-    runners = [signals_runner(worlds[condition.get("task", next(iter(worlds)))], data, c)
-               for condition, c in zip(conditions, configs)]
-    identity = {"kind": "signals", "task": ",".join(worlds), "signals": data.spec, "conditions": conditions,
+    work = [ConditionWork(signals_runner(worlds[condition.get("task", next(iter(worlds)))], data,
+                                         dataclasses.replace(config, **{k: v for k, v in condition.items()
+                                                                        if k != "task"})))
+            for condition in conditions]
+    identity = {"task": ",".join(worlds), "signals": data.spec, "conditions": conditions,
                 "first_run": first_run, "runs": runs, "steps": config.steps, "seed": seed,
                 "signals_config": {k: v for k, v in config.describe().items() if k not in conditions[0]}}
-    stored, chunk_runs = base._check_folder(out, identity, resume, chunk_runs, runners[0].multiple)
-    document = {**identity, "chunk_runs": chunk_runs, **base._machine()}
-    start = time.perf_counter()
-    base._prepare_folder(out, document if stored is None else None)
-    pending = base._pending_chunks(out, len(conditions), first_run, runs, chunk_runs)
-    total = runs * len(conditions)
-    finished = total - sum(hi - lo for _, lo, hi in pending)
-    if progress is not None and jax.process_index() == 0:
-        progress(finished, total)
-    for c, lo, hi in pending:
-        chunk_start = time.perf_counter()
-        rows, metrics, log, info = run_local(runners[c], seed, np.arange(lo, hi), np.zeros(8), with_info=True)
-        per_run = {**metrics, **dict(zip(SIGNAL_LOG_NAMES, log)), **{f"info_{k}": v for k, v in info.items()}}
-        base._write_chunks(out, c, lo, rows, per_run, time.perf_counter() - chunk_start)
-        finished += hi - lo
-        if progress is not None and jax.process_index() == 0:
-            progress(finished, total)
-    base._sync("birl_jax.signals.computed")
-    result = base.read_chunks(out, len(conditions), first_run, runs, config.steps, SIGNAL_METRICS)
-    if jax.process_index() == 0:
-        base._write_sweep(out, result, conditions, {**document, "wall_time_s": round(time.perf_counter() - start, 1),
-                                                    "resumed": stored is not None})
-    base._sync("birl_jax.signals.written")
-    return result
+    return run_conditions(out, SIGNALS, identity, work, chunk_runs=chunk_runs, resume=resume, progress=progress)
