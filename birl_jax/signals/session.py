@@ -52,6 +52,7 @@ Axes: H hypotheses, C meanings, d signal dimensions, T steps.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -66,7 +67,8 @@ from birl_jax.signals.frames import meaning_probs, num_meanings
 from birl_jax.signals.worlds import GAMMA, World
 
 __all__ = ["CONFIDENCE_RULES", "LABELS", "LIKELIHOODS", "TEMPERINGS", "SIGNAL_METRICS",
-           "SessionState", "SignalsConfig", "confidence_probs", "make_signals_replay", "make_signals_run"]
+           "Likelihood", "Planner", "SessionState", "SignalsConfig", "SignalsLearner", "confidence_probs",
+           "make_likelihood", "make_planner", "make_signals_learner", "make_signals_replay", "make_signals_run"]
 
 SIGNAL_METRICS = SIGNALS.metric_names  # what a run records per step ([steps + 1]; index 0 before any signal)
 
@@ -139,15 +141,37 @@ def _calibration_meanings(config: SignalsConfig, count: int) -> np.ndarray:
     return np.arange(count, dtype=np.int32) % num_meanings(config.frame)
 
 
-def _increment(config: SignalsConfig, weights, log_t, class_post, confusion) -> jax.Array:
-    """A signal's log-likelihood under each hypothesis ``[H]`` by ``config.likelihood``, from its meaning
-    probabilities ``weights [H, C]``, the decoders' log densities ``log_t`` and class posteriors ``[H|1, C]``."""
-    if config.likelihood == "model":
+class Likelihood(NamedTuple):
+    """A signal's likelihood under each hypothesis, by ``config.likelihood`` (chosen once: ``make_likelihood``).
+
+    ``increment(weights [H, C], log_t [H|1, C], class_post [H|1, C], confusion [H|1, C, C]) -> [H]``: the
+    log-likelihood from the signal's meaning probabilities, the decoders' log densities and class posteriors;
+    ``meanings(class_post [H|1, C, N], confusion) -> [H|1, C, N]``: the decoders' meaning probabilities of
+    ``N`` signals as the likelihood reads them (tempered by the confusion for ``matching``).
+    """
+
+    increment: Callable
+    meanings: Callable
+
+
+def make_likelihood(config: SignalsConfig) -> Likelihood:
+    """The ``Likelihood`` of ``config.likelihood`` (``model``, ``simple`` or ``matching``) and its tempering."""
+    def model(weights, log_t, class_post, confusion):
         return jax.nn.logsumexp(jnp.log(weights) + log_t, axis=-1)
-    if config.likelihood == "simple":
+
+    def simple(weights, log_t, class_post, confusion):
         return jnp.log(jnp.sum(weights * class_post, axis=-1) + 1e-300)
-    corrected = jnp.einsum("hij,hj->hi", _tempering(confusion, config.tempering), class_post)
-    return jnp.log(jnp.sum(weights * corrected, axis=-1) + 1e-300)
+
+    def matching(weights, log_t, class_post, confusion):
+        corrected = jnp.einsum("hij,hj->hi", _tempering(confusion, config.tempering), class_post)
+        return jnp.log(jnp.sum(weights * corrected, axis=-1) + 1e-300)
+
+    def tempered(class_post, confusion):
+        return jnp.einsum("hij,hjn->hin", _tempering(confusion, config.tempering), class_post)
+
+    untempered = lambda class_post, confusion: class_post
+    return {"model": Likelihood(model, untempered), "simple": Likelihood(simple, untempered),
+            "matching": Likelihood(matching, tempered)}[config.likelihood]
 
 
 def _absorb(state: SessionState, signal, weights, class_post) -> SessionState:
@@ -204,51 +228,80 @@ def _calibrate(config: SignalsConfig, signals, class_table, class_counts, order,
     return decoders, jnp.bincount(meanings, length=count).astype(jnp.int32)
 
 
-def _choose_action(config: SignalsConfig, keys, optimal_here, follow, confident, active, q_here):
-    """The robot's action ``[]``: greedy toward ``follow`` when identified, else by ``config.planner`` (random
-    before ``init_steps``); ``keys``: (greedy, random, explore); ``q_here [A]`` the bonus planners' values."""
+class Planner(NamedTuple):
+    """Where the robot goes while no hypothesis is identified, by ``config.planner`` (chosen once:
+    ``make_planner``).
+
+    ``values(tables, state, scores [H], t, key) -> Q [S, A]``: a bonus planner's values (None for the others);
+    ``explore(key) -> bool []``: whether a planner without values takes a random action rather than a greedy one.
+    """
+
+    values: Callable | None
+    explore: Callable
+
+
+def make_planner(config: SignalsConfig, likelihood: Likelihood) -> Planner:
+    """The ``Planner`` of ``config.planner`` (its bonus read through ``likelihood``'s meaning probabilities)."""
+    explore = {"random": lambda key: True, "greedy": lambda key: False,
+               "epsilon-greedy": lambda key: jax.random.uniform(key) < config.planner_epsilon}
+    if config.planner in explore:
+        return Planner(None, explore[config.planner])
+    bonus = _task_bonus if config.planner == "task-uncertainty" else \
+        functools.partial(_signal_bonus, config, likelihood)
+    if config.planner == "signal-and-goal":
+        bonus = functools.partial(_near_goals, config.planner_goal_weight, bonus)
+
+    def values(tables, state, scores, t, key):
+        probs = jax.nn.softmax(scores)
+        return planners.plan_values(bonus(tables, state, probs, t, key).reshape(tables.next_state.shape),
+                                    tables.next_state, GAMMA)
+
+    return Planner(values, lambda key: False)
+
+
+def _task_bonus(tables, state, probs, t, key) -> jax.Array:
+    """``task-uncertainty``'s bonus ``[S * A]``: the task entropy an action's meaning would remove."""
+    return planners.task_uncertainty(tables.plan, probs)
+
+
+def _signal_bonus(config: SignalsConfig, likelihood: Likelihood, tables, state, probs, t, key) -> jax.Array:
+    """``signal-uncertainty``'s bonus ``[S * A]`` over ``planner_samples`` of the ``t`` signals received so far,
+    drawn without replacement (all of them while ``t`` is at most that)."""
+    steps = state.history.shape[0]
+    order = _random_order(key, jnp.arange(steps) < t)
+    picks = order[:min(config.planner_samples, steps)]
+    predicted = _predicted_meanings(config, likelihood, state, state.history[picks])
+    predicted = jnp.broadcast_to(predicted, (predicted.shape[0], probs.shape[0], predicted.shape[2]))
+    return planners.signal_uncertainty(tables.plan, probs, predicted, (picks < t).astype(probs.dtype))
+
+
+def _near_goals(weight: float, bonus: Callable, tables, state, probs, t, key) -> jax.Array:
+    """``signal-and-goal``'s bonus: ``bonus``'s, weighed up near the probable goals (``1 + weight near / max``)."""
+    near = planners.goal_proximity(tables.plan, probs)
+    shaped = bonus(tables, state, probs, t, key).reshape(near.shape[0], -1)
+    return shaped * (1.0 + weight * near / jnp.maximum(near.max(), 1e-30))[:, None]
+
+
+def _choose_action(planner: Planner, keys, optimal_here, follow, confident, active, q_here):
+    """The robot's action ``[]``: greedy toward ``follow`` when identified, else by the ``planner`` (random
+    before ``init_steps``); ``keys``: (greedy, random, explore); ``q_here [A]`` a bonus planner's values."""
     k_greedy, k_random, k_explore = keys
     greedy = _uniform_among(k_greedy, optimal_here[follow])
     random_action = jax.random.randint(k_random, (), 0, optimal_here.shape[1], jnp.int32)
-    if config.planner in planners.BONUS_PLANNERS:
+    if planner.values is not None:
         planned = planners.best_action(k_explore, q_here)
         return jnp.where(confident, greedy, jnp.where(active, planned, random_action)).astype(jnp.int32)
-    explore = {"random": True, "greedy": False,
-               "epsilon-greedy": jax.random.uniform(k_explore) < config.planner_epsilon}[config.planner]
-    explore = (explore | ~active) & ~confident
+    explore = (planner.explore(k_explore) | ~active) & ~confident
     return jnp.where(explore, random_action, greedy).astype(jnp.int32)
 
 
-def _predicted_meanings(config: SignalsConfig, state: SessionState, samples) -> jax.Array:
-    """Each decoder's meaning probabilities ``[N, H, C]`` of ``samples [N, d]``, tempered by its confusion as the
-    likelihood is (``matching``), else its class posterior."""
+def _predicted_meanings(config: SignalsConfig, likelihood: Likelihood, state: SessionState, samples) -> jax.Array:
+    """Each decoder's meaning probabilities ``[N, H, C]`` of ``samples [N, d]``, as the likelihood reads them."""
     dim, dtype = samples.shape[1], samples.dtype
     prior = decoder.prior_of(config.prior, state.pooled, dim, dtype)
     log_t = decoder.log_predictive(state.stats, prior, samples[None, None], config.shrink)  # [H|1, C, N]
-    class_post = jax.nn.softmax(log_t, axis=-2)
-    if config.likelihood == "matching":
-        class_post = jnp.einsum("hij,hjn->hin", _tempering(state.confusion, config.tempering), class_post)
+    class_post = likelihood.meanings(jax.nn.softmax(log_t, axis=-2), state.confusion)
     return jnp.moveaxis(class_post, -1, 0)
-
-
-def _plan(tables: _Tables, config: SignalsConfig, state: SessionState, scores, t, key) -> jax.Array:
-    """The bonus planner's values ``Q [S, A]`` from the hypotheses' probabilities (the softmax of ``scores``)."""
-    num_states, num_actions = tables.next_state.shape
-    probs = jax.nn.softmax(scores)
-    if config.planner == "task-uncertainty":
-        bonus = planners.task_uncertainty(tables.plan, probs)
-    else:  # N of the t signals received so far, without replacement (all of them while t <= N)
-        steps = state.history.shape[0]
-        order = _random_order(key, jnp.arange(steps) < t)
-        picks = order[:min(config.planner_samples, steps)]
-        predicted = _predicted_meanings(config, state, state.history[picks])
-        predicted = jnp.broadcast_to(predicted, (predicted.shape[0], probs.shape[0], predicted.shape[2]))
-        bonus = planners.signal_uncertainty(tables.plan, probs, predicted, (picks < t).astype(probs.dtype))
-    bonus = bonus.reshape(num_states, num_actions)
-    if config.planner == "signal-and-goal":  # information near the probable goals weighs more
-        near = planners.goal_proximity(tables.plan, probs)
-        bonus = bonus * (1.0 + config.planner_goal_weight * near / jnp.maximum(near.max(), 1e-30))[:, None]
-    return planners.plan_values(bonus, tables.next_state, GAMMA)
 
 
 class _Tables(NamedTuple):
@@ -296,7 +349,43 @@ def _init(tables: _Tables, config: SignalsConfig, key) -> tuple[SessionState, ja
     return state, order
 
 
-def _step(tables: _Tables, config: SignalsConfig, carry, t):
+class SignalsLearner(NamedTuple):
+    """The signals learner of one configuration, its variants chosen once (``make_signals_learner``).
+
+    ``step(carry, t) -> (carry, (metrics, (state, action, signal row), info))``: one interaction step, the
+    robot's action, the teacher's signal (``dispatch``) and the learner's update (``learn``), ``carry =
+    (SessionState, dispatch order [C, n_max], run key)``; ``learn(state, s, action, x [d], meaning, t, active,
+    keys) -> (state, metrics, info)``: steps 3 and 4 alone, for a signal given (a replayed log's).
+    """
+
+    tables: _Tables
+    likelihood: Likelihood
+    planner: Planner
+    step: Callable
+    learn: Callable
+
+
+def make_signals_learner(world: World, data: SignalSet, config: SignalsConfig, dtype=jnp.float32) -> SignalsLearner:
+    """The signals learner of ``config`` on ``world`` with the teacher's recordings ``data``."""
+    tables = _tables(world, data, config, dtype)
+    likelihood = make_likelihood(config)
+    planner = make_planner(config, likelihood)
+    learn = functools.partial(_learn, tables, config, likelihood)
+    return SignalsLearner(tables, likelihood, planner, functools.partial(_step, tables, config, planner, learn),
+                          learn)
+
+
+def _dispatch(tables: _Tables, config: SignalsConfig, state: SessionState, order, s, action, key):
+    """Step 2, the teacher: its meaning of ``action`` in ``s`` under its target (``teacher_alpha``), and a recorded
+    signal of that meaning, the dispatcher's next of it: ``(meaning, row of the signal set, draws [C])``."""
+    count = tables.class_table.shape[0]
+    intended = meaning_probs(config.frame, tables.optimal[state.target, s][None], action, config.teacher_alpha)[0]
+    meaning = jax.random.choice(key, count, p=intended).astype(jnp.int32)
+    position = order[meaning, state.draws[meaning] % tables.class_counts[meaning]]
+    return meaning, tables.class_table[meaning, position], state.draws.at[meaning].add(1)
+
+
+def _step(tables: _Tables, config: SignalsConfig, planner: Planner, learn: Callable, carry, t):
     """One interaction step: the robot acts, the teacher sends a recorded signal, the learner learns it."""
     state, order, run_key = carry
     k_tie, k_greedy, k_random, k_explore, k_meaning, k_tie2, k_target = jax.random.split(
@@ -311,23 +400,20 @@ def _step(tables: _Tables, config: SignalsConfig, carry, t):
     s = state.state
     optimal_here = tables.optimal[:, s, :]  # [H, A]
     q_here = None
-    if config.planner in planners.BONUS_PLANNERS:
-        q_here = _plan(tables, config, state, scores, t, jax.random.fold_in(k_explore, 1))[s]
-    action = _choose_action(config, (k_greedy, k_random, k_explore), optimal_here, follow, confident, active,
+    if planner.values is not None:
+        q_here = planner.values(tables, state, scores, t, jax.random.fold_in(k_explore, 1))[s]
+    action = _choose_action(planner, (k_greedy, k_random, k_explore), optimal_here, follow, confident, active,
                             q_here)
 
-    # 2. the teacher's meaning and a recorded signal of it (the dispatcher's next of that meaning)
-    count = tables.class_table.shape[0]
-    intended = meaning_probs(config.frame, tables.optimal[state.target, s][None], action, config.teacher_alpha)[0]
-    meaning = jax.random.choice(k_meaning, count, p=intended).astype(jnp.int32)
-    position = order[meaning, state.draws[meaning] % tables.class_counts[meaning]]
-    row, draws = tables.class_table[meaning, position], state.draws.at[meaning].add(1)
-    state, metrics, info = _learn(tables, config, state._replace(draws=draws), s, action, tables.signals[row],
-                                  meaning, t, active, (k_tie2, k_target))
+    # 2. the teacher's meaning and a recorded signal of it; 3 and 4, the learner's
+    meaning, row, draws = _dispatch(tables, config, state, order, s, action, k_meaning)
+    state, metrics, info = learn(state._replace(draws=draws), s, action, tables.signals[row], meaning, t, active,
+                                 (k_tie2, k_target))
     return (state, order, run_key), (metrics, (s, action, row), info)
 
 
-def _learn(tables: _Tables, config: SignalsConfig, state: SessionState, s, action, x, meaning, t, active, keys):
+def _learn(tables: _Tables, config: SignalsConfig, likelihood: Likelihood, state: SessionState, s, action, x,
+           meaning, t, active, keys):
     """Steps 3 and 4: the signal ``x`` [d] of the teacher's ``meaning`` after ``action`` in ``s``, learned; returns
     the state, the step's metrics and its info."""
     k_tie2, k_target = keys
@@ -340,7 +426,7 @@ def _learn(tables: _Tables, config: SignalsConfig, state: SessionState, s, actio
     prior = decoder.prior_of(config.prior, state.pooled, dim, dtype)
     log_t = decoder.log_predictive(state.stats, prior, x[None, None, None], config.shrink)[..., 0]  # [H|1, C]
     class_post = jax.nn.softmax(log_t, axis=-1)
-    increment = _increment(config, weights, log_t, class_post, state.confusion)
+    increment = likelihood.increment(weights, log_t, class_post, state.confusion)
     log_lik = state.log_lik + jnp.where(active, increment, 0.0)
     if config.labels == "posterior":  # each signal's meaning under h given the signal: W[h, c] t_hc(x), normalised
         weights = jnp.where(active, jax.nn.softmax(jnp.log(weights) + log_t, axis=-1), weights)
@@ -379,7 +465,7 @@ def _tables(world: World, data: SignalSet, config: SignalsConfig, dtype) -> _Tab
     """A session's constant arrays (the planner's tables only for a bonus planner)."""
     class_table, class_counts = (jnp.asarray(a) for a in data.class_indices(num_meanings(config.frame)))
     plan = None
-    if config.planner in planners.BONUS_PLANNERS:
+    if config.planner in planners.BONUS_PLANNERS:  # what make_planner's values read
         plan = planners.plan_tables(config.frame, world.optimal, config.learner_alpha,
                                     world.q_values if config.planner == "signal-and-goal" else None, dtype, GAMMA)
     return _Tables(jnp.asarray(world.next_state), jnp.asarray(world.optimal), jnp.asarray(world.goals),
@@ -394,15 +480,15 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
     probable hypothesis after the step), ``reached`` (+1 right, -1 wrong, 0), ``target`` (the teacher's, before
     the step's switch) ``[steps]`` and ``final_log_lik`` ``[H]``.
     """
-    tables = _tables(world, data, config, dtype)
+    learner = make_signals_learner(world, data, config, dtype)
     num_hyp, pad = world.num_hypotheses, config.calibration
 
     def one_run(key_data, inputs=()):
         del inputs
         run_key = jax.random.wrap_key_data(key_data)
-        state, order = _init(tables, config, jax.random.fold_in(run_key, 2**31 - 1))
-        (state, _, _), (metrics, log, info) = jax.lax.scan(functools.partial(_step, tables, config),
-                                                           (state, order, run_key), jnp.arange(config.steps - pad))
+        state, order = _init(learner.tables, config, jax.random.fold_in(run_key, 2**31 - 1))
+        (state, _, _), (metrics, log, info) = jax.lax.scan(learner.step, (state, order, run_key),
+                                                           jnp.arange(config.steps - pad))
         start = {"tasks_right": 0, "tasks_wrong": 0, "decoder_accuracy": jnp.nan, "labels_right": jnp.nan,
                  "target_posterior": 1.0 / num_hyp, "confident": 0}
         metrics = {name: jnp.concatenate([jnp.full(1 + pad, start[name], jnp.float32),
@@ -422,17 +508,17 @@ def make_signals_replay(world: World, data: SignalSet, config: SignalsConfig, dt
     info))``: the learner over a logged session with the run's key (the robot's moves and the teacher's
     signals given, not drawn): its final ``SessionState`` and the per-step ``metrics`` and ``info`` of
     ``make_signals_run``'s run (``[T]`` each)."""
-    tables = _tables(world, data, config, dtype)
+    learner = make_signals_learner(world, data, config, dtype)
 
     def replay(key_data, states, actions, logged_signals, meanings):
         run_key = jax.random.wrap_key_data(key_data)
-        state, _ = _init(tables, config, jax.random.fold_in(run_key, 2**31 - 1))
+        state, _ = _init(learner.tables, config, jax.random.fold_in(run_key, 2**31 - 1))
 
         def one(state, inputs):
             t, s, action, x, meaning = inputs
             keys = jax.random.split(jax.random.fold_in(run_key, t), 7)
-            state, metrics, info = _learn(tables, config, state._replace(state=s), s, action, x, meaning, t,
-                                          t >= config.init_steps, (keys[5], keys[6]))
+            state, metrics, info = learner.learn(state._replace(state=s), s, action, x, meaning, t,
+                                                 t >= config.init_steps, (keys[5], keys[6]))
             return state, (metrics, info)
 
         steps = jnp.arange(states.shape[0])
