@@ -342,29 +342,29 @@ class SignalsConfig:
     """Static configuration of a session with unlabelled signals (``steps`` and ``batch_runs`` are set by the
     command; the rest are its flags)."""
 
-    signals: str | None = option(None, "world tasks: the teacher's signals, an .npz with X [n, d] and Y [n] "
+    signals: str | None = option(None, "the teacher's signals, an .npz with X [n, d] and Y [n] "
                                  "(labels 1..C) or synthetic:d=2,quality=0.9-1.0", str, shown="none")
-    frame: str = option("feedback", "world tasks: the interaction frame, feedback or guidance", str)
-    teacher_alpha: float = option(0.0, "world tasks: the teacher's error rate in the frame", float)
-    learner_alpha: float = option(0.1, "world tasks: the error rate the learner assumes", float)
-    likelihood: str = option("matching", "world tasks: matching (confusion-tempered), simple or model", str)
-    shrink: float = option(0.5, "world tasks: covariance shrinkage lambda of the decoders", float)
-    prior: str = option("pooled", "world tasks: the decoders' NIW prior, pooled or fixed", str)
-    confidence: float = option(0.9, "world tasks: a hypothesis is identified above this probability", float)
-    confidence_rule: str = option("normalized", "world tasks: normalized or pairwise (UAI 2014)", str)
-    init_steps: int = option(12, "world tasks: signals collected before any likelihood (random actions)", int)
-    calibration: int = option(0, "world tasks: calibration steps before a fixed decoder (0: self-calibrating)",
+    frame: str = option("feedback", "the interaction frame, feedback or guidance", str)
+    teacher_alpha: float = option(0.0, "the teacher's error rate in the frame", float)
+    learner_alpha: float = option(0.1, "the error rate the learner assumes", float)
+    likelihood: str = option("matching", "matching (confusion-tempered), simple or model", str)
+    shrink: float = option(0.5, "covariance shrinkage lambda of the decoders", float)
+    prior: str = option("pooled", "the decoders' NIW prior, pooled or fixed", str)
+    confidence: float = option(0.9, "a hypothesis is identified above this probability", float)
+    confidence_rule: str = option("normalized", "normalized or pairwise (UAI 2014)", str)
+    init_steps: int = option(12, "signals collected before any likelihood (random actions)", int)
+    calibration: int = option(0, "calibration steps before a fixed decoder (0: self-calibrating)",
                               int)
-    calibration_correct: float = option(0.8, "world tasks: share of correct actions during calibration", float)
-    power_prior: bool = option(False, "world tasks: add the ErrP power prior (feedback frame), on or off", _on_off)
-    tempering: str = option("balanced", "world tasks: the matching likelihood's confusion, balanced or thesis", str)
-    labels: str = option("prior", "world tasks: the decoders learn each signal with its label probabilities "
+    calibration_correct: float = option(0.8, "share of correct actions during calibration", float)
+    power_prior: bool = option(False, "add the ErrP power prior (feedback frame), on or off", _on_off)
+    tempering: str = option("balanced", "the matching likelihood's confusion, balanced or thesis", str)
+    labels: str = option("prior", "the decoders learn each signal with its label probabilities "
                          "before it (prior: the frame's, the thesis's) or after it (posterior)", str)
-    planner: str = option("epsilon-greedy", "world tasks: how the robot chooses where to go: random, greedy, "
+    planner: str = option("epsilon-greedy", "how the robot chooses where to go: random, greedy, "
                           "epsilon-greedy, task-uncertainty, signal-uncertainty or signal-and-goal", str)
-    planner_epsilon: float = option(0.1, "world tasks: the random actions' share under epsilon-greedy", float)
-    planner_samples: int = option(20, "world tasks: signals sampled from those received for the signal bonus", int)
-    planner_goal_weight: float = option(10.0, "world tasks: signal-and-goal's extra weight of the signal bonus "
+    planner_epsilon: float = option(0.1, "the random actions' share under epsilon-greedy", float)
+    planner_samples: int = option(20, "signals sampled from those received for the signal bonus", int)
+    planner_goal_weight: float = option(10.0, "signal-and-goal's extra weight of the signal bonus "
                                         "near the probable goals", float)
     steps: int = 500
     batch_runs: int = 1

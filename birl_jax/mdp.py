@@ -55,9 +55,13 @@ class FiniteMDP:
     at all (5 % faster again). The row count D and those actions then depend on
     the dynamics, so two MDPs of one shape but other structure compile apart;
     without it (the default) only the shapes do.
+
+    ``dtype`` is the float type of the probabilities, the discount and every solver's values (float32; a
+    float64 MDP is built and solved under ``jax.enable_x64(True)``: the worlds' optimal sets, whose near-ties
+    float32 cannot tell apart).
     """
 
-    def __init__(self, next_state, next_prob, gamma, *, share_rows: bool = False):
+    def __init__(self, next_state, next_prob, gamma, *, share_rows: bool = False, dtype=jnp.float32):
         next_state = np.asarray(next_state)
         next_prob = np.asarray(next_prob)
         gamma_value = np.asarray(gamma)
@@ -97,8 +101,8 @@ class FiniteMDP:
         if gamma_value.shape != () or not (0.0 <= float(gamma_value) < 1.0):
             raise ValueError(f"FiniteMDP.gamma must be a scalar in [0, 1), got {gamma!r}")
         self.next_state = jnp.asarray(next_state, jnp.int32)
-        self.next_prob = jnp.asarray(next_prob, jnp.float32)
-        self.gamma = jnp.asarray(gamma_value, jnp.float32)
+        self.next_prob = jnp.asarray(next_prob, dtype)
+        self.gamma = jnp.asarray(gamma_value, dtype)
         self.expectation_index = self.row_state = self.row_prob = None
         self.stay_actions: tuple[int, ...] = ()
         if share_rows:
@@ -255,7 +259,7 @@ def _check_value_iteration_args(mdp: FiniteMDP, R, max_iters, tol, temperature) 
         raise ValueError(
             f"value_iteration: temperature must be None (hard max) or > 0, got {temperature!r}"
         )
-    R = jnp.asarray(R, jnp.float32)
+    R = jnp.asarray(R, mdp.next_prob.dtype)
     expected = (mdp.num_states, mdp.num_actions)
     if R.ndim < 2 or R.shape[-2:] != expected:
         raise ValueError(f"value_iteration: R must have shape [..., S, A] = [..., {expected[0]}, "
@@ -266,9 +270,10 @@ def _check_value_iteration_args(mdp: FiniteMDP, R, max_iters, tol, temperature) 
 def _initial_values(mdp: FiniteMDP, init_values, batch_shape: tuple, num_batch: int,
                     owner: str = "value_iteration") -> jax.Array:
     """``[S, B]`` starting values: zeros, or ``init_values[..., S]`` broadcast to the batch."""
+    dtype = mdp.next_prob.dtype
     if init_values is None:
-        return jnp.zeros((mdp.num_states, num_batch), jnp.float32)
-    init_values = jnp.asarray(init_values, jnp.float32)
+        return jnp.zeros((mdp.num_states, num_batch), dtype)
+    init_values = jnp.asarray(init_values, dtype)
     if init_values.shape[-1:] != (mdp.num_states,):
         raise ValueError(f"{owner}: init_values must have shape [..., S] with S = "
                          f"{mdp.num_states}, got {init_values.shape}")
@@ -313,8 +318,8 @@ def value_iteration(
         mdp,
         rewards_asb,
         values,
-        jnp.float32(0.0 if tol is None else tol),
-        jnp.float32(1.0 if temperature is None else temperature),
+        jnp.asarray(0.0 if tol is None else tol, R.dtype),
+        jnp.asarray(1.0 if temperature is None else temperature, R.dtype),
         max_iters=max_iters,
         soft=temperature is not None,
         use_tol=tol is not None,

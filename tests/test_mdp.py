@@ -328,3 +328,22 @@ def test_short_logsumexp_is_logsumexp(seed, axis, dead):
     np.testing.assert_array_equal(np.isneginf(got), np.isneginf(expected))
     finite = np.isfinite(expected)
     np.testing.assert_allclose(got[finite], expected[finite], rtol=2e-6, atol=1e-6)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 10_000), num_states=st.integers(2, 8), num_actions=st.integers(1, 4),
+       gamma=st.floats(0.5, 0.97))
+def test_a_float64_mdp_solves_in_float64(seed, num_states, num_actions, gamma):
+    """A float64 MDP (built and solved under ``enable_x64``) keeps float64 throughout and reaches a tolerance
+    float32 cannot, matching NumPy's float64 value iteration to ~1e-10 (the worlds' optimal sets need it)."""
+    rng = np.random.default_rng(seed)
+    next_state, next_prob = random_mdp_arrays(rng, num_states, num_actions, 2)
+    R = rng.normal(size=(3, num_states, num_actions))
+    with jax.enable_x64(True):
+        mdp = FiniteMDP(next_state, next_prob, gamma, dtype=jnp.float64)
+        Q, residual = value_iteration(mdp, R, max_iters=100_000, tol=1e-12)
+        assert Q.dtype == jnp.float64 and mdp.gamma.dtype == jnp.float64
+        Q, residual, dense = np.asarray(Q), np.asarray(residual), mdp.dense_transitions()
+    expected = np.stack([numpy_value_iteration(dense, r, gamma, None) for r in R])
+    np.testing.assert_allclose(Q, expected, atol=1e-9 / (1 - gamma))
+    assert residual.max() <= 1e-12

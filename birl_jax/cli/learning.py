@@ -7,6 +7,7 @@ import json
 from birl_jax.cli.options import (
     Command,
     UsageError,
+    add_size_options,
     add_task_options,
     config_from,
     integer,
@@ -31,10 +32,16 @@ __all__ = ["add_learning_options", "register", "run_config", "run_particle", "sw
 _TEACHER_FOLLOWS = {"teacher_epsilon": "epsilon"}
 
 
+PARTICLE_GROUP = "the particle learner (--task chain, grid or object_collecting)"
+SIGNALS_GROUP = "the signals learner (--task gridworld:N, pick_and_place, a world .npz, with --signals)"
+
+
 def add_learning_options(command: Command) -> None:
-    """A flag per option field of ``LearnerConfig`` and ``RunConfig``, ``--cpu-devices`` and ``--config``."""
+    """A flag per option field of ``LearnerConfig`` and ``RunConfig``, then ``--cpu-devices`` and ``--config``
+    (outside any group)."""
     command.add_fields(LearnerConfig)
     command.add_fields(RunConfig)
+    command.group(None)
     command.add("--cpu-devices", type=positive_int, in_file=False, default_text="one per core available",
                 help="on CPU, split the cores into this many JAX devices, so that runs go in parallel")
     command.parser.add_argument("--config", default=None,
@@ -285,18 +292,19 @@ def _cmd_bench(args) -> int:
 
 def _register_run(sub) -> None:
     run = Command(sub, "run", "one learning run; prints its metrics every --print-every steps", _cmd_run)
-    add_task_options(run)
-    run.add("--profile", type=int, default=3, help="the teacher's Table I profile, 1..8")
-    run.add("--strategy", default="active", help="query states: active or random, or walking: plan or walk (a world "
-            "task: see --planner)")
-    run.add("--query", default="teleport", help=QUERY_HELP)
+    add_task_options(run, sizes=False)
     run.add("--steps", type=int, default=200, help="interaction steps")
     run.add("--seed", type=seed_int, default=0, help="the run's seed (run 0 of a sweep with this seed)")
     run.add("--print-every", type=int, default=20, help="print the metrics every this many steps")
     run.add("--plot", in_file=False, default_text="no plot", help="write the three panels to this PNG")
     run.add("--log", in_file=False, default_text="none",
-            help="world tasks: write the session log here (JSON Lines, each step's signal vector; birl-jax replay "
-                 "reads it)")
+            help="a world task's session log (JSON Lines, each step's signal vector; birl-jax replay reads it)")
+    run.group(PARTICLE_GROUP)
+    add_size_options(run)
+    run.add("--profile", type=int, default=3, help="the teacher's Table I profile, 1..8")
+    run.add("--strategy", default="active", help="query states: active or random, or walking: plan or walk (a world "
+            "task: see --planner)")
+    run.add("--query", default="teleport", help=QUERY_HELP)
     add_learning_options(run)
     _add_signal_options(run)
 
@@ -304,11 +312,7 @@ def _register_run(sub) -> None:
 def _register_sweep(sub) -> None:
     sweep = Command(sub, "sweep", "runs x conditions, written chunk by chunk to --out (metrics.npz at the end)",
                     _cmd_sweep)
-    add_task_options(sweep)
-    sweep.add("--profiles", default="1,2,3,4,5,6,7,8", help="comma-separated Table I profiles 1..8")
-    sweep.add("--strategies", default="active,random", help="comma-separated query strategies: active, random, "
-              "plan, walk (a world task: see --planners)")
-    sweep.add("--query", default="teleport", help=QUERY_HELP)
+    add_task_options(sweep, sizes=False)
     sweep.add("--runs", type=int, default=16, help="runs per condition")
     sweep.add("--steps", type=int, default=200, help="interaction steps per run")
     sweep.add("--seed", type=seed_int, default=0, help="the sweep's seed: run r's key is fold_in(key(seed), r)")
@@ -326,19 +330,27 @@ def _register_sweep(sub) -> None:
               help="the number of processes (multi-host)")
     sweep.add("--process-id", type=non_negative_int, in_file=False, default_text="none: one host",
               help="this process's index, 0 .. num-processes - 1 (multi-host)")
+    sweep.group(PARTICLE_GROUP)
+    add_size_options(sweep)
+    sweep.add("--profiles", default="1,2,3,4,5,6,7,8", help="comma-separated Table I profiles 1..8")
+    sweep.add("--strategies", default="active,random", help="comma-separated query strategies: active, random, "
+              "plan, walk (a world task: see --planners)")
+    sweep.add("--query", default="teleport", help=QUERY_HELP)
     add_learning_options(sweep)
     _add_signal_options(sweep)
     sweep.add("--calibrations", default_text="--calibration's value",
-              help="world tasks: comma-separated calibration lengths, one condition each (0: self-calibrating)")
+              help="comma-separated calibration lengths, one condition each (0: self-calibrating)")
     sweep.add("--planners", default_text="--planner's value",
-              help="world tasks: comma-separated planners (random, greedy, epsilon-greedy, task-uncertainty, "
+              help="comma-separated planners (random, greedy, epsilon-greedy, task-uncertainty, "
                    "signal-uncertainty, signal-and-goal), one condition each")
     sweep.add("--likelihoods", default_text="--likelihood's value",
-              help="world tasks: comma-separated likelihoods (matching, simple, model), one condition each")
+              help="comma-separated likelihoods (matching, simple, model), one condition each")
+    sweep.group(None)
 
 
 def _add_signal_options(command: Command) -> None:
-    """The flags of a world task's sessions (``SignalsConfig``)."""
+    """The flags of a world task's sessions (``SignalsConfig``), in their own ``--help`` group."""
+    command.group(SIGNALS_GROUP)
     command.add_fields(SignalsConfig)
 
 

@@ -19,7 +19,7 @@ from birl_jax.configs import TASK_NAMES
 from birl_jax.options import flag_of, flags_in, option_fields
 from birl_jax.validation import require_integer
 
-__all__ = ["MAX_SEED", "Command", "UsageError", "add_task_options", "config_from", "dest_of", "finite_float", "integer",
+__all__ = ["MAX_SEED", "Command", "UsageError", "add_size_options", "add_task_options", "config_from", "dest_of", "finite_float", "integer",
            "non_negative_int", "output_file", "output_folder", "parse_list", "positive_int", "resolve", "seed_int", "seed_of", "task_from",
            "usage_error"]
 
@@ -129,6 +129,7 @@ class Command:
 
     def __init__(self, sub, name: str, help: str, handler):
         self.parser = sub.add_parser(name, help=help, description=help)
+        self._target = self.parser  # where ``add`` puts an option: the parser, or the group ``group`` opened
         self.defaults: dict[str, Any] = {}
         self.config_keys: set[str] = set()  # the options a --config file may set
         self.fields: dict[str, dataclasses.Field] = {}  # the options that are config fields, by dest
@@ -146,7 +147,11 @@ class Command:
             self.config_keys.add(dest)
         shown = default_text if default_text is not None else _shown(default)
         suffix = "(required)" if kwargs.get("required") else f"(default: {shown})"
-        self.parser.add_argument(*flags, dest=dest, type=type, default=None, help=f"{help} {suffix}", **kwargs)
+        self._target.add_argument(*flags, dest=dest, type=type, default=None, help=f"{help} {suffix}", **kwargs)
+
+    def group(self, title: str | None, description: str | None = None) -> None:
+        """Put the options added from now on under ``title`` in ``--help`` (None: back to the ungrouped ones)."""
+        self._target = self.parser if title is None else self.parser.add_argument_group(title, description)
 
     def add_fields(self, cls, *, defaults: dict | None = None) -> None:
         """A flag per option field of the config dataclass ``cls`` (``defaults``: this command's own)."""
@@ -161,7 +166,7 @@ class Command:
 
     def flag(self, *flags: str, help: str) -> None:
         """A switch (off by default)."""
-        self.parser.add_argument(*flags, action="store_true", help=help)
+        self._target.add_argument(*flags, action="store_true", help=help)
 
 
 def _file_options(path, allowed: set[str]) -> dict:
@@ -234,14 +239,18 @@ def integer(options: dict, field: str, low: int = 1) -> int:
 
 
 def add_task_options(command: Command, default: str | None = "object_collecting", sizes: bool = True) -> None:
-    """``--task`` and its size flags."""
+    """``--task`` and (``sizes``) its size flags (``add_size_options``)."""
     command.add("--task", default=default, help=f"the task: {', '.join(TASK_NAMES)}, or (run, sweep) a world with "
                 "enumerated task hypotheses: gridworld:N, pick_and_place or a world .npz (with --signals)")
     if sizes:
-        command.add("--size", type=positive_int, help="grid side (grid, object task)", default_text="the task's")
-        command.add("--n", type=positive_int, help="chain length (chain)", default_text="the task's")
-        command.add("--n-classes", type=positive_int, help="object classes (object task)",
-                    default_text="the task's")
+        add_size_options(command)
+
+
+def add_size_options(command: Command) -> None:
+    """The particle learner's task sizes: ``--size``, ``--n``, ``--n-classes``."""
+    command.add("--size", type=positive_int, help="grid side (grid, object task)", default_text="the task's")
+    command.add("--n", type=positive_int, help="chain length (chain)", default_text="the task's")
+    command.add("--n-classes", type=positive_int, help="object classes (object task)", default_text="the task's")
 
 
 def task_from(options: dict):

@@ -70,37 +70,25 @@ def optimal_actions(next_state: np.ndarray, rewards: np.ndarray, gamma: float = 
 
 
 def q_values(next_state: np.ndarray, rewards: np.ndarray, gamma: float = GAMMA, tol: float = 1e-10) -> np.ndarray:
-    """``Q[H, S, A]`` float64 of ``rewards`` (``[H, S]`` or ``[H, S, A]``), by value iteration to ``tol``."""
+    """``Q[H, S, A]`` float64 of ``rewards`` (``[H, S]`` or ``[H, S, A]``), by ``mdp.value_iteration`` in float64
+    on the world's deterministic dynamics, until no value moves by more than ``tol``."""
     import jax
+    import jax.numpy as jnp
 
+    from birl_jax.mdp import FiniteMDP, value_iteration
+
+    next_state = np.asarray(next_state)
     rewards = np.asarray(rewards, np.float64)
     if rewards.ndim == 2:
         rewards = np.broadcast_to(rewards[:, :, None], (*rewards.shape, next_state.shape[1]))
     with jax.enable_x64(True):
-        return np.asarray(_q_values(rewards, np.asarray(next_state), gamma, tol))
+        mdp = FiniteMDP(next_state[:, :, None], np.ones((*next_state.shape, 1)), gamma, dtype=jnp.float64)
+        return np.asarray(value_iteration(mdp, rewards, max_iters=100_001, tol=tol)[0])
 
 
 def _optimal_of(q: np.ndarray) -> np.ndarray:
     best = q.max(axis=2, keepdims=True)
     return q >= best - 1e-6 * np.maximum(np.abs(best), 1e-12)
-
-
-def _q_values(rewards, next_state, gamma, tol):
-    import jax
-    import jax.numpy as jnp
-
-    @jax.jit
-    def solve(rewards, next_state):
-        def backup(carry):
-            value, _, count = carry
-            new = (rewards + gamma * value[:, next_state]).max(axis=2)
-            return new, jnp.max(jnp.abs(new - value)), count + 1
-
-        start = (jnp.zeros(rewards.shape[:2]), jnp.inf, 0)
-        value, _, _ = jax.lax.while_loop(lambda c: (c[1] > tol) & (c[2] < 100_000), backup, start)
-        return rewards + gamma * value[:, next_state]
-
-    return solve(rewards, next_state)
 
 
 def world_from_arrays(next_state, goals=None, rewards=None, *, action_names=None, gamma: float = GAMMA,
