@@ -29,6 +29,7 @@ __all__ = [
     "max_over_actions",
     "optimal_action_mask",
     "policy_evaluation",
+    "q_iteration",
     "short_logsumexp",
     "sum_over_actions",
     "value_iteration",
@@ -326,6 +327,30 @@ def value_iteration(
     )
     Q = jnp.transpose(Q_asb, (2, 1, 0)).reshape(batch_shape + expected)
     return Q, residual.reshape(batch_shape)
+
+
+def q_iteration(bonus: jax.Array, next_state: jax.Array, gamma: float, tol: float = 1e-5,
+                max_iterations: int = 5000) -> jax.Array:
+    """``Q [S, A]`` of the reward ``bonus [S, A]`` on deterministic dynamics ``next_state [S, A]``, by value
+    iteration on Q until no value moves by more than ``tol`` times the largest bonus in a backup (then within
+    ``gamma tol / (1 - gamma)`` of it, relative to the largest bonus), or ``max_iterations``.
+
+    The signal planners' solver (one bonus, one run); ``value_iteration`` is the batched solver of any
+    ``FiniteMDP``, whose stop rule reads V, not Q: the planners' numbers would move with it.
+
+    One backup per loop trip: unrolled backups fuse into a gather of a gather whose cost grows
+    exponentially with their number (XLA CPU, measured: 8 unrolled, 300x slower).
+    """
+    scale = jnp.maximum(jnp.max(jnp.abs(bonus)), 1e-30)
+
+    def backup(carry):
+        q, _, count = carry
+        new = bonus + gamma * q.max(axis=1)[next_state]
+        return new, jnp.max(jnp.abs(new - q)), count + 1
+
+    start = (bonus, jnp.asarray(jnp.inf, bonus.dtype), jnp.zeros((), jnp.int32))
+    q, _, _ = jax.lax.while_loop(lambda c: (c[1] > tol * scale) & (c[2] < max_iterations), backup, start)
+    return q
 
 
 def optimal_action_mask(Q: jax.Array, tie_tol: float = DEFAULT_TIE_TOL) -> jax.Array:

@@ -86,3 +86,11 @@ def test_only_the_families_module_reads_a_sweep_s_kind_or_a_log_s_format():
             if key == "kind" or (key == "format" and path.name != "session.py"):  # session.py: its own reader
                 readers.append(f"{path.relative_to(PACKAGE)}:{node.lineno}")
     assert readers == []
+
+
+def test_value_iterations_live_in_mdp():
+    """Every loop run to convergence (``lax.while_loop``: the value iterations) is ``birl_jax.mdp``'s."""
+    loops = [f"{path.relative_to(PACKAGE)}:{node.lineno}" for path in MODULES if path.name != "mdp.py"
+             for node in ast.walk(ast.parse(path.read_text()))
+             if isinstance(node, ast.Attribute) and node.attr == "while_loop"]
+    assert loops == []

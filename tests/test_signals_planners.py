@@ -11,9 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from birl_jax.cli import main
+from birl_jax.mdp import q_iteration
 from birl_jax.runner import run_batch
 from birl_jax.signals import datasets, planners
-from birl_jax.signals.session import SignalsConfig, _choose_action
+from birl_jax.signals.session import SignalsConfig, _choose_action, make_likelihood, make_planner
 from birl_jax.signals.sweep import make_conditions, signals_runner
 from birl_jax.signals.worlds import GAMMA, gridworld, world_from_arrays
 
@@ -103,9 +104,9 @@ def test_the_planner_s_value_iteration_equals_a_reference_solver(seed):
     next_state = rng.integers(0, 6, size=(6, 3))
     bonus = rng.random((6, 3)) * (rng.random((6, 3)) < 0.5)
     with jax.enable_x64(True):
-        q = np.asarray(planners.plan_values(jnp.asarray(bonus), jnp.asarray(next_state), GAMMA, tol=1e-12))
+        q = np.asarray(q_iteration(jnp.asarray(bonus), jnp.asarray(next_state), GAMMA, tol=1e-12))
     np.testing.assert_allclose(q, _value_iteration_by_hand(bonus, next_state, GAMMA), rtol=1e-9)
-    q32 = np.asarray(planners.plan_values(jnp.asarray(bonus, jnp.float32), jnp.asarray(next_state), GAMMA))
+    q32 = np.asarray(q_iteration(jnp.asarray(bonus, jnp.float32), jnp.asarray(next_state), GAMMA))
     np.testing.assert_allclose(q32, _value_iteration_by_hand(bonus, next_state, GAMMA), rtol=2e-4, atol=1e-5)
 
 
@@ -135,12 +136,13 @@ def test_best_action_breaks_ties_uniformly():
 @pytest.mark.parametrize("planner", planners.BONUS_PLANNERS)
 def test_a_bonus_planner_switches_to_the_identified_task_once_confident(planner):
     config = SignalsConfig(signals=EASY, planner=planner)
+    planner = make_planner(config, make_likelihood(config))
     optimal_here = jnp.asarray([[True, False, False], [False, False, True]])  # hypothesis 1: action 2
     q_here = jnp.asarray([5.0, 0.0, 0.0])  # the bonus says action 0
     keys = jax.random.split(jax.random.key(0), 3)
-    assert int(_choose_action(config, keys, optimal_here, 1, True, True, q_here)) == 2  # identified: its policy
-    assert int(_choose_action(config, keys, optimal_here, 1, False, True, q_here)) == 0  # exploring: the bonus's
-    randoms = {int(_choose_action(config, jax.random.split(k, 3), optimal_here, 1, False, False, q_here))
+    assert int(_choose_action(planner, keys, optimal_here, 1, True, True, q_here)) == 2  # identified: its policy
+    assert int(_choose_action(planner, keys, optimal_here, 1, False, True, q_here)) == 0  # exploring: the bonus's
+    randoms = {int(_choose_action(planner, jax.random.split(k, 3), optimal_here, 1, False, False, q_here))
                for k in jax.random.split(jax.random.key(1), 30)}
     assert randoms == {0, 1, 2}  # before init_steps: at random
 

@@ -49,7 +49,7 @@ from birl_jax.signals.frames import meaning_probs
 from birl_jax.signals.worlds import GAMMA
 
 __all__ = ["BONUS_PLANNERS", "LEGACY_PLANNERS", "PLANNERS", "PlanTables", "best_action", "goal_proximity",
-           "plan_tables", "plan_values", "signal_uncertainty", "task_uncertainty"]
+           "plan_tables", "signal_uncertainty", "task_uncertainty"]
 
 BONUS_PLANNERS = ("task-uncertainty", "signal-uncertainty", "signal-and-goal")
 
@@ -68,7 +68,7 @@ def _pairs(count: int) -> tuple[np.ndarray, np.ndarray]:
 
 def plan_tables(frame: str, optimal: np.ndarray, alpha: float, q_values: np.ndarray | None,
                 dtype=jnp.float32, gamma: float = GAMMA) -> PlanTables:
-    """The tables of ``plan_values``' bonuses from ``optimal [H, S, A]`` (and ``q_values [H, S, A]``, the
+    """The tables of the bonuses (planned by ``mdp.q_iteration``) from ``optimal [H, S, A]`` (and ``q_values [H, S, A]``, the
     hypotheses' optimal values of discount ``gamma``, or None)."""
     optimal = jnp.asarray(optimal)
     num_hyp, num_states, num_actions = optimal.shape
@@ -107,27 +107,6 @@ def signal_uncertainty(tables: PlanTables, probs: jax.Array, predicted: jax.Arra
 def goal_proximity(tables: PlanTables, probs: jax.Array) -> jax.Array:
     """``near [S]``: how near each state is to the probable goals, ``sum_h p_h gamma^{d(s, goal_h)}``."""
     return probs @ tables.proximity
-
-
-def plan_values(bonus: jax.Array, next_state: jax.Array, gamma: float, tol: float = 1e-5,
-                max_iterations: int = 5000) -> jax.Array:
-    """``Q [S, A]`` of the reward ``bonus [S, A]`` by value iteration, until no value moves by more than
-    ``tol`` times the largest bonus in a backup (then within ``gamma tol / (1 - gamma)`` of it, relative to the
-    largest bonus), or ``max_iterations``.
-
-    One backup per loop trip: unrolled backups fuse into a gather of a gather whose cost grows
-    exponentially with their number (XLA CPU, measured: 8 unrolled, 300x slower).
-    """
-    scale = jnp.maximum(jnp.max(jnp.abs(bonus)), 1e-30)
-
-    def backup(carry):
-        q, _, count = carry
-        new = bonus + gamma * q.max(axis=1)[next_state]
-        return new, jnp.max(jnp.abs(new - q)), count + 1
-
-    start = (bonus, jnp.asarray(jnp.inf, bonus.dtype), jnp.zeros((), jnp.int32))
-    q, _, _ = jax.lax.while_loop(lambda c: (c[1] > tol * scale) & (c[2] < max_iterations), backup, start)
-    return q
 
 
 def best_action(key, q_here: jax.Array) -> jax.Array:

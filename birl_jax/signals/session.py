@@ -61,6 +61,7 @@ import numpy as np
 
 from birl_jax.configs import CONFIDENCE_RULES, LABELS, LIKELIHOODS, TEMPERINGS, SignalsConfig
 from birl_jax.families import SIGNALS
+from birl_jax.mdp import q_iteration
 from birl_jax.signals import decoder, planners
 from birl_jax.signals.datasets import SignalSet
 from birl_jax.signals.frames import meaning_probs, num_meanings
@@ -253,7 +254,7 @@ def make_planner(config: SignalsConfig, likelihood: Likelihood) -> Planner:
 
     def values(tables, state, scores, t, key):
         probs = jax.nn.softmax(scores)
-        return planners.plan_values(bonus(tables, state, probs, t, key).reshape(tables.next_state.shape),
+        return q_iteration(bonus(tables, state, probs, t, key).reshape(tables.next_state.shape),
                                     tables.next_state, GAMMA)
 
     return Planner(values, lambda key: False)
