@@ -103,7 +103,7 @@ class LearnerConfig:
         predicted it alike and well: ``moves.adaptive_movers``) or ``"fixed"`` (``reward_moves``
         every step, the learner before issue 26's third round). On the full-size sweep the
         default's steady rate is about 1.2x the fixed one's, and on the 4 x 4 sweep and runs
-        0-9 of the full experiment it learns as fast (benchmarks/README.md).
+        0-9 of the full experiment it learns as fast (docs/performance.md and its history).
       rejuvenation_warmup: under ``"adaptive"``, the number of first steps that make every reward
         move: without it (0) the adaptive count slowed the first steps' exploration, 4.5 points
         fewer runs solved at step 50 on the 4 x 4 sweep.

@@ -15,7 +15,7 @@ os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
                       os.path.join(os.path.dirname(os.path.dirname(__file__)), ".pytest_cache", "jax"))
 # Programs of every size: the two xdist workers and the subprocesses compile many of the same small ones (5 % of
-# the CPU time on the eager-heavy files, measured cold; benchmarks/README.md).
+# the CPU time on the eager-heavy files, measured cold; docs/performance.md).
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 
 settings.register_profile(

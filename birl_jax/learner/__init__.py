@@ -47,7 +47,7 @@ collapsing on a wrong cell and never moving again). The value iteration of a
 proposal starts from zero: measured on the object task,
 a cold start with 80 backups gives the converged optimal-action sets in all
 but 1e-4 of the states, whereas a start from the parent's values breaks
-genuine ties and needs about 200 backups for the same (``benchmarks/README.md``).
+genuine ties and needs about 200 backups for the same (``docs/performance.md``).
 
 The robot's own action carries no information about the task here (the
 learner chooses it), so the paper's ``p(A_t | R_t)`` factor is left out.
