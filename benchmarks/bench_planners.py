@@ -21,6 +21,7 @@ from bench_signals import time_program  # the same directory: the benchmarks run
 
 from birl_jax import __version__
 from birl_jax.bench import median_time
+from birl_jax.mdp import q_iteration
 from birl_jax.signals import datasets, planners
 from birl_jax.signals.session import SignalsConfig
 from birl_jax.signals.worlds import GAMMA, gridworld
@@ -40,7 +41,7 @@ def time_pieces(world, repeats: int, samples: int = 20) -> tuple[float, float]:
     predicted = jax.nn.softmax(jax.random.normal(key, (samples, world.num_hypotheses, 2)), -1)
     mask = jnp.ones(samples)
     bonus = jax.jit(lambda p, q: planners.signal_uncertainty(tables, p, q, mask))
-    plan = jax.jit(lambda b: planners.plan_values(b.reshape(world.next_state.shape), jnp.asarray(world.next_state),
+    plan = jax.jit(lambda b: q_iteration(b.reshape(world.next_state.shape), jnp.asarray(world.next_state),
                                                   GAMMA))
     values = jax.block_until_ready(bonus(probs, predicted))
     jax.block_until_ready(plan(values))
