@@ -9,7 +9,7 @@ import pytest
 from birl_jax.signals import worlds
 from tests.conftest import numpy_value_iteration
 
-SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "grizou")
+SHARED = os.path.join(os.path.dirname(__file__), "..", "..", "..", "shared", "data", "grizou")
 
 
 def _policies(name: str) -> np.ndarray:
