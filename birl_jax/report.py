@@ -3,12 +3,15 @@ with Wilson intervals; paired comparisons of two strategies (``birl_jax.stats``)
 
 from __future__ import annotations
 
+import json
+from collections.abc import Callable
+
 import numpy as np
 
 from birl_jax.stats import paired_comparison, wilson_interval
 
 __all__ = ["DEFAULT_SUMMARY_STEPS", "SUMMARY_METRICS", "compare_strategies", "comparison_table", "default_summary_steps",
-           "markdown_table", "steps_to_solve",
+           "markdown_table", "paired_event_steps", "steps_to_solve",
            "summarize"]
 
 SUMMARY_METRICS = ("policy_loss", "true_profile_weight", "symbols_correct", "identifiable_symbols_correct",
@@ -33,10 +36,10 @@ def steps_to_solve(policy_loss: np.ndarray, solved_below: float = 0.01) -> np.nd
 DEFAULT_SUMMARY_STEPS = (50, 100, 200)
 
 
-def default_summary_steps(last: int) -> list[int]:
-    """The steps a summary shows by default: those of ``DEFAULT_SUMMARY_STEPS`` within a sweep of ``last``
-    steps, and its last step."""
-    return sorted({t for t in DEFAULT_SUMMARY_STEPS if t <= last} | {last})
+def default_summary_steps(last: int, candidates: tuple[int, ...] = DEFAULT_SUMMARY_STEPS) -> list[int]:
+    """The steps a summary shows by default: those of ``candidates`` (the particle learner's
+    ``DEFAULT_SUMMARY_STEPS``; a family's own) within a sweep of ``last`` steps, and its last step."""
+    return sorted({t for t in candidates if t <= last} | {last})
 
 
 def summarize(metrics: dict[str, np.ndarray], conditions: list[dict], steps, names=SUMMARY_METRICS,
@@ -115,16 +118,10 @@ def compare_strategies(metrics: dict[str, np.ndarray], conditions: list[dict], s
         raise ValueError(f"--compare: two different strategies of the sweep ({', '.join(sorted(present))}), "
                          f"got {','.join(strategies)}")
     horizon = metrics["policy_loss"].shape[2]  # steps + 1
-    by_condition = {(c["profile"], c["strategy"]): i for i, c in enumerate(conditions)}
     rows, pooled = [], ([], [])
-    for profile in dict.fromkeys(c["profile"] for c in conditions):
-        if (profile, first) not in by_condition or (profile, second) not in by_condition:
-            continue
-        steps = []
-        for strategy in strategies:
-            solved_at = steps_to_solve(metrics["policy_loss"][by_condition[(profile, strategy)]], solved_below)
-            steps.append(np.where(solved_at >= 0, solved_at, horizon))
-        rows.append({"profile": profile, "unsolved": [int(np.sum(s == horizon)) for s in steps],
+    for c, steps in paired_event_steps(conditions, strategies, lambda c: c["strategy"], ("strategy",),
+                                       lambda c: steps_to_solve(metrics["policy_loss"][c], solved_below), horizon):
+        rows.append({"profile": conditions[c]["profile"], "unsolved": [int(np.sum(s == horizon)) for s in steps],
                      **paired_comparison(*steps, n_resamples=n_resamples, level=level, seed=seed)})
         pooled[0].append(steps[0])
         pooled[1].append(steps[1])
@@ -134,6 +131,30 @@ def compare_strategies(metrics: dict[str, np.ndarray], conditions: list[dict], s
     rows.append({"profile": "pooled", "unsolved": [int(np.sum(s == horizon)) for s in both],
                  **paired_comparison(*both, n_resamples=n_resamples, level=level, seed=seed)})
     return rows
+
+
+def paired_event_steps(conditions: list[dict], pair: tuple[str, str], token_of: Callable[[dict], str],
+                       compared: tuple[str, ...], event_steps: Callable[[int], np.ndarray],
+                       horizon: int) -> list[tuple[int, list[np.ndarray]]]:
+    """The pairs of a paired comparison, the one rule of every family's ``--compare``.
+
+    Conditions that agree on every field but the ``compared`` ones form a group; a group that holds both
+    members of ``pair`` (read by ``token_of``: a strategy, a planner) gives ``(its first condition's index,
+    [steps of the first member [runs], steps of the second [runs]])``, groups in the order of their first
+    condition. ``event_steps(condition) -> [runs]`` is the step of each run's event (solved, a first target)
+    or -1 for none, which counts as ``horizon`` (one past the sweep's last step: ranked behind every run that
+    had one). Run r of every condition has the same teacher, so the runs pair up.
+    """
+    groups: dict[str, dict[str, int]] = {}
+    for c, condition in enumerate(conditions):
+        key = json.dumps({k: v for k, v in condition.items() if k not in compared}, sort_keys=True)
+        groups.setdefault(key, {}).setdefault(token_of(condition), c)
+    out = []
+    for members in groups.values():
+        if all(token in members for token in pair):
+            steps = [event_steps(members[token]) for token in pair]
+            out.append((min(members.values()), [np.where(s >= 0, s, horizon) for s in steps]))
+    return out
 
 
 def comparison_table(rows: list[dict], strategies: tuple[str, str]) -> str:

@@ -62,3 +62,22 @@ def test_steps_to_solve_by_hand():
     rows = summarize(_metrics(), CONDITIONS, [4])
     assert rows[0]["steps_to_solve"] == (0.0, 1) and rows[1]["steps_to_solve"] == (0.0, 0)
     assert markdown_table(rows, "steps_to_solve").splitlines()[2] == "| 3 | active | 3 | 0.0 | 1 |"
+
+
+def test_paired_event_steps_pairs_conditions_that_differ_only_in_the_compared_field():
+    from birl_jax.report import paired_event_steps
+
+    conditions = [{"profile": 3, "strategy": "active"}, {"profile": 3, "strategy": "random"},
+                  {"profile": 5, "strategy": "active"}, {"profile": 7, "strategy": "active"},
+                  {"profile": 7, "strategy": "random"}]
+    steps = {0: np.array([4, -1]), 1: np.array([9, 2]), 2: np.array([1, 1]), 3: np.array([-1, -1]),
+             4: np.array([3, 8])}
+    pairs = paired_event_steps(conditions, ("random", "active"), lambda c: c["strategy"], ("strategy",),
+                               steps.__getitem__, horizon=11)
+    assert [c for c, _ in pairs] == [0, 3]  # profile 5 has no random condition; groups in condition order
+    (_, (first, second)), (_, (first7, second7)) = pairs
+    np.testing.assert_array_equal(first, [9, 2])  # the pair's order, not the conditions'
+    np.testing.assert_array_equal(second, [4, 11])  # no event: the horizon
+    np.testing.assert_array_equal(second7, [11, 11])
+    assert paired_event_steps(conditions, ("random", "plan"), lambda c: c["strategy"], ("strategy",),
+                              steps.__getitem__, horizon=11) == []

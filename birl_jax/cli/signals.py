@@ -9,6 +9,8 @@ from birl_jax.cli.options import UsageError, config_from, integer, parse_list, u
 from birl_jax.cli.runtime import start_distributed, use_cpu_devices
 from birl_jax.progress import working
 
+SUMMARY_STEPS = (100, 200, 300, 400, 500)  # the steps a signal sweep's summary shows by default (and its last)
+
 __all__ = ["plot_signals_sweep", "replay_signals", "run_signals", "summary_signals", "sweep_signals"]
 
 _COLUMNS = (("tasks_right", "right", "5.0f"), ("tasks_wrong", "wrong", "5.0f"),
@@ -163,17 +165,15 @@ def sweep_signals(args, options: dict) -> int:
     return 0
 
 
-def _default_steps(last: int) -> list[int]:
-    return sorted({s for s in (100, 200, 300, 400, 500) if s < last} | {last})
-
-
 def summary_signals(args, metrics: dict, conditions: list[dict]) -> int:
     """``summary`` of a signal sweep: first targets and right / wrong tasks per N steps, with intervals;
     ``--compare A,B``: two planners' steps to the first target, paired."""
+    from birl_jax.report import default_summary_steps
     from birl_jax.signals import report
 
     last = metrics["tasks_right"].shape[2] - 1
-    steps = _default_steps(last) if args.steps is None else parse_list(args.steps, "steps", int)
+    steps = default_summary_steps(last, SUMMARY_STEPS) if args.steps is None else \
+        parse_list(args.steps, "steps", int)
     try:
         rows = report.summarize_signals(metrics, conditions, steps)
     except ValueError as err:

@@ -11,6 +11,7 @@ import warnings
 
 import numpy as np
 
+from birl_jax.report import paired_event_steps
 from birl_jax.signals.planners import LEGACY_PLANNERS
 from birl_jax.stats import bootstrap_interval, paired_comparison, wilson_interval
 
@@ -86,19 +87,12 @@ def compare_planners(metrics: dict, conditions: list[dict], planners: tuple[str,
         raise ValueError(f"--compare: two different planners of the sweep ({', '.join(dict.fromkeys(present))}), "
                          f"got {first},{second}")
     horizon = metrics["tasks_right"].shape[2]  # steps + 1
-    index = {(c.get("task"), planner_token(c), c.get("calibration", 0), c.get("likelihood")): i
-             for i, c in enumerate(conditions)}
-    rows, seen = [], set()
-    for task, _, calibration, likelihood in index:
-        pair = [index.get((task, p, calibration, likelihood)) for p in planners]
-        if None in pair or (task, calibration, likelihood) in seen:
-            continue
-        seen.add((task, calibration, likelihood))
-        steps = []
-        for c in pair:
-            reached_at, _ = first_targets(metrics["tasks_right"][c], metrics["tasks_wrong"][c])
-            steps.append(np.where(reached_at >= 0, reached_at, horizon))
-        rows.append({"task": task, "calibration": calibration, "likelihood": likelihood,
+    rows = []
+    for c, steps in paired_event_steps(
+            conditions, planners, planner_token, ("planner", "planner_epsilon", "strategy", "greedy_epsilon"),
+            lambda c: first_targets(metrics["tasks_right"][c], metrics["tasks_wrong"][c])[0], horizon):
+        rows.append({"task": conditions[c].get("task"), "calibration": conditions[c].get("calibration", 0),
+                     "likelihood": conditions[c].get("likelihood"),
                      "unreached": [int(np.sum(s == horizon)) for s in steps],
                      **paired_comparison(*steps, n_resamples=n_resamples, seed=seed)})
     if not rows:
