@@ -86,9 +86,10 @@ class LearnerConfig:
       mixture_prior: ``"dirichlet"`` (Dirichlet(1) over the simplex) or ``"pure"``.
       reward_scoring: how a reward slot is scored on the history: ``"collapsed"`` (its
         likelihood marginalised over the 8 pure profiles and, word by word, over what the
-        unknown words mean: ``birl_jax.learner.collapsed``, the fix of issue 11's lock-in),
+        unknown words mean: ``birl_jax.learner.collapsed``, which a wrong task and a wrong reading of
+        the words cannot hold in place: docs/model.md, section 5),
         ``"marginal"`` (over the 8 pure profiles, each with the table filter's emission
-        plug-in: issue 10's scoring), ``"plugin"`` (under the posterior-mean mixture and
+        plug-in), ``"plugin"`` (under the posterior-mean mixture and
         emission, kept for comparison), or ``"auto"``: under the pure prior with the ``mean``
         coupling, ``collapsed`` (history scheme, unknown words) or ``marginal``; ``plugin``
         otherwise (``joint`` is exact anyway).
@@ -101,7 +102,7 @@ class LearnerConfig:
         ``reward_moves`` in the first ``rejuvenation_warmup`` steps and where the step's
         utterance surprised the particles or reweighted them, down to a quarter where they all
         predicted it alike and well: ``moves.adaptive_movers``) or ``"fixed"`` (``reward_moves``
-        every step, the learner before issue 26's third round). On the full-size sweep the
+        every step). On the full-size sweep the
         default's steady rate is about 1.2x the fixed one's, and on the 4 x 4 sweep and runs
         0-9 of the full experiment it learns as fast (docs/performance.md and its history).
       rejuvenation_warmup: under ``"adaptive"``, the number of first steps that make every reward

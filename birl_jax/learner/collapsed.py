@@ -1,4 +1,4 @@
-"""Reward slots scored with the unknown words' meanings collapsed out: the lock-in fix of issue 11.
+"""Reward slots scored with the unknown words' meanings collapsed out, so that no lock-in holds them.
 
 Under the ``marginal`` scoring a slot is judged under the emission the table filter
 plugs in; a wrong task and a wrong reading of the words can then hold each other in

@@ -148,8 +148,8 @@ def marginal_reward_scores(spec: LearnerSpec, features: Features, history: Histo
 
     Unlike ``plugin_reward_scores`` a slot is not judged under the profiles the
     current belief favours: a task that only another profile explains is seen
-    as such (the lock-in of issue 10: "collect everything, and silence means
-    wrong" holding off the empty task a silent-after-correct teacher taught).
+    as such (else a lock-in: "collect everything, and silence means wrong"
+    holds off the empty task a silent-after-correct teacher taught).
     """
     del mixture
     emission = emission_at_steps(profile_emission, history)  # [8, T, F]
