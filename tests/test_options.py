@@ -163,3 +163,22 @@ def test_the_implementations_have_exactly_the_names_their_options_allow():
 
     assert (learner_config, run_config, signals_config, teach_options) == (
         configs.LearnerConfig, configs.RunConfig, configs.SignalsConfig, configs.TeachOptions)
+
+
+def test_every_option_of_every_command_shows_its_default():
+    """Every command's options go through ``Command``: each value-taking option's help ends with its default
+    (or says it is required), and argparse's own default is None (the one default is ``resolve``'s)."""
+    import argparse
+
+    from birl_jax.cli.main import build_parser
+
+    parser = build_parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+    missing = []
+    for name, command in commands.items():
+        for action in command._actions:
+            if not action.option_strings or isinstance(action, (argparse._HelpAction, argparse._StoreTrueAction)):
+                continue
+            if not ("(default: " in action.help or "(required)" in action.help) or action.default is not None:
+                missing.append(f"{name} {action.option_strings[0]}")
+    assert missing == []

@@ -6,7 +6,7 @@ import argparse
 import json
 import math
 
-from birl_jax.cli.options import UsageError, non_negative_int, output_file, parse_list
+from birl_jax.cli.options import Command, UsageError, non_negative_int, output_file, parse_list, resolve
 from birl_jax.progress import working
 
 __all__ = ["plot_particle", "register", "summary_particle"]
@@ -217,53 +217,57 @@ def plot_particle(args, metrics: dict, conditions: list[dict]) -> int:
     return 0
 
 
+def _resolved(handler):
+    """``handler`` called with every option's value resolved (``options.resolve``: its one default, or the flag)."""
+    def with_defaults(args) -> int:
+        return handler(argparse.Namespace(**{**vars(args), **resolve(args)}))
+
+    return with_defaults
+
+
 def _register_plot(sub) -> None:
-    plot = sub.add_parser("plot", help="the paper's Figure 2 (one condition) or 3 (active vs random) of a sweep")
-    plot.add_argument("dir", help="a sweep's output folder")
-    plot.add_argument("--out", required=True, help="the PNG to write (required)")
-    plot.add_argument("--figure", type=int, choices=(2, 3), default=3,
-                      help="2: one condition's three panels; 3: active against random (default: 3)")
-    plot.add_argument("--profile", type=int, default=None, help="the profile shown (default: the sweep's first)")
-    plot.add_argument("--conditions", default=None,
-                      help="a signal sweep's conditions shown, comma-separated indices (default: all)")
-    plot.add_argument("--strategy", default=None, help="Figure 2's strategy (default: the sweep's first)")
-    plot.add_argument("--band", default="clip",
-                      help="the spread over runs: clip (mean ± std clipped to the metric's range), std (unclipped), "
-                           "sem (± the standard error of the mean) or iqr (median and quartiles) (default: clip)")
-    plot.add_argument("--symbols", default="all",
-                      help="the symbols panel: all (correctly assigned symbols, the paper's), heard "
-                           "(heard_symbols_correct against heard_symbols) or distinguishable (the same over "
-                           "the words whose meaning the true task lets a learner tell apart) (default: all)")
-    plot.set_defaults(handler=_cmd_plot)
+    plot = Command(sub, "plot", "the paper's Figure 2 (one condition) or 3 (active vs random) of a sweep",
+                   _resolved(_cmd_plot))
+    plot.parser.add_argument("dir", help="a sweep's output folder")
+    plot.add("--out", required=True, in_file=False, help="the PNG to write")
+    plot.add("--figure", type=int, choices=(2, 3), default=3, in_file=False,
+             help="2: one condition's three panels; 3: active against random")
+    plot.add("--profile", type=int, in_file=False, default_text="the sweep's first", help="the profile shown")
+    plot.add("--conditions", in_file=False, default_text="all",
+             help="a signal sweep's conditions shown, comma-separated indices")
+    plot.add("--strategy", in_file=False, default_text="the sweep's first", help="Figure 2's strategy")
+    plot.add("--band", default="clip", in_file=False,
+             help="the spread over runs: clip (mean ± std clipped to the metric's range), std (unclipped), "
+                  "sem (± the standard error of the mean) or iqr (median and quartiles)")
+    plot.add("--symbols", default="all", in_file=False,
+             help="the symbols panel: all (correctly assigned symbols, the paper's), heard "
+                  "(heard_symbols_correct against heard_symbols) or distinguishable (the same over "
+                  "the words whose meaning the true task lets a learner tell apart)")
 
 
 def _register_summary(sub) -> None:
-    summary = sub.add_parser("summary", help="Markdown tables of a sweep's metrics (mean ± std) at chosen steps")
-    summary.add_argument("dir", help="a sweep's output folder, finished or still running (its complete runs)")
-    summary.add_argument("--steps", default=None,
-                         help="comma-separated steps (default: 50, 100 and 200 where the sweep has them, and its "
-                              "last step)")
-    summary.add_argument("--compare", default=None,
-                         help="two strategies, e.g. active,random: paired comparison of their steps to solve "
-                              "(median difference, 95 %% bootstrap interval, Wilcoxon p), per profile and pooled; "
-                              "a signal sweep: two planners (e.g. signal-and-goal,greedy, epsilon-greedy:0.5), their "
-                              "steps to the first target (default: none)")
-    summary.add_argument("--json", action="store_true",
-                         help="print one JSON object: conditions (and comparison with --compare)")
-    summary.set_defaults(handler=_cmd_summary)
+    summary = Command(sub, "summary", "Markdown tables of a sweep's metrics (mean ± std) at chosen steps",
+                      _resolved(_cmd_summary))
+    summary.parser.add_argument("dir", help="a sweep's output folder, finished or still running (its complete runs)")
+    summary.add("--steps", in_file=False, default_text="50, 100 and 200 where the sweep has them (a signal sweep: "
+                "100 to 500), and its last step", help="comma-separated steps")
+    summary.add("--compare", in_file=False,
+                help="two strategies, e.g. active,random: paired comparison of their steps to solve "
+                     "(median difference, 95 %% bootstrap interval, Wilcoxon p), per profile and pooled; "
+                     "a signal sweep: two planners (e.g. signal-and-goal,greedy, epsilon-greedy:0.5), their "
+                     "steps to the first target")
+    summary.flag("--json", help="print one JSON object: conditions (and comparison with --compare)")
 
 
 def _register_diagnose(sub) -> None:
-    diagnose = sub.add_parser("diagnose", help="unsolved runs of a sweep: lock-in (the truth scores higher than the "
-                                               "learner's final belief) or genuinely ambiguous")
-    diagnose.add_argument("dir", help="a finished sweep's folder")
-    diagnose.add_argument("--run", type=non_negative_int, default=None,
-                          help="only this run, solved or not (default: every unsolved run)")
-    diagnose.add_argument("--condition", type=non_negative_int, default=None,
-                          help="only this condition: its index in conditions.json, from 0, solved or not "
-                               "(default: every condition)")
-    diagnose.add_argument("--json", action="store_true", help="print one JSON object: runs and counts")
-    diagnose.set_defaults(handler=_cmd_diagnose)
+    diagnose = Command(sub, "diagnose", "unsolved runs of a sweep: lock-in (the truth scores higher than the "
+                                        "learner's final belief) or genuinely ambiguous", _resolved(_cmd_diagnose))
+    diagnose.parser.add_argument("dir", help="a finished sweep's folder")
+    diagnose.add("--run", type=non_negative_int, in_file=False, default_text="every unsolved run",
+                 help="only this run, solved or not")
+    diagnose.add("--condition", type=non_negative_int, in_file=False, default_text="every condition",
+                 help="only this condition: its index in conditions.json, from 0, solved or not")
+    diagnose.flag("--json", help="print one JSON object: runs and counts")
 
 
 def _picked(text: str) -> tuple[int, list[int]]:
@@ -324,17 +328,15 @@ def _cmd_rerun(args) -> int:
 
 
 def _register_rerun(sub) -> None:
-    rerun = sub.add_parser("rerun", help="rerun chosen runs of a finished sweep, as they were (bit-identical, else "
-                                         "exit 1) or with learner fields changed, and compare")
-    rerun.add_argument("dir", help="a finished sweep's folder")
-    rerun.add_argument("--runs", type=_picked, nargs="+", required=True,
-                       help="C:R,R,... a condition (its index in conditions.json) and its runs, A-B a range with "
-                            "both ends; give several (required)")
-    rerun.add_argument("--set", type=_setting, nargs="*", default=[],
-                       help="field=value: a LearnerConfig field changed, the value read as JSON, else as a string "
-                            "(default: none, the sweep's own learner)")
-    rerun.add_argument("--json", action="store_true", help="print one JSON object: set, records, identical")
-    rerun.set_defaults(handler=_cmd_rerun)
+    rerun = Command(sub, "rerun", "rerun chosen runs of a finished sweep, as they were (bit-identical, else "
+                                  "exit 1) or with learner fields changed, and compare", _resolved(_cmd_rerun))
+    rerun.parser.add_argument("dir", help="a finished sweep's folder")
+    rerun.add("--runs", type=_picked, nargs="+", required=True, in_file=False,
+              help="C:R,R,... a condition (its index in conditions.json) and its runs, A-B a range with "
+                   "both ends; give several")
+    rerun.add("--set", type=_setting, nargs="*", default=[], in_file=False, default_text="none, the sweep's own "
+              "learner", help="field=value: a LearnerConfig field changed, the value read as JSON, else as a string")
+    rerun.flag("--json", help="print one JSON object: set, records, identical")
 
 
 def register(sub) -> None:
@@ -342,7 +344,7 @@ def register(sub) -> None:
     _register_plot(sub)
     _register_diagnose(sub)
     _register_rerun(sub)
-    merge = sub.add_parser("merge", help="combine sweeps over disjoint run ranges (their configs must agree)")
-    merge.add_argument("dirs", nargs="+", help="finished sweep folders")
-    merge.add_argument("--out", required=True, help="the merged sweep's folder (required)")
-    merge.set_defaults(handler=_cmd_merge)
+    merge = Command(sub, "merge", "combine sweeps over disjoint run ranges (their configs must agree)",
+                    _resolved(_cmd_merge))
+    merge.parser.add_argument("dirs", nargs="+", help="finished sweep folders")
+    merge.add("--out", required=True, in_file=False, help="the merged sweep's folder")

@@ -94,6 +94,9 @@ def _serve(session, args) -> int:
 def _cmd_teach(args) -> int:
     from birl_jax.session import SessionLogError
 
+    own = resolve(args)
+    args.ui, args.port, args.host = own["ui"], own["port"], own["host"]  # their one defaults (Command)
+
     if args.ui not in ("web", "terminal"):
         raise UsageError(f"--ui: {args.ui!r} is not allowed; allowed: web, terminal")
     if not 0 <= args.port <= 65535:
@@ -126,12 +129,11 @@ def register(sub) -> None:
               help="the learner's history capacity: the session ends when it is full")
     teach.add("--seed", type=seed_int, default=defaults["seed"], help="the session's seed")
     teach.add("--log", default_text="session-DATE-TIME.jsonl", help="the session log to write; never overwritten")
-    teach.parser.add_argument("--resume", default=None, metavar="LOG",
-                              help="continue the session of this log (its task, words and seed come from its "
-                                   "header) (default: a new session)")
-    teach.parser.add_argument("--ui", default="web", help="web or terminal (default: web)")
-    teach.parser.add_argument("--port", type=int, default=8765, help="the web page's port; 0: any free (default: 8765)")
-    teach.parser.add_argument("--host", default="127.0.0.1", help="the web page's address (default: 127.0.0.1)")
+    teach.add("--resume", metavar="LOG", in_file=False, default_text="a new session",
+              help="continue the session of this log (its task, words and seed come from its header)")
+    teach.add("--ui", default="web", in_file=False, help="web or terminal")
+    teach.add("--port", type=int, default=8765, in_file=False, help="the web page's port; 0: any free")
+    teach.add("--host", default="127.0.0.1", in_file=False, help="the web page's address")
     teach.add_fields(LearnerConfig, defaults={"n_reward": defaults["n_reward"]})  # every learner option
 
 
