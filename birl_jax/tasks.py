@@ -38,6 +38,7 @@ __all__ = [
     "grid",
     "make_task",
     "object_collecting",
+    "parse_task",
 ]
 
 _GRID_MOVES = {"up": (-1, 0), "down": (1, 0), "left": (0, -1), "right": (0, 1)}
@@ -408,6 +409,20 @@ def object_collecting(size: int = 8, n_classes: int = 3, p_obj=0.1, gamma: float
 
 
 _FACTORIES = {"chain": chain, "grid": grid, "object_collecting": object_collecting}  # TASK_NAMES, in order
+
+
+def parse_task(spec: str, **params):
+    """The one parser of ``--task``: a particle task (``chain``, ``grid``, ``object_collecting``, with ``params``
+    such as ``size``, ``n``, ``n_classes``: a ``Task``) or a world with enumerated task hypotheses
+    (``gridworld:N``, ``pick_and_place``, a world ``.npz``: a ``signals.worlds.World``, which takes no
+    ``params``). ValueError names what is wrong (``signals.worlds.WorldError`` for a world)."""
+    from birl_jax.signals.worlds import is_world_spec, parse_world
+
+    if is_world_spec(spec):
+        if params:
+            raise ValueError(f"--task {spec}: a world takes no {', '.join(sorted(params))} (its spec says its size)")
+        return parse_world(spec)
+    return make_task({"name": spec, **params})
 
 
 def make_task(spec: dict[str, Any] | str) -> Task:

@@ -261,3 +261,34 @@ def test_make_task_from_log_header():
     assert t.num_states == 16 * 9
     assert make_task(t.spec).spec == t.spec
     assert make_task("chain").spec == {"name": "chain", "n": 5}
+
+
+def test_one_parser_for_every_task_and_world():
+    from birl_jax.signals.worlds import World, WorldError
+    from birl_jax.tasks import parse_task
+
+    assert parse_task("chain", n=4).mdp.num_states == 4
+    assert parse_task("object_collecting", size=3, n_classes=2).spec["size"] == 3
+    world = parse_task("gridworld:3")
+    assert isinstance(world, World) and world.num_states == 9 and world.spec == "gridworld:3"
+    assert parse_task("pick_and_place").num_states == 624
+    with pytest.raises(ValueError, match="a world takes no size"):
+        parse_task("gridworld:3", size=4)
+    with pytest.raises(WorldError, match="gridworld:N needs an integer N >= 2"):
+        parse_task("gridworld:x")
+    with pytest.raises(ValueError, match="unknown task name 'nonesuch'; allowed: chain, grid, object_collecting"):
+        parse_task("nonesuch")
+
+
+def test_the_thesis_gridworld_is_the_grid_relabelled():
+    """``gridworld:N`` is ``grid(N)`` with states in column order and actions N, S, E, W, no-op."""
+    from birl_jax.signals.worlds import gridworld
+
+    n = 4
+    grid_next = np.asarray(grid(n).mdp.next_state)[:, :, 0]
+    world = gridworld(n)
+    for state in range(n * n):
+        row, col = state % n, state // n
+        for action, grid_action in enumerate((0, 1, 3, 2, 4)):  # N=up, S=down, E=right, W=left, no-op=stay
+            cell = grid_next[row * n + col, grid_action]
+            assert world.next_state[state, action] == (cell // n) + n * (cell % n)

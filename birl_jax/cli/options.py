@@ -258,13 +258,10 @@ def task_from(options: dict):
     name = options.get("task")
     if name not in TASK_NAMES:
         raise UsageError(f"--task: unknown task {name!r}; allowed: {', '.join(TASK_NAMES)}")
-    from birl_jax.tasks import make_task
+    from birl_jax.tasks import parse_task
 
-    spec = {"name": name}
-    for field in ("size", "n", "n_classes"):
-        if options.get(field) is not None:
-            spec[field] = options[field]
+    sizes = {field: options[field] for field in ("size", "n", "n_classes") if options.get(field) is not None}
     try:
-        return make_task(spec)
+        return parse_task(name, **sizes)
     except ValueError as err:
         raise UsageError(str(err)) from None

@@ -27,7 +27,8 @@ def _setup(options: dict, steps: int, strategy_flag: str | None, many_worlds: bo
     from birl_jax.signals.frames import num_meanings
     from birl_jax.signals.planners import PLANNERS
     from birl_jax.signals.session import SignalsConfig
-    from birl_jax.signals.worlds import WorldError, parse_world
+    from birl_jax.signals.worlds import WorldError
+    from birl_jax.tasks import parse_task
 
     if options.get("signals") is None:
         raise UsageError("--signals: a world task needs the teacher's signals: an .npz with X [n, d] and Y [n] "
@@ -43,7 +44,7 @@ def _setup(options: dict, steps: int, strategy_flag: str | None, many_worlds: bo
     if len(set(specs)) != len(specs):
         raise UsageError(f"--task: each world at most once, got {options['task']!r}")
     try:
-        worlds = [parse_world(spec) for spec in specs]
+        worlds = [parse_task(spec) for spec in specs]
         data = load_signals(options["signals"], num_meanings(config.frame))
     except (WorldError, SignalsError) as err:
         raise UsageError(str(err)) from None

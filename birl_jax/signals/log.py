@@ -99,12 +99,12 @@ def replay_log(log: SignalsLog) -> dict[str, Any]:
     from birl_jax.experiment import run_key
     from birl_jax.signals.datasets import SignalSet
     from birl_jax.signals.session import confidence_probs, make_signals_replay
-    from birl_jax.signals.worlds import parse_world
+    from birl_jax.tasks import parse_task
 
     if log.config.calibration:
         raise SignalsLogError("a calibration session (its calibration signals are not logged); replay takes "
                               "self-calibrating sessions")
-    world = parse_world(log.task)
+    world = parse_task(log.task)
     data = SignalSet(log.signals, log.meanings, log.signals_spec)
     replay = make_signals_replay(world, data, dataclasses.replace(log.config, steps=len(log.states)))
     key = jax.random.key_data(run_key(log.seed, log.run))

@@ -134,12 +134,18 @@ def world_from_arrays(next_state, goals=None, rewards=None, *, action_names=None
 
 
 def grid_next_state(n: int) -> np.ndarray:
-    """``[n * n, 5]``: N, S, E, W, no-op on an ``n x n`` grid (state = row + n * column; walls stop)."""
+    """``[n * n, 5]``: N, S, E, W, no-op on an ``n x n`` grid (state = row + n * column; walls stop).
+
+    The particle learner's grid (``tasks.grid``: cell ``row * n + column``; up, down, left, right, stay) in the
+    thesis's column order and action order: one grid, two labellings (its discount is the world's).
+    """
+    from birl_jax.tasks import grid
+
+    cells = np.asarray(grid(n).mdp.next_state)[:, :, 0]  # [cell, (up, down, left, right, stay)]
     state = np.arange(n * n)
-    row, col = state % n, state // n
-    moves = [(np.maximum(row - 1, 0), col), (np.minimum(row + 1, n - 1), col),
-             (row, np.minimum(col + 1, n - 1)), (row, np.maximum(col - 1, 0)), (row, col)]
-    return np.stack([r + n * c for r, c in moves], axis=1)
+    cell_of_state = (state % n) * n + state // n
+    state_of_cell = cell_of_state  # the relabelling is its own inverse (a transpose of the grid)
+    return state_of_cell[cells[cell_of_state][:, [0, 1, 3, 2, 4]]]
 
 
 def gridworld(n: int) -> World:
