@@ -27,11 +27,11 @@ from birl_jax.validation import is_traced, require_choice, require_integer, requ
 if TYPE_CHECKING:
     from birl_jax.language import Vocabulary
 
-__all__ = ["ACTION_CHOICES", "CONFIDENCE_RULES", "COUPLINGS", "CRITERIA", "DECODER_PRIORS", "DEFAULT_TIE_TOL", "FRAMES",
-           "KNOWN", "LABELS", "LEGACY_PLANNERS", "LIKELIHOODS", "MIXTURE_PRIORS", "NUM_PROFILES", "PLANNERS",
-           "REJUVENATIONS", "RESAMPLINGS", "REWARD_SCORINGS", "SCHEMES", "STRATEGIES", "TELEPORT_STRATEGIES", "TASK_NAMES", "TEMPERINGS",
-           "UNKNOWN_WORDS", "WALKING_OF", "WALKING_STRATEGIES", "FitConfig", "LearnerConfig", "RunConfig", "SignalsConfig",
-           "TeachOptions", "TeacherConfig"]
+__all__ = ["ACTION_CHOICES", "CONFIDENCE_RULES", "COUPLINGS", "CRITERIA", "DECODER_PRIORS", "DEFAULT_TIE_TOL",
+           "FRAMES", "KNOWN", "LABELS", "LEGACY_PLANNERS", "LIKELIHOODS", "MIXTURE_PRIORS", "NUM_PROFILES", "PLANNERS",
+           "QUERIES", "REJUVENATIONS", "RESAMPLINGS", "REWARD_SCORINGS", "SCHEMES", "STRATEGIES", "TASK_NAMES",
+           "TELEPORT_STRATEGIES", "TEMPERINGS", "UNKNOWN_WORDS", "WALKING_OF", "WALKING_STRATEGIES", "FitConfig",
+           "LearnerConfig", "RunConfig", "SignalsConfig", "TeachOptions", "TeacherConfig"]
 
 # The paper's Table I has eight profiles (``birl_jax.feedback``).
 NUM_PROFILES = 8
@@ -56,6 +56,7 @@ WALKING_STRATEGIES = ("plan", "walk")
 STRATEGIES = TELEPORT_STRATEGIES + WALKING_STRATEGIES
 # --query plan: the walking counterpart of each teleporting strategy.
 WALKING_OF = {"active": "plan", "random": "walk"}
+QUERIES = ("teleport", "plan")  # --query: the robot placed at each query state, or walking there
 CRITERIA = ("mi", "entropy")
 ACTION_CHOICES = ("boltzmann", "greedy", "epsilon_greedy")
 KNOWN = ("profile", "words")

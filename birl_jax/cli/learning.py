@@ -22,7 +22,15 @@ from birl_jax.cli.options import (
     task_from,
 )
 from birl_jax.cli.runtime import start_distributed, use_cpu_devices
-from birl_jax.configs import NUM_PROFILES, STRATEGIES, WALKING_OF, LearnerConfig, RunConfig, SignalsConfig
+from birl_jax.configs import (
+    NUM_PROFILES,
+    QUERIES,
+    STRATEGIES,
+    WALKING_OF,
+    LearnerConfig,
+    RunConfig,
+    SignalsConfig,
+)
 from birl_jax.families import family_of_task
 from birl_jax.progress import working
 
@@ -81,7 +89,6 @@ def _print_run(metrics: dict, steps: int, every: int) -> None:
         print(f"{t:5d}  {row}  {heard:>18s}")
 
 
-QUERIES = ("teleport", "plan")
 QUERY_HELP = ("teleport (the robot is placed at each query state) or plan (it walks: acts where it stands and the "
               "task's dynamics move it; active becomes plan, the information of each action planned by value "
               "iteration, random becomes walk, a random walk)")
