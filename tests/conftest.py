@@ -84,3 +84,18 @@ def pytest_terminal_summary(terminalreporter):
     arrays = [value for r in reports for key, value in r.user_properties if key == "bit_identity_arrays"]
     terminalreporter.write_line(f"bit identity: {len(arrays)} fixture comparisons ran ({sum(arrays)} arrays equal "
                                 "to the reference commit's)")
+
+
+def kill_after_first_chunk(process, out: str, timeout: float = 300.0) -> None:
+    """SIGKILL a sweep's ``process`` as soon as its first chunk file lands in ``out/chunks`` (what a crash
+    mid-sweep leaves), then reap it."""
+    import signal
+    import time
+
+    chunks, deadline = os.path.join(out, "chunks"), time.monotonic() + timeout
+    while not (os.path.isdir(chunks) and any(n.endswith(".npz") for n in os.listdir(chunks))):
+        assert process.poll() is None, process.stdout.read()
+        assert time.monotonic() < deadline, f"no chunk within {timeout:.0f} s"
+        time.sleep(0.02)
+    process.send_signal(signal.SIGKILL)
+    process.wait()

@@ -8,16 +8,15 @@ the run ended in. (The coin family of ``test_families.py`` runs the same path fo
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
 
 from birl_jax import families
 from birl_jax.cli import main
+from tests.conftest import kill_after_first_chunk
 
 FAMILIES = {
     "particle": ["--task", "chain", "--profiles", "3", "--strategies", "active", "--steps", "12", "--n-reward",
@@ -41,15 +40,8 @@ def _same(a: dict, b: dict) -> None:
 
 def _kill_after_first_chunk(args: list[str], out: str) -> None:
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    process = subprocess.Popen([sys.executable, "-m", "birl_jax.cli", *args, "--out", out], env=env,
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    chunks, deadline = os.path.join(out, "chunks"), time.monotonic() + 300
-    while not (os.path.isdir(chunks) and any(n.endswith(".npz") for n in os.listdir(chunks))):
-        assert process.poll() is None, process.stdout.read()
-        assert time.monotonic() < deadline, "no chunk within 300 s"
-        time.sleep(0.02)
-    process.send_signal(signal.SIGKILL)
-    process.wait()
+    kill_after_first_chunk(subprocess.Popen([sys.executable, "-m", "birl_jax.cli", *args, "--out", out], env=env,
+                                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True), out)
 
 
 @pytest.mark.parametrize("kind", sorted(FAMILIES))

@@ -3,11 +3,9 @@
 import dataclasses
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
-import time
 
 import jax
 import numpy as np
@@ -19,6 +17,7 @@ from birl_jax.learner import LearnerConfig, StepInfo
 from birl_jax.metrics import METRIC_NAMES
 from birl_jax.sweep import LOG_NAMES, differing_fields, read_diagnostics, sweep_identity
 from birl_jax.tasks import chain
+from tests.conftest import kill_after_first_chunk
 
 TINY = ["--n-reward", "20", "--reward-moves", "4", "--n-tables", "16", "--n-unknown", "2"]
 SWEEP = ["sweep", "--task", "chain", "--profiles", "3", "--strategies", "active,random", "--steps", "40",
@@ -96,15 +95,8 @@ def test_killed_sweep_resumes_to_the_same_metrics(reference, tmp_path):
     out = str(tmp_path / "killed")
     # Eight chunks of one run (chunking never changes a number); the second needs the random-query
     # program, so a kill right after the first chunk file lands mid-way.
-    process = _subprocess([*SWEEP, "--runs", "4", "--chunk-runs", "1", "--out", out])
+    kill_after_first_chunk(_subprocess([*SWEEP, "--runs", "4", "--chunk-runs", "1", "--out", out]), out)
     chunks = os.path.join(out, "chunks")
-    deadline = time.monotonic() + 300
-    while not (os.path.isdir(chunks) and any(n.endswith(".npz") for n in os.listdir(chunks))):
-        assert process.poll() is None, process.stdout.read()
-        assert time.monotonic() < deadline, "no chunk within 300 s"
-        time.sleep(0.02)
-    process.send_signal(signal.SIGKILL)
-    process.wait()
     left = [n for n in os.listdir(chunks) if n.endswith(".npz")]
     assert 1 <= len(left) < 8 and not os.path.exists(os.path.join(out, "metrics.npz"))
     with open(os.path.join(chunks, "c001_r000003-000004.npz.tmp999"), "wb") as f:
