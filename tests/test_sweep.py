@@ -335,3 +335,26 @@ def test_a_running_sweep_reads_and_summarises_as_its_complete_runs(reference, tm
     assert "no run complete in every condition yet" in capsys.readouterr().err
 
 
+
+
+def test_a_sweep_written_before_sweeps_named_their_kind_resumes(reference, tmp_path):
+    """A particle sweep's config.json from before ``kind`` and ``conditions`` were written reads as the particle
+    family's and resumes to the same metrics (``sweep_identity`` fills both in)."""
+    import shutil
+
+    old = str(tmp_path / "old")
+    shutil.copytree(reference, old)
+    path = os.path.join(old, "config.json")
+    config = json.loads(open(path).read())
+    assert config["kind"] == "particle" and config["conditions"][1] == {"profile": 3, "strategy": "random",
+                                                                          "known": []}
+    del config["kind"], config["conditions"]
+    with open(path, "w") as f:
+        json.dump(config, f)
+    os.remove(os.path.join(old, "metrics.npz"))
+    os.remove(os.path.join(old, "chunks", "c001_r000002-000004.npz"))
+    from birl_jax.families import PARTICLE, family_of
+
+    assert family_of(old) is PARTICLE
+    assert main([*SWEEP, "--runs", "4", "--out", old, "--resume"]) == 0
+    _assert_same_metrics(reference, old)
