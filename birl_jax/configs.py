@@ -227,8 +227,8 @@ class RunConfig:
     action_epsilon: float = 0.1
     teacher_epsilon: float = DEFAULT_EPSILON
     metric_every: int = option(1, "compute the metrics every n steps", int)
-    batch_runs: int | None = option(None, "runs vectorised together per device", int,
-                                    shown="as many as fit a core's cache")
+    batch_runs: int | None = option(None, "runs vectorised together per device (both learners)", int,
+                                    shown="as many as fit a core's cache; a world task: 1")
     known: tuple[str, ...] = option((), "what the learner is told: profile, words or profile,words", str,
                                      shown="nothing: the paper's learner")
 
