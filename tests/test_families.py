@@ -1,6 +1,6 @@
 """The learner families' registry and lookup, and a third family that runs through every command.
 
-The coin family below is a whole learner family in 60 lines: a Beta-Bernoulli learner that estimates a coin's
+The coin family below is a whole learner family in about 80 lines: a Beta-Bernoulli learner that estimates a coin's
 bias from its flips, one condition per prior strength (its run input, a pytree other than the particle
 learner's mixture). Registered, it runs through ``sweep``, ``--resume``, ``merge``, ``summary``, ``plot``,
 ``run --log`` and ``replay`` with no change anywhere else: what the one ``Family`` interface promises.
