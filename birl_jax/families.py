@@ -18,8 +18,8 @@ import os
 from collections.abc import Callable
 from typing import NamedTuple
 
-__all__ = ["Commands", "DEFAULT_KIND", "Family", "FamilyError", "PARTICLE", "SIGNALS", "families", "family_named",
-           "family_of", "family_of_log", "family_of_sweep", "family_of_task", "register", "unregister"]
+__all__ = ["Commands", "DEFAULT_KIND", "Family", "FamilyError", "PARTICLE", "SIGNALS", "family_named", "family_of",
+           "family_of_config", "family_of_log", "family_of_sweep", "family_of_task", "register", "unregister"]
 
 DEFAULT_KIND = "particle"  # a task no other family claims, and a sweep written before sweeps named their kind
 
@@ -122,11 +122,6 @@ def unregister(kind: str) -> None:
     _REGISTRY.pop(kind, None)
 
 
-def families() -> tuple[Family, ...]:
-    """The registered families, the built-in ones first."""
-    return tuple(_REGISTRY.values())
-
-
 def family_named(kind: str) -> Family:
     """The family of a ``kind``."""
     try:
@@ -154,9 +149,15 @@ def family_of_sweep(folder: str) -> Family:
         return _family_of_metrics(os.path.join(folder, "metrics.npz"))
     except (OSError, ValueError) as err:
         raise FamilyError(f"{folder}: config.json cannot be read ({err})") from None
+    return family_of_config(config, folder)
+
+
+def family_of_config(config: dict, where: str = "config.json") -> Family:
+    """The family of a sweep's read ``config.json``: its ``kind`` (none: a particle sweep written before sweeps
+    named it)."""
     kind = config.get("kind", DEFAULT_KIND) if isinstance(config, dict) else None
     if not isinstance(kind, str):
-        raise FamilyError(f"{folder}: config.json's kind must be a string, got {kind!r}")
+        raise FamilyError(f"{where}: config.json's kind must be a string, got {kind!r}")
     return family_named(kind)
 
 
@@ -186,18 +187,18 @@ def log_format(path: str) -> str | None:
 
 def family_of_log(path: str) -> Family:
     """The family of a session log: the family whose ``log_format`` its header names (a file with no
-    readable header: the particle learner's, whose reader says what is wrong with it)."""
-    found = log_format(path)
-    for family in _REGISTRY.values():
-        if found is not None and family.log_format == found:
-            return family
-    return _REGISTRY[DEFAULT_KIND]
+    readable header, or another format: the particle learner's, whose reader says what is wrong with it)."""
+    return _family_of_format(log_format(path))
+
+
+def _family_of_format(found: str | None) -> Family:
+    matches = [family for family in _REGISTRY.values() if found is not None and family.log_format == found]
+    return matches[0] if matches else _REGISTRY[DEFAULT_KIND]
 
 
 def family_of(source: str | None) -> Family:
     """The family of a sweep folder, a session log or a ``--task`` spec, in that order of reading ``source``."""
     if isinstance(source, str) and os.path.isdir(source):
         return family_of_sweep(source)
-    if isinstance(source, str) and os.path.isfile(source) and log_format(source) is not None:
-        return family_of_log(source)
-    return family_of_task(source)
+    found = log_format(source) if isinstance(source, str) and os.path.isfile(source) else None
+    return _family_of_format(found) if found is not None else family_of_task(source)

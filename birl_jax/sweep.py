@@ -473,9 +473,9 @@ def read_partial(folder: str, names: Sequence[str] | None = None) -> tuple[dict[
             config = json.load(f)
         conditions = sweep_conditions(config)
         if names is None:
-            from birl_jax.families import family_of_sweep
+            from birl_jax.families import family_of_config
 
-            names = family_of_sweep(folder).metric_names
+            names = family_of_config(config, folder).metric_names
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise SweepError(f"cannot read a sweep in {folder}: not a finished sweep, nor a running one ({err!r})") \
             from None

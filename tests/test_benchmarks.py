@@ -38,3 +38,27 @@ def test_bench_planners_small_runs():
                           "3", "--steps", "3", "--repeats", "1"], capture_output=True, text=True, timeout=600,
                          check=True).stdout
     assert "| signal-and-goal |" in out and "value iteration on it" in out
+
+
+def test_signals_identity_records_then_names_what_moved(tmp_path, monkeypatch, capsys):
+    """``benchmarks/signals_identity.py``: a recording compares equal on the same tree, and an array changed in
+    it is named (exit 1). One configuration here; the script runs eight."""
+    import importlib.util
+
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location("signals_identity", ROOT / "benchmarks" / "signals_identity.py")
+    check = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(check)
+    monkeypatch.setattr(check, "CASES", {"greedy_model": {"planner": "greedy", "likelihood": "model"}})
+    path = str(tmp_path / "ref.npz")
+    assert check.main(["record", path]) == 0
+    assert check.main(["compare", path]) == 0
+    assert capsys.readouterr().out.splitlines()[-1].endswith("arrays equal")
+    with np.load(path) as stored:
+        changed = dict(stored)
+    changed["greedy_model/metrics/tasks_right"] = changed["greedy_model/metrics/tasks_right"] + 1
+    np.savez(path, **changed)
+    assert check.main(["compare", path]) == 1
+    assert "moved: greedy_model/metrics/tasks_right" in capsys.readouterr().out
+    assert check.main(["bogus"]) == 2

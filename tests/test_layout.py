@@ -22,17 +22,17 @@ def _private(name: str) -> bool:
     return name.startswith("_") and not name.startswith("__") and name not in NAMED_TUPLE_API
 
 
-def _foreign_private_uses(path: pathlib.Path) -> list[str]:
-    """``from birl_jax.X import _name`` and ``module._name`` (``module`` an imported ``birl_jax`` module) in
-    ``path``, other than the module's own names."""
-    tree = ast.parse(path.read_text(), str(path))
-    own, modules, found = _module_name(path), {}, []
+def _foreign_private_uses(source: str, own: str, name: str = "module") -> list[str]:
+    """``from birl_jax.X import _name`` and ``module._name`` (``module`` an imported ``birl_jax`` module) in the
+    ``source`` of module ``own``, other than its own names."""
+    tree = ast.parse(source, name)
+    modules, found = {}, []
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("birl_jax") \
                 and node.module != own:
             for alias in node.names:
                 if _private(alias.name):
-                    found.append(f"{path.name}:{node.lineno} from {node.module} import {alias.name}")
+                    found.append(f"{name}:{node.lineno} from {node.module} import {alias.name}")
                 modules[alias.asname or alias.name] = f"{node.module}.{alias.name}"
         elif isinstance(node, ast.Import):
             for alias in node.names:
@@ -41,25 +41,20 @@ def _foreign_private_uses(path: pathlib.Path) -> list[str]:
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute) and _private(node.attr) and isinstance(node.value, ast.Name) \
                 and node.value.id in modules and modules[node.value.id] != own:
-            found.append(f"{path.name}:{node.lineno} {node.value.id}.{node.attr}")
+            found.append(f"{name}:{node.lineno} {node.value.id}.{node.attr}")
     return found
 
 
-def test_the_audit_finds_a_private_name_used_from_another_module(tmp_path):
-    """The check below can fail: it sees both forms of reaching into another module."""
-    module = PACKAGE / "_layout_probe.py"
-    assert not module.exists()
-    try:
-        module.write_text("from birl_jax.sweep import _sync\nfrom birl_jax import sweep as base\nbase._machine()\n")
-        found = _foreign_private_uses(module)
-    finally:
-        module.unlink()
-    assert len(found) == 2, found
+def test_the_audit_finds_a_private_name_used_from_another_module():
+    """The check below can fail: it sees both forms of reaching into another module, and not a module's own."""
+    probe = "from birl_jax.sweep import _sync\nfrom birl_jax import sweep as base\nbase._machine()\n"
+    assert len(_foreign_private_uses(probe, "birl_jax.probe")) == 2
+    assert _foreign_private_uses("from birl_jax.sweep import _sync\n", "birl_jax.sweep") == []
 
 
 @pytest.mark.parametrize("path", MODULES, ids=lambda p: str(p.relative_to(PACKAGE)))
 def test_no_module_uses_another_module_s_private_names(path):
-    assert _foreign_private_uses(path) == []
+    assert _foreign_private_uses(path.read_text(), _module_name(path), path.name) == []
 
 
 def test_no_function_is_over_50_lines():

@@ -352,7 +352,6 @@ def _register_sweep(sub) -> None:
                    "signal-uncertainty, signal-and-goal), one condition each")
     sweep.add("--likelihoods", default_text="--likelihood's value",
               help="comma-separated likelihoods (matching, simple, model), one condition each")
-    sweep.group(None)
 
 
 def _add_signal_options(command: Command) -> None:

@@ -233,12 +233,13 @@ class Planner(NamedTuple):
     """Where the robot goes while no hypothesis is identified, by ``config.planner`` (chosen once:
     ``make_planner``).
 
-    ``values(tables, state, scores [H], t, key) -> Q [S, A]``: a bonus planner's values (None for the others);
-    ``explore(key) -> bool []``: whether a planner without values takes a random action rather than a greedy one.
+    A bonus planner has ``values(tables, state, scores [H], t, key) -> Q [S, A]``, the values of its bonus; the
+    others have ``explore(key) -> bool []``, whether to take a random action rather than a greedy one. The
+    other field is None.
     """
 
     values: Callable | None
-    explore: Callable
+    explore: Callable | None
 
 
 def make_planner(config: SignalsConfig, likelihood: Likelihood) -> Planner:
@@ -254,10 +255,10 @@ def make_planner(config: SignalsConfig, likelihood: Likelihood) -> Planner:
 
     def values(tables, state, scores, t, key):
         probs = jax.nn.softmax(scores)
-        return q_iteration(bonus(tables, state, probs, t, key).reshape(tables.next_state.shape),
-                                    tables.next_state, GAMMA)
+        return q_iteration(bonus(tables, state, probs, t, key).reshape(tables.next_state.shape), tables.next_state,
+                           GAMMA)
 
-    return Planner(values, lambda key: False)
+    return Planner(values, None)
 
 
 def _task_bonus(tables, state, probs, t, key) -> jax.Array:
@@ -351,7 +352,8 @@ def _init(tables: _Tables, config: SignalsConfig, key) -> tuple[SessionState, ja
 
 
 class SignalsLearner(NamedTuple):
-    """The signals learner of one configuration, its variants chosen once (``make_signals_learner``).
+    """The signals learner of one configuration, its likelihood and planner chosen once and bound into ``step``
+    and ``learn`` (``make_signals_learner``).
 
     ``step(carry, t) -> (carry, (metrics, (state, action, signal row), info))``: one interaction step, the
     robot's action, the teacher's signal (``dispatch``) and the learner's update (``learn``), ``carry =
@@ -360,8 +362,6 @@ class SignalsLearner(NamedTuple):
     """
 
     tables: _Tables
-    likelihood: Likelihood
-    planner: Planner
     step: Callable
     learn: Callable
 
@@ -372,8 +372,7 @@ def make_signals_learner(world: World, data: SignalSet, config: SignalsConfig, d
     likelihood = make_likelihood(config)
     planner = make_planner(config, likelihood)
     learn = functools.partial(_learn, tables, config, likelihood)
-    return SignalsLearner(tables, likelihood, planner, functools.partial(_step, tables, config, planner, learn),
-                          learn)
+    return SignalsLearner(tables, functools.partial(_step, tables, config, planner, learn), learn)
 
 
 def _dispatch(tables: _Tables, config: SignalsConfig, state: SessionState, order, s, action, key):

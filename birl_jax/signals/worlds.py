@@ -143,9 +143,8 @@ def grid_next_state(n: int) -> np.ndarray:
 
     cells = np.asarray(grid(n).mdp.next_state)[:, :, 0]  # [cell, (up, down, left, right, stay)]
     state = np.arange(n * n)
-    cell_of_state = (state % n) * n + state // n
-    state_of_cell = cell_of_state  # the relabelling is its own inverse (a transpose of the grid)
-    return state_of_cell[cells[cell_of_state][:, [0, 1, 3, 2, 4]]]
+    relabel = (state % n) * n + state // n  # thesis state -> grid cell, and back (a transpose: its own inverse)
+    return relabel[cells[relabel][:, [0, 1, 3, 2, 4]]]
 
 
 def gridworld(n: int) -> World:
