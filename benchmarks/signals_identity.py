@@ -24,15 +24,18 @@ from birl_jax.signals.frames import num_meanings
 from birl_jax.signals.sweep import signals_runner
 from birl_jax.signals.worlds import parse_world
 
-CASES = {
-    "epsilon_greedy": {},
+CASES = {  # the old defaults pinned (planner; the guidance frame's likelihood, labels, confidence), then the new ones
+    "epsilon_greedy": {"planner": "epsilon-greedy"},
     "greedy_model": {"planner": "greedy", "likelihood": "model"},
     "random_simple_posterior": {"planner": "random", "likelihood": "simple", "labels": "posterior"},
     "task_uncertainty_pairwise": {"planner": "task-uncertainty", "confidence_rule": "pairwise"},
     "signal_uncertainty_thesis": {"planner": "signal-uncertainty", "planner_samples": 5, "tempering": "thesis"},
     "signal_and_goal_power": {"planner": "signal-and-goal", "planner_samples": 5, "power_prior": True},
-    "calibration": {"calibration": 8},
-    "guidance": {"frame": "guidance", "planner": "signal-uncertainty", "planner_samples": 4},
+    "calibration": {"calibration": 8, "planner": "epsilon-greedy"},
+    "guidance": {"frame": "guidance", "planner": "signal-uncertainty", "planner_samples": 4, "likelihood": "matching",
+                 "labels": "prior", "confidence": 0.9},
+    "defaults": {"planner_samples": 5},
+    "guidance_defaults": {"frame": "guidance", "planner_samples": 4, "label_particles": 4},
 }
 
 
@@ -40,7 +43,11 @@ def outputs() -> dict[str, np.ndarray]:
     """Every case's metrics, log and diagnostics, by ``case/part/name``."""
     world, out = parse_world("gridworld:3"), {}
     for case, fields in CASES.items():
-        config = SignalsConfig(signals="synthetic:d=2,quality=0.9-1.0", steps=40, batch_runs=1, **fields)
+        try:
+            config = SignalsConfig(signals="synthetic:d=2,quality=0.9-1.0", steps=40, batch_runs=1, **fields)
+        except TypeError:  # a field this tree does not have (an older tree): that case is not recorded
+            print(f"{case}: not in this tree's SignalsConfig, skipped", file=sys.stderr)
+            continue
         data = load_signals(config.signals, num_meanings(config.frame))
         # an [8] input: what the runner took before run inputs became any pytree (the signals run ignores it)
         result = run_batch(signals_runner(world, data, config), 3, [0, 1], np.zeros(8))

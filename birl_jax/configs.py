@@ -28,7 +28,7 @@ if TYPE_CHECKING:
     from birl_jax.language import Vocabulary
 
 __all__ = ["ACTION_CHOICES", "CONFIDENCE_RULES", "COUPLINGS", "CRITERIA", "DECODER_PRIORS", "DEFAULT_TIE_TOL",
-           "FRAMES", "KNOWN", "LABELS", "LEGACY_PLANNERS", "LIKELIHOODS", "MIXTURE_PRIORS", "NUM_PROFILES", "PLANNERS",
+           "FRAMES", "FRAME_DEFAULTS", "KNOWN", "LABELS", "LEGACY_PLANNERS", "LIKELIHOODS", "MIXTURE_PRIORS", "NUM_PROFILES", "PLANNERS",
            "QUERIES", "REJUVENATIONS", "RESAMPLINGS", "REWARD_SCORINGS", "SCHEMES", "STRATEGIES", "TASK_NAMES",
            "TELEPORT_STRATEGIES", "TEMPERINGS", "UNKNOWN_WORDS", "WALKING_OF", "WALKING_STRATEGIES", "FitConfig",
            "LearnerConfig", "RunConfig", "SignalsConfig", "TeachOptions", "TeacherConfig"]
@@ -65,7 +65,14 @@ KNOWN = ("profile", "words")
 FRAMES = ("feedback", "guidance")
 LIKELIHOODS = ("matching", "simple", "model")
 CONFIDENCE_RULES = ("normalized", "pairwise")
-LABELS = ("prior", "posterior")
+LABELS = ("prior", "posterior", "sampled")
+# A world task's likelihood and labels when no flag names them, by frame: in the feedback frame every hypothesis's
+# labels are equally sharp (0.9 / 0.1), so the frame's probabilities as fractional labels favour none; in guidance
+# a goal off the robot's axis has two right moves and a goal on it one, and fractional labels favour the sharper,
+# wrong, hypothesis: sampled meanings there (docs/signals.md, "Evidence that is right when it says so"). The
+# confidence: at 0.9 96.9 % of the gesture sessions' tasks were right, at 0.99 all (EEG: all at 0.9).
+FRAME_DEFAULTS = {"feedback": {"likelihood": "matching", "labels": "prior", "confidence": 0.9},
+                  "guidance": {"likelihood": "simple", "labels": "sampled", "confidence": 0.99}}
 TEMPERINGS = ("balanced", "thesis")
 DECODER_PRIORS = ("pooled", "fixed")
 PLANNERS = ("random", "greedy", "epsilon-greedy", "task-uncertainty", "signal-uncertainty", "signal-and-goal")
@@ -349,10 +356,12 @@ class SignalsConfig:
     frame: str = option("feedback", "the interaction frame, feedback or guidance", str)
     teacher_alpha: float = option(0.0, "the teacher's error rate in the frame", float)
     learner_alpha: float = option(0.1, "the error rate the learner assumes", float)
-    likelihood: str = option("matching", "matching (confusion-tempered), simple or model", str)
+    likelihood: str | None = option(None, "matching (confusion-tempered), simple or model", str,
+                                    shown="matching in the feedback frame, simple in guidance")
     shrink: float = option(0.5, "covariance shrinkage lambda of the decoders", float)
     prior: str = option("pooled", "the decoders' NIW prior, pooled or fixed", str)
-    confidence: float = option(0.9, "a hypothesis is identified above this probability", float)
+    confidence: float | None = option(None, "a hypothesis is identified above this probability", float,
+                                      shown="0.9 in the feedback frame, 0.99 in guidance")
     confidence_rule: str = option("normalized", "normalized or pairwise (UAI 2014)", str)
     init_steps: int = option(12, "signals collected before any likelihood (random actions)", int)
     calibration: int = option(0, "calibration steps before a fixed decoder (0: self-calibrating)",
@@ -360,9 +369,13 @@ class SignalsConfig:
     calibration_correct: float = option(0.8, "share of correct actions during calibration", float)
     power_prior: bool = option(False, "add the ErrP power prior (feedback frame), on or off", _on_off)
     tempering: str = option("balanced", "the matching likelihood's confusion, balanced or thesis", str)
-    labels: str = option("prior", "the decoders learn each signal with its label probabilities "
-                         "before it (prior: the frame's, the thesis's) or after it (posterior)", str)
-    planner: str = option("epsilon-greedy", "how the robot chooses where to go: random, greedy, "
+    labels: str | None = option(None, "the decoders learn each signal with its label probabilities "
+                         "before it (prior: the frame's, the thesis's), after it (posterior), or as "
+                         "sampled meanings, one per label particle (sampled)", str,
+                         shown="prior in the feedback frame, sampled in guidance")
+    label_particles: int = option(16, "decoders per hypothesis under --labels sampled, each trained on one "
+                                  "sampled assignment of the signals' meanings", int)
+    planner: str = option("signal-and-goal", "how the robot chooses where to go: random, greedy, "
                           "epsilon-greedy, task-uncertainty, signal-uncertainty or signal-and-goal", str)
     planner_epsilon: float = option(0.1, "the random actions' share under epsilon-greedy", float)
     planner_samples: int = option(20, "signals sampled from those received for the signal bonus", int)
@@ -372,6 +385,9 @@ class SignalsConfig:
     batch_runs: int = 1
 
     def __post_init__(self):
+        for field, value in FRAME_DEFAULTS.get(self.frame, FRAME_DEFAULTS["feedback"]).items():
+            if getattr(self, field) is None:  # the frame's default
+                object.__setattr__(self, field, value)
         self.validate()
 
     def validate(self) -> None:
@@ -387,6 +403,7 @@ class SignalsConfig:
         require_integer(name("steps"), self.steps, low=1)
         require_integer(name("init_steps"), self.init_steps, low=0)
         require_integer(name("planner_samples"), self.planner_samples, low=1)
+        require_integer(name("label_particles"), self.label_particles, low=1)
         require_interval(name("planner_goal_weight"), self.planner_goal_weight, 0.0, 1e6)
         require_integer(name("batch_runs"), self.batch_runs, low=1)
         require_integer(name("calibration"), self.calibration, low=0, high=self.steps - 1,

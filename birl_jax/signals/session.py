@@ -31,10 +31,17 @@ Each step (one run; runs are vmapped and sharded by ``birl_jax.runner``):
    correct)`` under ``h``'s labels is added to its score, recomputed from the statistics at every step (the
    ``bci`` chapter's prior: error potentials are larger; the thesis weighs the powers by the decoder's
    tempered predictions instead).
-   Then the signal joins every decoder with weights ``W`` (``labels = "prior"``, the thesis's) or with its
+   Then the signal joins every decoder with weights ``W`` (``labels = "prior"``, the thesis's), with its
    meaning's posterior ``W[h, c] t_hc(x) / sum`` (``"posterior"``: sharper decoders, faster targets, but a
-   decoder that learns from its own predictions confirms its mistakes: more wrong tasks on EEG), one
-   rank-one step of the stacked statistics.
+   decoder that learns from its own predictions confirms its mistakes: more wrong tasks on EEG), or as one
+   sampled meaning per label particle (``"sampled"``: ``label_particles`` decoders per hypothesis, a
+   Rao-Blackwellised particle filter over the signals' meanings; the likelihood is then the particles'
+   weighted mixture, each particle weighed by its own, resampled every step, and the meaning drawn from
+   ``W[h, c] t_hpc(x)``). One rank-one step of the stacked statistics ``[H, P, C]``. Fractional labels
+   (``prior``) count a signal as ``W[h, c]`` of each meaning's data: where a hypothesis has two right
+   moves (guidance, a goal off the robot's axis) every signal then widens two meanings' decoders, so a
+   wrong hypothesis with one right move there explains the same signals better; sampled meanings are the
+   mixture's evidence (``tests/signals/test_decoder.py``: the exact enumeration).
 4. Confidence: ``p_h`` by ``confidence_rule``: ``normalized`` (the softmax of the scores) or ``pairwise``
    (``min_h' sigmoid(score_h - score_h')``, the UAI paper's). A hypothesis is identified when its
    ``p_h > confidence``. When the robot stands on the identified goal, the task is counted right or
@@ -79,9 +86,10 @@ class SessionState(NamedTuple):
 
     state: jax.Array  # [] int32 the robot's state
     target: jax.Array  # [] int32 the teacher's task
-    stats: decoder.Stats  # [H, C] (calibration: [1, C], fixed)
+    stats: decoder.Stats  # [H, P, C] (P label particles; calibration: [1, 1, C], fixed)
     pooled: decoder.Stats  # [] every signal, unlabelled (the pooled prior's)
     confusion: jax.Array  # [H, C, C] (true, predicted) soft counts (calibration: [1, C, C])
+    particle_log_weights: jax.Array  # [H, P] normalised (logsumexp 0; 0 with one particle)
     log_lik: jax.Array  # [H]
     agreement: jax.Array  # [H] summed weight of each past signal's true meaning
     draws: jax.Array  # [C] int32 signals of each meaning sent so far
@@ -127,11 +135,18 @@ def _tempering(confusion: jax.Array, kind: str) -> jax.Array:
 
 
 def _power_term(stats: decoder.Stats) -> jax.Array:
-    """``log(mean power labelled incorrect / labelled correct)`` per hypothesis ``[H]`` (0 without data)."""
+    """``log(mean power labelled incorrect / labelled correct)`` ``[...]`` of statistics ``[..., C]`` (0 without
+    data)."""
     power = (jnp.trace(stats.scatter, axis1=-2, axis2=-1) + stats.count * jnp.sum(stats.mean**2, axis=-1))
-    mean = power / jnp.maximum(stats.count, 1e-12)  # [H, C]
+    mean = power / jnp.maximum(stats.count, 1e-12)  # [..., C]
     ok = (stats.count > 0).all(axis=-1) & (mean > 0).all(axis=-1)
-    return jnp.where(ok, jnp.log(jnp.where(ok, mean[:, 1] / mean[:, 0], 1.0)), 0.0)
+    return jnp.where(ok, jnp.log(jnp.where(ok, mean[..., 1] / mean[..., 0], 1.0)), 0.0)
+
+
+def _particle_mean(log_weights: jax.Array, values: jax.Array) -> jax.Array:
+    """``values [H, P, ...]`` averaged over the label particles with ``log_weights [H, P]`` -> ``[H, ...]``."""
+    weights = jnp.exp(log_weights).reshape(log_weights.shape + (1,) * (values.ndim - 2)).astype(values.dtype)
+    return (weights * values).sum(axis=1)
 
 
 def _calibration_meanings(config: SignalsConfig, count: int) -> np.ndarray:
@@ -175,12 +190,74 @@ def make_likelihood(config: SignalsConfig) -> Likelihood:
             "matching": Likelihood(matching, tempered)}[config.likelihood]
 
 
-def _absorb(state: SessionState, signal, weights, class_post) -> SessionState:
-    """The signal joins every decoder with its label weights, the confusion counts (its prediction, made before)
-    and the pooled statistics."""
+def _absorb(state: SessionState, signal, labels, weights, class_post) -> SessionState:
+    """The signal joins every decoder particle with its label weights ``labels [H, P, C]``, each hypothesis's
+    confusion counts with ``weights [H, C]`` against its prediction ``class_post [H, C]`` (made before), and the
+    pooled statistics."""
     return state._replace(confusion=state.confusion + weights[:, :, None] * class_post[:, None, :],
-                          stats=decoder.absorb(state.stats, signal, weights),
+                          stats=decoder.absorb(state.stats, signal, labels),
                           pooled=decoder.absorb(state.pooled, signal, jnp.ones((), signal.dtype)))
+
+
+class Labelling(NamedTuple):
+    """How the decoders learn a signal, by ``config.labels`` (chosen once: ``make_labelling``).
+
+    ``label(key, weights [H, C], log_t [H, P, C], log_weights [H, P], active) -> (labels [H, P, C], ancestors
+    [H, P] | None, log_weights [H, P])``: each particle's label weights of the signal from the frame's ``weights``
+    and its decoder's log densities ``log_t``; ``log_weights`` the particles' normalised log weights after the
+    signal (``sampled``: the particles resampled from them, ``ancestors`` their indices, then equal weights).
+    ``particles``: P.
+    """
+
+    label: Callable
+    particles: int
+
+
+def make_labelling(config: SignalsConfig) -> Labelling:
+    """The ``Labelling`` of ``config.labels``: ``prior`` (the frame's probabilities, the thesis's), ``posterior``
+    (``W[h, c] t_hc(x)`` normalised) or ``sampled`` (a Rao-Blackwellised particle filter over the signals'
+    meanings: ``label_particles`` decoders per hypothesis, each trained on one sampled assignment)."""
+    def prior(key, weights, log_t, log_weights, active):
+        return jnp.broadcast_to(weights[:, None, :], weights.shape[:1] + log_t.shape[1:]), None, log_weights
+
+    def posterior(key, weights, log_t, log_weights, active):
+        responsibility = jax.nn.softmax(jnp.log(weights)[:, None, :] + log_t, axis=-1)
+        return jnp.where(active, responsibility, weights[:, None, :]), None, log_weights
+
+    def sampled(key, weights, log_t, log_weights, active):
+        k_resample, k_assign = jax.random.split(key)
+        ancestors = _systematic_resample(k_resample, log_weights)
+        joint = jnp.log(weights)[:, None, :] + jnp.take_along_axis(log_t, ancestors[..., None], axis=1)
+        meanings = jax.random.categorical(k_assign, joint)  # [H, P]
+        equal = jnp.full_like(log_weights, -np.log(log_weights.shape[1]))
+        return jax.nn.one_hot(meanings, weights.shape[-1], dtype=log_t.dtype), ancestors, equal
+
+    if config.labels == "sampled" and not config.calibration:
+        return Labelling(sampled, config.label_particles)
+    return Labelling({"prior": prior, "posterior": posterior, "sampled": prior}[config.labels], 1)
+
+
+def _systematic_resample(key, log_weights: jax.Array) -> jax.Array:
+    """Systematic resampling of each row of ``log_weights [H, P]``: ancestor indices ``[H, P]`` int32."""
+    num_rows, count = log_weights.shape
+    cdf = jnp.cumsum(jax.nn.softmax(log_weights, axis=-1), axis=-1)
+    points = (jax.random.uniform(key, (num_rows, 1), cdf.dtype) + jnp.arange(count, dtype=cdf.dtype)) / count
+    return jnp.minimum(jax.vmap(jnp.searchsorted)(cdf, points), count - 1).astype(jnp.int32)
+
+
+def _over_particles(fn: Callable, *args, mapped: tuple[bool, ...]):
+    """``fn`` over the particle axis (1) of the ``mapped`` arguments, its outputs with that axis at 1; with one
+    particle ``fn`` of the arguments without it (no batching: the same arithmetic as before particles)."""
+    first = next(arg for arg, m in zip(args, mapped, strict=True) if m)
+    if first.shape[1] == 1:
+        return jnp.expand_dims(fn(*(arg[:, 0] if m else arg for arg, m in zip(args, mapped, strict=True))), 1)
+    return jax.vmap(fn, in_axes=tuple(1 if m else None for m in mapped), out_axes=1)(*args)
+
+
+def _take_particles(stats: decoder.Stats, ancestors: jax.Array) -> decoder.Stats:
+    """The statistics ``[H, P, ...]`` of the particles ``ancestors [H, P]``."""
+    return jax.tree.map(lambda x: jnp.take_along_axis(x, ancestors.reshape(ancestors.shape + (1,) * (x.ndim - 2)),
+                                                      axis=1), stats)
 
 
 def _task_done(state: SessionState, best, new_target, *, propagate_decoders: bool) -> SessionState:
@@ -189,14 +266,18 @@ def _task_done(state: SessionState, best, new_target, *, propagate_decoders: boo
     done = state._replace(target=new_target, log_lik=jnp.zeros_like(state.log_lik),
                           agreement=jnp.broadcast_to(state.agreement[best], state.agreement.shape))
     if propagate_decoders:
-        done = done._replace(stats=decoder.propagate(state.stats, best),
-                             confusion=jnp.broadcast_to(state.confusion[best], state.confusion.shape))
+        same = lambda x: jnp.broadcast_to(x[best], x.shape)  # noqa: E731
+        done = done._replace(stats=decoder.propagate(state.stats, best), confusion=same(state.confusion),
+                             particle_log_weights=same(state.particle_log_weights))
     return done
 
 
 def _decoder_accuracy(config: SignalsConfig, state: SessionState, best, filled) -> jax.Array:
-    """The accuracy of hypothesis ``best``'s decoder on the ``filled`` signals received, against their meanings."""
-    stats = jax.tree.map(lambda x: x[jnp.minimum(best, x.shape[0] - 1)], state.stats)
+    """The accuracy of hypothesis ``best``'s decoder (its heaviest particle) on the ``filled`` signals received,
+    against their meanings."""
+    row = jnp.minimum(best, state.stats.count.shape[0] - 1)
+    particle = jnp.argmax(state.particle_log_weights[row])
+    stats = jax.tree.map(lambda x: x[row, particle], state.stats)
     prior = decoder.prior_of(config.prior, state.pooled, state.history.shape[1], state.history.dtype)
     log_t = decoder.log_predictive(stats, prior, state.history[None], config.shrink)  # [C, T]
     right = (log_t.argmax(axis=0) == state.meanings) & (jnp.arange(state.history.shape[0]) < filled)
@@ -205,7 +286,7 @@ def _decoder_accuracy(config: SignalsConfig, state: SessionState, best, filled) 
 
 def _calibrate(config: SignalsConfig, signals, class_table, class_counts, order, decoders):
     """The calibration baseline's decoder: ``config.calibration`` signals with their true meanings (in the
-    dispatcher's order) absorbed one by one into ``decoders = (stats [1, C], pooled, confusion [1, C, C])``;
+    dispatcher's order) absorbed one by one into ``decoders = (stats [1, 1, C], pooled, confusion [1, C, C])``;
     returns them and the signals drawn of each meaning ``[C]``."""
     count = class_table.shape[0]
     meanings = jnp.asarray(_calibration_meanings(config, config.calibration))
@@ -221,9 +302,11 @@ def _calibrate(config: SignalsConfig, signals, class_table, class_counts, order,
         x = signals[row]
         weights = jax.nn.one_hot(meaning, count, dtype=x.dtype)[None]  # [1, C]
         prior = decoder.prior_of(config.prior, pooled, x.shape[0], x.dtype)
-        predicted = jax.nn.softmax(decoder.log_predictive(stats, prior, x[None, None], config.shrink)[..., 0], -1)
+        log_t = decoder.log_predictive(stats, prior, x[None, None, None], config.shrink)[:, 0, :, 0]  # [1, C]
+        predicted = jax.nn.softmax(log_t, -1)
         confusion = confusion + weights[:, :, None] * predicted[:, None, :]
-        return (decoder.absorb(stats, x, weights), decoder.absorb(pooled, x, jnp.ones((), x.dtype)), confusion), None
+        return (decoder.absorb(stats, x, weights[:, None]), decoder.absorb(pooled, x, jnp.ones((), x.dtype)),
+                confusion), None
 
     decoders, _ = jax.lax.scan(absorb_labelled, decoders, (meanings, rows))
     return decoders, jnp.bincount(meanings, length=count).astype(jnp.int32)
@@ -298,12 +381,14 @@ def _choose_action(planner: Planner, keys, optimal_here, follow, confident, acti
 
 
 def _predicted_meanings(config: SignalsConfig, likelihood: Likelihood, state: SessionState, samples) -> jax.Array:
-    """Each decoder's meaning probabilities ``[N, H, C]`` of ``samples [N, d]``, as the likelihood reads them."""
+    """Each decoder's meaning probabilities ``[N, H, C]`` of ``samples [N, d]``, as the likelihood reads them
+    (averaged over its particles)."""
     dim, dtype = samples.shape[1], samples.dtype
     prior = decoder.prior_of(config.prior, state.pooled, dim, dtype)
-    log_t = decoder.log_predictive(state.stats, prior, samples[None, None], config.shrink)  # [H|1, C, N]
-    class_post = likelihood.meanings(jax.nn.softmax(log_t, axis=-2), state.confusion)
-    return jnp.moveaxis(class_post, -1, 0)
+    log_t = decoder.log_predictive(state.stats, prior, samples[None, None, None], config.shrink)  # [H|1, P, C, N]
+    class_post = _over_particles(likelihood.meanings, jax.nn.softmax(log_t, axis=-2), state.confusion,
+                                 mapped=(True, False))
+    return jnp.moveaxis(_particle_mean(state.particle_log_weights, class_post), -1, 0)
 
 
 class _Tables(NamedTuple):
@@ -321,7 +406,8 @@ class _Tables(NamedTuple):
 def _score(config: SignalsConfig, state: SessionState, active) -> jax.Array:
     """The hypotheses' scores ``[H]``: log-likelihoods, plus the power prior where asked."""
     if config.power_prior:
-        return state.log_lik + jnp.where(active, _power_term(state.stats), 0.0)
+        power = _particle_mean(state.particle_log_weights, _power_term(state.stats))
+        return state.log_lik + jnp.where(active, power, 0.0)
     return state.log_lik
 
 
@@ -334,7 +420,8 @@ def _init(tables: _Tables, config: SignalsConfig, key) -> tuple[SessionState, ja
     valid = jnp.arange(tables.class_table.shape[1])[None, :] < tables.class_counts[:, None]
     order = _random_order(k_order, valid)
     leading = 1 if config.calibration else num_hyp
-    stats = decoder.empty_stats((leading, count), dim, dtype)
+    particles = make_labelling(config).particles
+    stats = decoder.empty_stats((leading, particles, count), dim, dtype)
     pooled = decoder.empty_stats((), dim, dtype)
     confusion = jnp.full((leading, count, count), 1.0 / count, dtype)
     draws = jnp.zeros(count, jnp.int32)
@@ -344,7 +431,7 @@ def _init(tables: _Tables, config: SignalsConfig, key) -> tuple[SessionState, ja
     state = SessionState(
         state=jax.random.randint(k_state, (), 0, num_states, jnp.int32),
         target=jax.random.randint(k_target, (), 0, num_hyp, jnp.int32),
-        stats=stats, pooled=pooled, confusion=confusion,
+        stats=stats, pooled=pooled, confusion=confusion, particle_log_weights=jnp.full((leading, particles), -np.log(particles), dtype),
         log_lik=jnp.zeros(num_hyp, dtype), agreement=jnp.zeros(num_hyp, dtype), draws=draws,
         history=jnp.zeros((steps, dim), dtype), meanings=jnp.full(steps, -1, jnp.int32),
         tasks_right=jnp.zeros((), jnp.int32), tasks_wrong=jnp.zeros((), jnp.int32))
@@ -371,7 +458,7 @@ def make_signals_learner(world: World, data: SignalSet, config: SignalsConfig, d
     tables = _tables(world, data, config, dtype)
     likelihood = make_likelihood(config)
     planner = make_planner(config, likelihood)
-    learn = functools.partial(_learn, tables, config, likelihood)
+    learn = functools.partial(_learn, tables, config, likelihood, make_labelling(config))
     return SignalsLearner(tables, functools.partial(_step, tables, config, planner, learn), learn)
 
 
@@ -412,29 +499,44 @@ def _step(tables: _Tables, config: SignalsConfig, planner: Planner, learn: Calla
     return (state, order, run_key), (metrics, (s, action, row), info)
 
 
-def _learn(tables: _Tables, config: SignalsConfig, likelihood: Likelihood, state: SessionState, s, action, x,
-           meaning, t, active, keys):
+def _take_in(config: SignalsConfig, likelihood: Likelihood, labelling: Labelling, state: SessionState, x, weights,
+             meaning, t, active, key) -> SessionState:
+    """Step 3: every hypothesis's likelihood of the signal ``x [d]`` (its meaning probabilities ``weights [H,
+    C]``), added to its log-likelihood once ``active``; then its decoder particles learn it."""
+    prior = decoder.prior_of(config.prior, state.pooled, x.shape[0], x.dtype)
+    log_t = decoder.log_predictive(state.stats, prior, x[None, None, None, None], config.shrink)[..., 0]  # [H|1, P, C]
+    class_post = jax.nn.softmax(log_t, axis=-1)
+    per_particle = _over_particles(likelihood.increment, weights, log_t, class_post, state.confusion,
+                                   mapped=(False, True, True, False))  # [H, P]
+    log_weights = state.particle_log_weights
+    if labelling.particles == 1:
+        increment = per_particle[:, 0]
+    else:  # the particles' mixture: sum_p w_p exp(increment_p)
+        increment = jax.nn.logsumexp(log_weights + per_particle, axis=1)
+        log_weights = log_weights + per_particle - increment[:, None]
+    log_lik = state.log_lik + jnp.where(active, increment, 0.0)
+    labels, ancestors, log_weights = labelling.label(key, weights, log_t, log_weights, active)
+    predicted = _particle_mean(state.particle_log_weights, class_post)  # [H|1, C] before the signal
+    if ancestors is not None:
+        state = state._replace(stats=_take_particles(state.stats, ancestors))
+    label_mean = _particle_mean(log_weights, labels)  # [H, C]
+    if not config.calibration:
+        state = _absorb(state, x, labels, label_mean, predicted)
+    return state._replace(
+        log_lik=log_lik, agreement=state.agreement + label_mean[:, meaning], particle_log_weights=log_weights,
+        history=state.history.at[t].set(x), meanings=state.meanings.at[t].set(meaning))
+
+
+def _learn(tables: _Tables, config: SignalsConfig, likelihood: Likelihood, labelling: Labelling,
+           state: SessionState, s, action, x, meaning, t, active, keys):
     """Steps 3 and 4: the signal ``x`` [d] of the teacher's ``meaning`` after ``action`` in ``s``, learned; returns
     the state, the step's metrics and its info."""
     k_tie2, k_target = keys
-    num_hyp, dim, dtype = tables.optimal.shape[0], x.shape[0], x.dtype
+    num_hyp = tables.optimal.shape[0]
     calibrating = config.calibration > 0
-    optimal_here = tables.optimal[:, s, :]  # [H, A]
-
-    # 3. every hypothesis's likelihood of it, then its decoder absorbs it
-    weights = meaning_probs(config.frame, optimal_here, action, config.learner_alpha).astype(dtype)  # [H, C]
-    prior = decoder.prior_of(config.prior, state.pooled, dim, dtype)
-    log_t = decoder.log_predictive(state.stats, prior, x[None, None, None], config.shrink)[..., 0]  # [H|1, C]
-    class_post = jax.nn.softmax(log_t, axis=-1)
-    increment = likelihood.increment(weights, log_t, class_post, state.confusion)
-    log_lik = state.log_lik + jnp.where(active, increment, 0.0)
-    if config.labels == "posterior":  # each signal's meaning under h given the signal: W[h, c] t_hc(x), normalised
-        weights = jnp.where(active, jax.nn.softmax(jnp.log(weights) + log_t, axis=-1), weights)
-    if not calibrating:
-        state = _absorb(state, x, weights, class_post)
-    state = state._replace(
-        log_lik=log_lik, agreement=state.agreement + weights[:, meaning],
-        history=state.history.at[t].set(x), meanings=state.meanings.at[t].set(meaning))
+    weights = meaning_probs(config.frame, tables.optimal[:, s, :], action, config.learner_alpha).astype(x.dtype)
+    state = _take_in(config, likelihood, labelling, state, x, weights, meaning, t, active,
+                     jax.random.fold_in(k_target, 1))
 
     # 4. confidence, and a target reached
     scores = _score(config, state, active)
@@ -456,8 +558,8 @@ def _learn(tables: _Tables, config: SignalsConfig, likelihood: Likelihood, state
     metrics = {"tasks_right": state.tasks_right, "tasks_wrong": state.tasks_wrong,
                "decoder_accuracy": accuracy, "labels_right": labels_right,
                "target_posterior": target_posterior, "confident": confident}
-    info = {"meanings": meaning, "best": best, "reached": jnp.where(reached, jnp.where(right, 1, -1), 0),
-            "target": target_before}
+    info = {"meanings": meaning, "best": best, "confidence": probs[best],
+            "reached": jnp.where(reached, jnp.where(right, 1, -1), 0), "target": target_before}
     return state, metrics, info
 
 

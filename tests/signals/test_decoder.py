@@ -132,3 +132,46 @@ def test_session_posterior_is_the_closed_form_marginal_likelihood(num_hyp, seed)
     np.testing.assert_allclose(log_lik, want, atol=1e-6, rtol=1e-9)
     posterior = np.exp(log_lik - log_lik.max()) / np.exp(log_lik - log_lik.max()).sum()
     np.testing.assert_allclose(posterior, np.exp(want - want.max()) / np.exp(want - want.max()).sum(), atol=1e-6)
+
+
+def _mixture_log_marginal(signals, weights) -> float:
+    """log sum over every assignment of meanings of prod_t W[t, c_t] times each meaning's closed-form NIW
+    marginal likelihood of its signals (``signals [T, d]``, ``weights [T, C]``): exact enumeration."""
+    count, num = weights.shape[1], signals.shape[0]
+    terms = []
+    for assignment in np.ndindex(*(count,) * num):
+        assignment = np.asarray(assignment)
+        terms.append(np.log(weights[np.arange(num), assignment]).sum()
+                     + sum(niw_log_marginal(signals[assignment == c], np.zeros(signals.shape[1]), 1.0,
+                                            np.eye(signals.shape[1]), signals.shape[1] + 2.0) for c in range(count)))
+    return float(np.logaddexp.reduce(terms))
+
+
+def test_sampled_labels_estimate_the_mixture_marginal_likelihood():
+    """``labels sampled`` (a particle filter over the signals' meanings): with many particles each hypothesis's
+    log-likelihood is its exact mixture marginal likelihood, enumerated over all 2^T assignments (the frame's
+    noisy labels W, the closed-form NIW marginals; float64); ``prior`` labels are not (their fractional counts
+    stand in for the mixture)."""
+    rng = np.random.default_rng(3)
+    world = _line_world(4, [0, 3])
+    signals = np.concatenate([rng.normal(size=(20, 2)), rng.normal(size=(20, 2)) + [2.5, 0.0]])
+    data = check_signals(signals, np.repeat([1, 2], 20), 2, "oracle")
+    steps, alpha = 7, 0.25
+    base = dict(signals="oracle", likelihood="model", prior="fixed", shrink=0.0, learner_alpha=alpha,
+                teacher_alpha=0.0, init_steps=0, confidence=1.0, planner="random", steps=steps)
+    results = {}
+    with jax.enable_x64(True):
+        data = data._replace(signals=signals)
+        for labels, particles in (("sampled", 4096), ("prior", 16)):
+            config = SignalsConfig(labels=labels, label_particles=particles, **base)
+            run = jax.jit(make_signals_run(world, data, config, dtype=jnp.float64))
+            _, (states, actions, rows), info = run(jax.random.key_data(run_key(7, 0)))
+            results[labels] = np.asarray(info["final_log_lik"])
+    states, actions, rows = map(np.asarray, (states, actions, rows))
+    want = []
+    for h in range(2):
+        correct = world.optimal[h, states, actions]
+        weights = np.where(correct[:, None], [1 - alpha, alpha], [alpha, 1 - alpha])
+        want.append(_mixture_log_marginal(signals[rows], weights))
+    np.testing.assert_allclose(results["sampled"], want, atol=0.05)
+    assert np.abs(results["prior"] - want).max() > 0.2  # the fractional counts are another number
