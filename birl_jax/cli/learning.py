@@ -352,6 +352,9 @@ def _register_sweep(sub) -> None:
                    "signal-uncertainty, signal-and-goal), one condition each")
     sweep.add("--likelihoods", default_text="--likelihood's value",
               help="comma-separated likelihoods (matching, simple, model), one condition each")
+    sweep.add("--qualities", default_text="none: --signals' own",
+              help="comma-separated quality ranges LOW-HIGH of a synthetic --signals, one condition each "
+                   "(the thesis's curve: 0.5-0.55,0.55-0.6,...,0.95-1.0)")
 
 
 def _add_signal_options(command: Command) -> None:

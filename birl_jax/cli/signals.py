@@ -131,23 +131,28 @@ def sweep_signals(args, options: dict) -> int:
     start_distributed(args)
     runs, steps = integer(options, "runs"), integer(options, "steps")
     explicit = options.get("strategies") not in (None, "active,random") or args.strategies is not None
-    planners = parse_list(options.get("planners") or options.get("planner") or "epsilon-greedy", "planners", str)
+    from birl_jax.configs import FRAME_DEFAULTS, SignalsConfig
+
+    planners = parse_list(options.get("planners") or options.get("planner") or SignalsConfig.planner, "planners", str)
     for token in planners:
         if token.partition(":")[0] not in PLANNERS:
             raise UsageError(f"--planners: {token!r} is not a planner; allowed: {', '.join(PLANNERS)} "
                              "(epsilon-greedy:E sets its epsilon)")
     calibrations = parse_list(options.get("calibrations") or str(options.get("calibration") or 0), "calibrations",
                               int)
-    likelihoods = parse_list(options.get("likelihoods") or options.get("likelihood") or "matching", "likelihoods",
-                             str, LIKELIHOODS)
+    frame_default = FRAME_DEFAULTS.get(options.get("frame") or "feedback", FRAME_DEFAULTS["feedback"])
+    likelihoods = parse_list(options.get("likelihoods") or options.get("likelihood") or frame_default["likelihood"],
+                             "likelihoods", str, LIKELIHOODS)
     for field, values in (("planners", planners), ("calibrations", calibrations), ("likelihoods", likelihoods)):
         if len(set(values)) != len(values):
             raise UsageError(f"--{field}: each value at most once, got {values}")
     worlds, data, config = _setup({**options, "calibration": max(calibrations)}, steps,
                                   "--strategies" if explicit else None, many_worlds=True)
+    sets = _quality_sets(options, data, config.frame)
     try:
         conditions = make_conditions(planners, calibrations, likelihoods,
-                                     [w.spec for w in worlds] if len(worlds) > 1 else None)
+                                     [w.spec for w in worlds] if len(worlds) > 1 else None,
+                                     None if sets is None else [d.spec for d in sets])
     except ValueError as err:
         raise UsageError(str(err)) from None
     try:
@@ -157,13 +162,34 @@ def sweep_signals(args, options: dict) -> int:
         raise usage_error(err, (type(config),)) from None
     chunk = None if options.get("chunk_runs") is None else integer(options, "chunk_runs")
     with working(f"sweep {options['out']}: compiling and running chunks", on_terminal=False):
-        metrics = run_signals_sweep(worlds if len(worlds) > 1 else worlds[0], data, config, conditions,
+        metrics = run_signals_sweep(worlds if len(worlds) > 1 else worlds[0], data if sets is None else sets,
+                                    config, conditions,
                                     runs=runs, seed=options["seed"], out=options["out"],
                                     first_run=options["first_run"], chunk_runs=chunk, resume=args.resume,
                                     progress=Progress(steps))
     shape = metrics["tasks_right"].shape
     print(f"wrote {options['out']}/metrics.npz ({shape[0]} conditions x {shape[1]} runs x {shape[2]} steps)")
     return 0
+
+
+def _quality_sets(options: dict, data, frame: str):
+    """``--qualities 0.5-0.55,0.55-0.6``: one synthetic set per quality range, the ``--signals synthetic:...``
+    spec with its quality replaced (None without the flag)."""
+    from birl_jax.signals.datasets import SignalsError, load_signals, with_quality
+    from birl_jax.signals.frames import num_meanings
+
+    if options.get("qualities") is None:
+        return None
+    if not data.spec.startswith("synthetic"):
+        raise UsageError(f"--qualities: needs --signals synthetic:..., got {data.spec!r}")
+    ranges = parse_list(options["qualities"], "qualities", str)
+    if len(set(ranges)) != len(ranges):
+        raise UsageError(f"--qualities: each range at most once, got {ranges}")
+    try:
+        specs = [with_quality(data.spec, text) for text in ranges]
+        return [load_signals(spec, num_meanings(frame)) for spec in specs]
+    except SignalsError as err:
+        raise UsageError(str(err).replace("--signals", "--qualities", 1)) from None
 
 
 def summary_signals(args, metrics: dict, conditions: list[dict]) -> int:
@@ -197,14 +223,18 @@ def summary_signals(args, metrics: dict, conditions: list[dict]) -> int:
 
 
 def plot_signals_sweep(args, metrics: dict, conditions: list[dict]) -> int:
-    """``plot`` of a signal sweep: right and wrong tasks against steps (mean and band), decoder accuracy."""
-    from birl_jax.signals.report import plot_signals
+    """``plot`` of a signal sweep: right and wrong tasks against steps (mean and band), decoder accuracy; a
+    ``--qualities`` sweep: its tasks and first-task steps against the signal sets' quality."""
+    from birl_jax.signals.report import plot_quality_curve, plot_signals, quality_of
 
     runs = metrics["tasks_right"].shape[1]
     if getattr(args, "conditions", None) is not None:
         chosen = parse_list(args.conditions, "conditions", int, range(len(conditions)))
         metrics = {name: value[chosen] for name, value in metrics.items()}
         conditions = [conditions[c] for c in chosen]
-    plot_signals(metrics, conditions, args.out, title=f"{args.dir}: {runs} runs (mean ± std)")
+    if all(quality_of(condition) is not None for condition in conditions):
+        plot_quality_curve(metrics, conditions, args.out, title=f"{args.dir}: {runs} runs per point")
+    else:
+        plot_signals(metrics, conditions, args.out, title=f"{args.dir}: {runs} runs (mean ± std)")
     print(f"wrote {args.out}")
     return 0

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
@@ -96,6 +97,13 @@ def parse_synthetic(spec: str) -> dict:
     return fields
 
 
+def with_quality(spec: str, quality: str) -> str:
+    """The synthetic ``spec`` with its quality range replaced by ``quality`` (``"0.5-0.55"``), every key written."""
+    fields = parse_synthetic(f"{spec},quality={quality}" if ":" in spec else f"{spec}:quality={quality}")
+    low, high = fields["quality"]
+    return f"synthetic:d={fields['d']},quality={low:g}-{high:g},n={fields['n']},seed={fields['seed']}"
+
+
 def cross_validated_accuracy(data: SignalSet, num_meanings: int, *, folds: int = 10, shrink: float = 0.5,
                              seed: int = 0) -> float:
     """The decoder's ``folds``-fold cross-validated accuracy on the true labels (stratified folds; the pooled
@@ -134,7 +142,9 @@ def _all_folds(signals, labels, fold_of, folds: int, shrink: float):
 
 def synthetic_signals(spec: str, num_meanings: int) -> SignalSet:
     """A synthetic set: ``num_meanings`` Gaussian classes (random means on a sphere, random covariances),
-    their spread scaled by bisection until the 10-fold accuracy lies in the spec's quality range."""
+    their spread scaled by bisection until the 10-fold accuracy lies in the spec's quality range; below what the
+    covariances alone give (about 0.8 for two 2-D classes), the classes' means coincide and their covariances are
+    drawn together instead (at chance, 0.5 for two, the classes are one distribution)."""
     fields = parse_synthetic(spec)
     low, high = fields["quality"]
     dim, per_class = fields["d"], fields["n"]
@@ -149,19 +159,34 @@ def synthetic_signals(spec: str, num_meanings: int) -> SignalSet:
         points = separation * directions[:, None, :] + np.einsum("cij,cnj->cni", mixing, noise)
         return check_signals(points.reshape(-1, dim), labels, num_meanings, spec)
 
+    def make_alike(likeness: float) -> SignalSet:  # no separation, the classes' covariances that much apart
+        shared = mixing.mean(axis=0)
+        points = np.einsum("cij,cnj->cni", shared + likeness * (mixing - shared), noise)
+        return check_signals(points.reshape(-1, dim), labels, num_meanings, spec)
+
+    found = _bisect(make, 0.0, 64.0, num_meanings, low, high)
+    if found[0] is None and found[1] > high:  # the covariances alone tell the classes apart: make them alike
+        found = _bisect(make_alike, 0.0, 1.0, num_meanings, low, high)
+    data, accuracy = found
+    if data is not None:
+        return data
+    raise SignalsError(f"--signals: {spec}: no separation gives a 10-fold accuracy in {low}-{high} "
+                       f"(reached {accuracy:.3f}); widen the range")
+
+
+def _bisect(make: Callable[[float], SignalSet], near: float, far: float, num_meanings: int, low: float,
+            high: float) -> tuple[SignalSet | None, float]:
+    """``(make(x), its accuracy)`` for an ``x`` in ``[near, far]`` (accuracy growing with ``x``) whose 10-fold
+    accuracy lies in ``low``-``high``, near its middle; ``(None, the last accuracy)`` if none is found."""
     target = (low + high) / 2
-    near, far = 0.0, 64.0
     for _ in range(40):
         middle = (near + far) / 2
         data = make(middle)
         accuracy = cross_validated_accuracy(data, num_meanings)
         if low <= accuracy <= high and (abs(accuracy - target) < 0.01 or high - low < 0.02):
-            return data
+            return data, accuracy
         near, far = (middle, far) if accuracy < target else (near, middle)
-    if low <= accuracy <= high:
-        return data
-    raise SignalsError(f"--signals: {spec}: no separation gives a 10-fold accuracy in {low}-{high} "
-                       f"(reached {accuracy:.3f}); widen the range")
+    return (data if low <= accuracy <= high else None), accuracy
 
 
 def load_signals(spec: str, num_meanings: int) -> SignalSet:

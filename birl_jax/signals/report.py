@@ -16,7 +16,7 @@ from birl_jax.signals.planners import LEGACY_PLANNERS
 from birl_jax.stats import bootstrap_interval, paired_comparison, wilson_interval
 
 __all__ = ["compare_planners", "comparison_markdown", "first_targets", "planner_token",
-           "plot_signals", "summary_markdown", "summarize_signals"]
+           "plot_quality_curve", "plot_signals", "quality_of", "reliability", "summary_markdown", "summarize_signals"]
 
 
 def first_targets(tasks_right: np.ndarray, tasks_wrong: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -55,10 +55,19 @@ def summarize_signals(metrics: dict, conditions: list[dict], steps: list[int]) -
         row["tasks_right"] = {str(s): _mean_ci(right[:, s]) for s in steps}
         row["tasks_wrong"] = {str(s): _mean_ci(wrong[:, s]) for s in steps}
         row["wrong_total"] = int(wrong[:, -1].sum())
+        row["identified"] = reliability(right[:, -1], wrong[:, -1])
         accuracy = metrics["decoder_accuracy"][c][:, -1]
         row["decoder_accuracy_final"] = float(np.nanmean(accuracy)) if np.isfinite(accuracy).any() else None
         rows.append(row)
     return rows
+
+
+def reliability(right: np.ndarray, wrong: np.ndarray) -> dict:
+    """How often a confident identification was right: the tasks counted (reached with confidence) over all
+    runs, ``right [runs]`` and ``wrong [runs]``, with the right share's 95 % Wilson interval (None without any)."""
+    total, good = int(np.sum(right) + np.sum(wrong)), int(np.sum(right))
+    return {"tasks": total, "right": good, "share_right": good / total if total else None,
+            "share_right_ci95": list(wilson_interval(good, total)) if total else None}
 
 
 def planner_token(condition: dict) -> str:
@@ -68,10 +77,57 @@ def planner_token(condition: dict) -> str:
     return f"{planner}:{condition['planner_epsilon']:g}" if "planner_epsilon" in condition else planner
 
 
+def quality_of(condition: dict) -> tuple[float, float] | None:
+    """The quality range of a condition's synthetic signal set (``--qualities``), or None."""
+    spec = condition.get("signals", "")
+    if not spec.startswith("synthetic"):
+        return None
+    low, _, high = next(part for part in spec.split(":", 1)[1].split(",") if part.startswith("quality="))[8:].partition("-")
+    return float(low), float(high or low)
+
+
 def _label(condition: dict) -> str:
     calibration = f"calibration {condition['calibration']}" if condition.get("calibration") else "self-calibrating"
     label = f"{planner_token(condition).replace(':', ' ')}, {calibration}, {condition.get('likelihood', '?')}"
+    quality = quality_of(condition)
+    if quality is not None:
+        label = f"quality {quality[0]:g}-{quality[1]:g}: {label}"
     return f"{condition['task']}: {label}" if "task" in condition else label
+
+
+def plot_quality_curve(metrics: dict, conditions: list[dict], path: str, *, title: str = "") -> None:
+    """A ``--qualities`` sweep against the signal sets' quality (the middle of each range), one line per other
+    condition (planner, calibration, likelihood, world): right and wrong tasks per session (mean over runs; wrong
+    also summed over all runs) and the steps to the first task (median of the runs that reach one). To a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups: dict[str, list[tuple[float, int]]] = {}
+    for c, condition in enumerate(conditions):
+        low, high = quality_of(condition)
+        key = _label({k: v for k, v in condition.items() if k != "signals"})
+        groups.setdefault(key, []).append(((low + high) / 2, c))
+    fig, (right, wrong, first) = plt.subplots(1, 3, figsize=(15, 4))
+    for key, points in groups.items():
+        points.sort()
+        x = [q for q, _ in points]
+        rows = [c for _, c in points]
+        right.plot(x, [metrics["tasks_right"][c][:, -1].mean() for c in rows], "o-", label=key)
+        wrong.plot(x, [metrics["tasks_wrong"][c][:, -1].sum() for c in rows], "o-", label=key)
+        steps = [first_targets(metrics["tasks_right"][c], metrics["tasks_wrong"][c])[0] for c in rows]
+        first.plot(x, [np.median(s[s >= 0]) if (s >= 0).any() else np.nan for s in steps], "o-", label=key)
+    last = metrics["tasks_right"].shape[2] - 1
+    right.set(xlabel="dataset quality (10-fold accuracy)", ylabel=f"right tasks in {last} steps (mean of runs)")
+    wrong.set(xlabel="dataset quality (10-fold accuracy)", ylabel="wrong tasks, all runs")
+    first.set(xlabel="dataset quality (10-fold accuracy)", ylabel="steps to the first task (median)")
+    right.legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def compare_planners(metrics: dict, conditions: list[dict], planners: tuple[str, str], *, n_resamples: int = 10_000,
@@ -130,9 +186,10 @@ def summary_markdown(rows: list[dict], steps: list[int]) -> str:
         out.append(f"| {_label(row)} | {first['reached']}/{row['runs']} | {first['right']}/{row['runs']} | "
                    f"{first['right_ci95'][0]:.2f}-{first['right_ci95'][1]:.2f} | {spread} |")
     out += ["", "tasks right / wrong after N steps: mean ± std [95 % bootstrap interval of the mean]; all runs' "
-                "wrong tasks; final decoder accuracy", "",
-            "| condition | " + " | ".join(f"right @{s} | wrong @{s}" for s in steps) + " | wrong, all runs | accuracy |",
-            "|---|" + "---|---|" * len(steps) + "---|---|"]
+                "wrong tasks; the share of all runs' tasks that were right (95 % Wilson); final decoder accuracy", "",
+            "| condition | " + " | ".join(f"right @{s} | wrong @{s}" for s in steps)
+            + " | wrong, all runs | right share | accuracy |",
+            "|---|" + "---|---|" * len(steps) + "---|---|---|"]
     for row in rows:
         cells = []
         for s in steps:
@@ -140,7 +197,11 @@ def summary_markdown(rows: list[dict], steps: list[int]) -> str:
                 v = row[name][str(s)]
                 cells.append(f"{v['mean']:.2f} ± {v['std']:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]")
         accuracy = "-" if row["decoder_accuracy_final"] is None else f"{row['decoder_accuracy_final']:.3f}"
-        out.append(f"| {_label(row)} | " + " | ".join(cells) + f" | {row['wrong_total']} | {accuracy} |")
+        identified = row["identified"]
+        share = "-" if identified["share_right"] is None else \
+            f"{identified['right']}/{identified['tasks']} ({identified['share_right_ci95'][0]:.3f}-" \
+            f"{identified['share_right_ci95'][1]:.3f})"
+        out.append(f"| {_label(row)} | " + " | ".join(cells) + f" | {row['wrong_total']} | {share} | {accuracy} |")
     return "\n".join(out)
 
 

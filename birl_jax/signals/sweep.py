@@ -30,12 +30,14 @@ SIGNAL_LOG_NAMES = SIGNALS.log_names
 
 
 def make_conditions(planners: Sequence[str], calibrations: Sequence[int], likelihoods: Sequence[str],
-                    tasks: Sequence[str] | None = None) -> list[dict]:
-    """Every ``(planner, calibration, likelihood)``, planners outermost, or with ``tasks`` (several worlds) every
-    ``(task, planner, calibration, likelihood)``, worlds outermost. A planner ``epsilon-greedy:0.5`` is the
-    condition's ``planner`` with its ``planner_epsilon``."""
+                    tasks: Sequence[str] | None = None, signals: Sequence[str] | None = None) -> list[dict]:
+    """Every ``(planner, calibration, likelihood)``, planners outermost; with ``signals`` (several signal sets)
+    every ``(signals, planner, calibration, likelihood)``, and with ``tasks`` (several worlds) the worlds
+    outermost. A planner ``epsilon-greedy:0.5`` is the condition's ``planner`` with its ``planner_epsilon``."""
     rows = [{**planner_condition(p), "calibration": int(c), "likelihood": lik}
             for p, c, lik in itertools.product(planners, calibrations, likelihoods)]
+    if signals is not None:
+        rows = [{"signals": spec, **row} for spec in signals for row in rows]
     return rows if tasks is None else [{"task": task, **row} for task in tasks for row in rows]
 
 
@@ -60,22 +62,26 @@ def signals_runner(world: World, data: SignalSet, config: SignalsConfig, devices
     return runner_of(make_signals_run(world, data, config), config, config.batch_runs, devices)
 
 
-def run_signals_sweep(world: World | Sequence[World], data: SignalSet, config: SignalsConfig, conditions: list[dict],
+def run_signals_sweep(world: World | Sequence[World], data: SignalSet | Sequence[SignalSet], config: SignalsConfig,
+                      conditions: list[dict],
                       *, runs: int, seed: int, out: str, first_run: int = 0, chunk_runs: int | None = None,
                       resume: bool = False,
                       progress: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
     """Run (or resume) the sweep into ``out``; return its metrics ``[conditions, runs, steps + 1]``. ``world``: one
-    world, or several (each condition then names its ``task``).
+    world, or several (each condition then names its ``task``); ``data``: one signal set, or several (each
+    condition then names its ``signals``).
 
     Raises ``birl_jax.sweep.SweepError`` before any work if ``out`` holds a sweep and ``resume`` is off, or
     one of another configuration (the differing fields named).
     """
     worlds = {w.spec: w for w in ([world] if isinstance(world, World) else world)}
-    work = [ConditionWork(signals_runner(worlds[condition.get("task", next(iter(worlds)))], data,
+    sets = {d.spec: d for d in ([data] if isinstance(data, SignalSet) else data)}
+    work = [ConditionWork(signals_runner(worlds[condition.get("task", next(iter(worlds)))],
+                                         sets[condition.get("signals", next(iter(sets)))],
                                          dataclasses.replace(config, **{k: v for k, v in condition.items()
                                                                         if k != "task"})))
             for condition in conditions]
-    identity = {"task": ",".join(worlds), "signals": data.spec, "conditions": conditions,
+    identity = {"task": ",".join(worlds), "signals": " | ".join(sets), "conditions": conditions,
                 "first_run": first_run, "runs": runs, "steps": config.steps, "seed": seed,
                 "signals_config": {k: v for k, v in config.describe().items() if k not in conditions[0]}}
     return run_conditions(out, SIGNALS, identity, work, chunk_runs=chunk_runs, resume=resume, progress=progress)

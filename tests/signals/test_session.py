@@ -24,11 +24,41 @@ def easy():
 
 
 def test_synthetic_sets_have_the_asked_quality():
-    for quality, meanings in (((0.9, 1.0), 2), ((0.7, 0.8), 2), ((0.9, 1.0), 4)):
+    # 0.5-0.55: below what the classes' covariances alone give, so their covariances are drawn together
+    for quality, meanings in (((0.9, 1.0), 2), ((0.7, 0.8), 2), ((0.9, 1.0), 4), ((0.5, 0.55), 2), ((0.5, 0.55), 4)):
         spec = f"synthetic:d=2,quality={quality[0]}-{quality[1]},n=60,seed=1"
         data = datasets.load_signals(spec, meanings)
         assert data.signals.shape == (60 * meanings, 2)
         assert quality[0] <= datasets.cross_validated_accuracy(data, meanings) <= quality[1]
+
+
+def test_a_quality_range_replaces_the_spec_s_own():
+    assert datasets.with_quality("synthetic:d=3,n=50", "0.5-0.55") == "synthetic:d=3,quality=0.5-0.55,n=50,seed=0"
+    with pytest.raises(datasets.SignalsError, match="quality must be a range"):
+        datasets.with_quality("synthetic:d=2", "0.6-0.5")
+
+
+def test_a_quality_sweep_has_one_condition_per_range_and_plots_the_curve(tmp_path, capsys):
+    out = tmp_path / "quality"
+    args = ["sweep", "--task", "gridworld:3", "--signals", "synthetic:d=2,n=40", "--qualities", "0.5-0.55,0.9-1.0",
+            "--calibrations", "0,10", "--planners", "epsilon-greedy", "--runs", "2", "--steps", "20", "--out",
+            str(out)]
+    assert main(args) == 0
+    conditions = json.loads((out / "conditions.json").read_text())
+    assert [(c["signals"], c["calibration"]) for c in conditions] == [
+        ("synthetic:d=2,quality=0.5-0.55,n=40,seed=0", 0), ("synthetic:d=2,quality=0.5-0.55,n=40,seed=0", 10),
+        ("synthetic:d=2,quality=0.9-1,n=40,seed=0", 0), ("synthetic:d=2,quality=0.9-1,n=40,seed=0", 10)]
+    capsys.readouterr()
+    assert main(["summary", str(out)]) == 0 and "quality 0.5-0.55: epsilon-greedy" in capsys.readouterr().out
+    assert main(["plot", str(out), "--out", str(tmp_path / "curve.png")]) == 0
+    assert (tmp_path / "curve.png").stat().st_size > 1000
+    recorded = tmp_path / "recorded.npz"
+    np.savez(recorded, X=np.random.default_rng(0).normal(size=(20, 2)), Y=np.repeat([1, 2], 10))
+    assert main([*args[:4], str(recorded), *args[5:-1], str(tmp_path / "file")]) == 2  # a recording has no quality
+    assert "--qualities: needs --signals synthetic" in capsys.readouterr().err
+    assert main(["sweep", "--task", "gridworld:3", "--signals", "synthetic:d=2", "--qualities", "0.7-0.6",
+                 "--runs", "1", "--steps", "5", "--out", str(tmp_path / "bad")]) == 2
+    assert "--qualities" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("arrays, message", [
@@ -63,8 +93,9 @@ def test_signals_are_drawn_without_replacement_then_cycled():
             assert np.all(sent[start:start + 5] == sent[:5])
 
 
-def test_a_run_is_the_same_alone_and_in_a_batch(easy):
-    config = SignalsConfig(signals=EASY, steps=30, batch_runs=2)
+@pytest.mark.parametrize("labels", ["prior", "sampled"])
+def test_a_run_is_the_same_alone_and_in_a_batch(easy, labels):
+    config = SignalsConfig(signals=EASY, steps=30, batch_runs=2, labels=labels, label_particles=4)
     runner = signals_runner(gridworld(3), easy, config)
     alone = run_batch(runner, 5, [3])
     batch = run_batch(runner, 5, np.arange(6))
@@ -73,8 +104,9 @@ def test_a_run_is_the_same_alone_and_in_a_batch(easy):
     np.testing.assert_array_equal(alone.log[2][0], batch.log[2][3])
 
 
-def test_targets_are_reached_and_labels_propagated(easy):
-    config = SignalsConfig(signals=EASY, steps=150)
+@pytest.mark.parametrize("labels", ["prior", "sampled"])
+def test_targets_are_reached_and_labels_propagated(easy, labels):
+    config = SignalsConfig(signals=EASY, steps=150, labels=labels, label_particles=4)
     metrics, _, info = jax.jit(make_signals_run(gridworld(3), easy, config))(jax.random.key_data(jax.random.key(0)))
     right, wrong = np.asarray(metrics["tasks_right"]), np.asarray(metrics["tasks_wrong"])
     reached = np.asarray(info["reached"])
@@ -133,7 +165,7 @@ def test_run_and_sweep_commands(tmp_path, capsys):
         assert metrics[name].shape == (2, 3, 31)
     conditions = json.loads((out / "conditions.json").read_text())
     assert [(c["planner"], c["calibration"], c["likelihood"]) for c in conditions] == \
-        [("epsilon-greedy", 0, "matching"), ("epsilon-greedy", 0, "simple")]
+        [("signal-and-goal", 0, "matching"), ("signal-and-goal", 0, "simple")]  # the default planner
     first = {name: metrics[name] for name in metrics.files}
     for chunk in (out / "chunks").glob("*_r000002-000003.npz"):  # killed before its last run range, resumed
         chunk.unlink()
