@@ -270,12 +270,16 @@ def run_conditions(out: str, family: Family, identity: dict[str, Any], work: Seq
     total = runs * len(work)
     finished = total - sum(hi - lo for _, lo, hi in pending)
     _report(progress, finished, total)
-    for c, lo, hi in pending:
+    last_use = {id(work[c].runner): i for i, (c, _, _) in enumerate(pending)}  # conditions may share a runner
+    for i, (c, lo, hi) in enumerate(pending):
         chunk_start = time.perf_counter()
         rows, metrics, log, info = run_local(work[c].runner, identity["seed"], np.arange(lo, hi), work[c].inputs,
                                              with_info=True)
         per_run = {**metrics, **dict(zip(family.log_names, log)), **{f"info_{k}": v for k, v in info.items()}}
         _write_chunks(out, c, lo, rows, per_run, time.perf_counter() - chunk_start)
+        if i == last_use[id(work[c].runner)] and hasattr(work[c].runner.program, "clear_cache"):
+            work[c].runner.program.clear_cache()  # its programs are done: free their code (a 40-condition
+            # sweep, 77 programs alive, ran out of LLVM's code memory: "Unable to allocate section memory")
         finished += hi - lo
         _report(progress, finished, total)
     _sync("birl_jax.sweep.computed")

@@ -221,3 +221,21 @@ def test_an_unknown_sweep_kind_is_a_usage_error(tmp_path, capsys):
     (folder / "config.json").write_text(json.dumps({"kind": "nonesuch"}))
     assert main(["summary", str(folder)]) == 2
     assert "DIR:" in capsys.readouterr().err
+
+
+def test_a_sweep_frees_each_program_after_its_last_chunk(tmp_path):
+    """Once no pending chunk needs a runner, its compiled code is freed (a sweep of 40 signal conditions ran out
+    of LLVM's code memory); conditions sharing a runner keep it until the last of them."""
+    shared, alone = _coin_runner(0.3, 5), _coin_runner(0.7, 5)
+    conditions = [{"prior": 1.0}, {"prior": 10.0}, {"prior": 1.0, "bias": 0.7}]
+    identity = {"task": "coin:0.3", "conditions": conditions, "first_run": 0, "runs": 4, "steps": 5, "seed": 0}
+    sizes = []
+    work = [ConditionWork(shared, jnp.float32(1.0)), ConditionWork(shared, jnp.float32(10.0)),
+            ConditionWork(alone, jnp.float32(1.0))]
+    out = str(tmp_path / "sweep")
+    run_conditions(out, COIN, identity, work, chunk_runs=2,
+                   progress=lambda done, total: sizes.append((shared.program._cache_size(), alone.program._cache_size())))
+    # progress after each chunk, in order: (c0, 0-2) (c1, 0-2) (c2, 0-2) (c0, 2-4) (c1, 2-4) (c2, 2-4)
+    assert sizes[4][0] > 0 and sizes[4][1] > 0  # c0 is done, but c1 still needs the shared program
+    assert sizes[5][0] == 0 and sizes[5][1] > 0  # c1 done: the shared one freed; c2 has its last chunk to go
+    assert sizes[6] == (0, 0)
