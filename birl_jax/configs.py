@@ -70,9 +70,11 @@ LABELS = ("prior", "posterior", "sampled")
 # labels are equally sharp (0.9 / 0.1), so the frame's probabilities as fractional labels favour none; in guidance
 # a goal off the robot's axis has two right moves and a goal on it one, and fractional labels favour the sharper,
 # wrong, hypothesis: sampled meanings there (docs/signals.md, "Evidence that is right when it says so"). The
-# confidence: at 0.9 96.9 % of the gesture sessions' tasks were right, at 0.99 all (EEG: all at 0.9).
-FRAME_DEFAULTS = {"feedback": {"likelihood": "matching", "labels": "prior", "confidence": 0.9},
-                  "guidance": {"likelihood": "simple", "labels": "sampled", "confidence": 0.99}}
+# confidence: at 0.9 96.9 % of the gesture sessions' tasks were right, at 0.99 all (EEG: all at 0.9). The
+# learner's error rate: in the feedback frame the matching likelihood's confusion already covers the decoder's
+# errors, and 0.05 found 10.8 EEG tasks per session where 0.1 found 8.2 (none wrong; 0.02: 3 wrong).
+FRAME_DEFAULTS = {"feedback": {"likelihood": "matching", "labels": "prior", "confidence": 0.9, "learner_alpha": 0.05},
+                  "guidance": {"likelihood": "simple", "labels": "sampled", "confidence": 0.99, "learner_alpha": 0.1}}
 TEMPERINGS = ("balanced", "thesis")
 DECODER_PRIORS = ("pooled", "fixed")
 PLANNERS = ("random", "greedy", "epsilon-greedy", "task-uncertainty", "signal-uncertainty", "signal-and-goal")
@@ -355,7 +357,8 @@ class SignalsConfig:
                                  "(labels 1..C) or synthetic:d=2,quality=0.9-1.0", str, shown="none")
     frame: str = option("feedback", "the interaction frame, feedback or guidance", str)
     teacher_alpha: float = option(0.0, "the teacher's error rate in the frame", float)
-    learner_alpha: float = option(0.1, "the error rate the learner assumes", float)
+    learner_alpha: float | None = option(None, "the error rate the learner assumes", float,
+                                         shown="0.05 in the feedback frame, 0.1 in guidance")
     likelihood: str | None = option(None, "matching (confusion-tempered), simple or model", str,
                                     shown="matching in the feedback frame, simple in guidance")
     shrink: float = option(0.5, "covariance shrinkage lambda of the decoders", float)
