@@ -66,11 +66,11 @@ FRAMES = ("feedback", "guidance")
 LIKELIHOODS = ("matching", "simple", "model")
 CONFIDENCE_RULES = ("normalized", "pairwise")
 LABELS = ("prior", "posterior", "sampled")
-# A world task's likelihood and labels when no flag names them, by frame: in the feedback frame every hypothesis's
-# labels are equally sharp (0.9 / 0.1), so the frame's probabilities as fractional labels favour none; in guidance
-# a goal off the robot's axis has two right moves and a goal on it one, and fractional labels favour the sharper,
-# wrong, hypothesis: sampled meanings there (docs/signals.md, "Evidence that is right when it says so"). The
-# confidence: at 0.9 96.9 % of the gesture sessions' tasks were right, at 0.99 all (EEG: all at 0.9). The
+# A world task's likelihood, labels, confidence and learner error rate when no flag names them, by frame. In the
+# feedback frame every hypothesis's labels are equally sharp (0.9 / 0.1), so the frame's probabilities as
+# fractional labels favour none; in guidance a goal off the robot's axis has two right moves and a goal on it
+# one, and fractional labels favour the sharper, wrong, hypothesis: sampled meanings there (docs/signals.md,
+# "Evidence that is right when it says so"). The confidence: at 0.9 96.9 % of the gesture sessions' tasks were right, at 0.99 all (EEG: all at 0.9). The
 # learner's error rate: in the feedback frame the matching likelihood's confusion already covers the decoder's
 # errors, and 0.05 found 10.8 EEG tasks per session where 0.1 found 8.2 (none wrong; 0.02: 3 wrong).
 FRAME_DEFAULTS = {"feedback": {"likelihood": "matching", "labels": "prior", "confidence": 0.9, "learner_alpha": 0.05},
@@ -373,9 +373,9 @@ class SignalsConfig:
     power_prior: bool = option(False, "add the ErrP power prior (feedback frame), on or off", _on_off)
     tempering: str = option("balanced", "the matching likelihood's confusion, balanced or thesis", str)
     labels: str | None = option(None, "the decoders learn each signal with its label probabilities "
-                         "before it (prior: the frame's, the thesis's), after it (posterior), or as "
-                         "sampled meanings, one per label particle (sampled)", str,
-                         shown="prior in the feedback frame, sampled in guidance")
+                                "before it (prior: the frame's, the thesis's), after it (posterior), or as "
+                                "sampled meanings, one per label particle (sampled)", str,
+                                shown="prior in the feedback frame, sampled in guidance")
     label_particles: int = option(16, "decoders per hypothesis under --labels sampled, each trained on one "
                                   "sampled assignment of the signals' meanings", int)
     planner: str = option("signal-and-goal", "how the robot chooses where to go: random, greedy, "
