@@ -72,7 +72,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     world, data = gridworld(args.size), _signals(args.dim)
-    config = SignalsConfig(signals=data.spec, steps=args.steps, init_steps=0)
+    # the decoders' cost: the epsilon-greedy planner and the frame's fractional labels (the numbers of
+    # docs/performance.md; the default planner adds its own, benchmarks/bench_planners.py)
+    config = SignalsConfig(signals=data.spec, steps=args.steps, init_steps=0, planner="epsilon-greedy",
+                           labels="prior", learner_alpha=0.1)
     rows = [("plain-XLA Cholesky (the library)", *time_program(world, data, config, args.runs, args.repeats))]
     if jax.device_count() == 1:
         with mock.patch.object(decoder, "cholesky", _lapack_cholesky), \
