@@ -28,10 +28,11 @@ if TYPE_CHECKING:
     from birl_jax.language import Vocabulary
 
 __all__ = ["ACTION_CHOICES", "CONFIDENCE_RULES", "COUPLINGS", "CRITERIA", "DECODER_PRIORS", "DEFAULT_TIE_TOL",
-           "FRAMES", "FRAME_DEFAULTS", "KNOWN", "LABELS", "LEGACY_PLANNERS", "LIKELIHOODS", "MIXTURE_PRIORS", "NUM_PROFILES", "PLANNERS",
-           "QUERIES", "REJUVENATIONS", "RESAMPLINGS", "REWARD_SCORINGS", "SCHEMES", "STRATEGIES", "TASK_NAMES",
-           "TELEPORT_STRATEGIES", "TEMPERINGS", "UNKNOWN_WORDS", "WALKING_OF", "WALKING_STRATEGIES", "FitConfig",
-           "LearnerConfig", "RunConfig", "SignalsConfig", "TeachOptions", "TeacherConfig"]
+           "FRAMES", "FRAME_DEFAULTS", "KNOWN", "LABELS", "LEGACY_PLANNERS", "LIKELIHOODS", "MIXTURE_PRIORS",
+           "NUM_PROFILES", "PLANNERS", "QUERIES", "REJUVENATIONS", "RESAMPLINGS", "REWARD_SCORINGS", "SCHEMES",
+           "STRATEGIES", "TASK_NAMES", "TELEPORT_STRATEGIES", "TEMPERINGS", "UNKNOWN_WORDS", "WALKING_OF",
+           "WALKING_STRATEGIES", "FitConfig", "LearnerConfig", "RunConfig", "SignalsConfig", "TeachOptions",
+           "TeacherConfig", "frame_default"]
 
 # The paper's Table I has eight profiles (``birl_jax.feedback``).
 NUM_PROFILES = 8
@@ -70,9 +71,10 @@ LABELS = ("prior", "posterior", "sampled")
 # feedback frame every hypothesis's labels are equally sharp (0.9 / 0.1), so the frame's probabilities as
 # fractional labels favour none; in guidance a goal off the robot's axis has two right moves and a goal on it
 # one, and fractional labels favour the sharper, wrong, hypothesis: sampled meanings there (docs/signals.md,
-# "Evidence that is right when it says so"). The confidence: at 0.9 96.9 % of the gesture sessions' tasks were right, at 0.99 all (EEG: all at 0.9). The
-# learner's error rate: in the feedback frame the matching likelihood's confusion already covers the decoder's
-# errors, and 0.05 found 10.8 EEG tasks per session where 0.1 found 8.2 (none wrong; 0.02: 3 wrong).
+# "Evidence that is right when it says so"). The confidence: at 0.9 96.9 % of the gesture sessions' tasks were
+# right, at 0.99 all (EEG: all at 0.9). The learner's error rate: in the feedback frame the matching
+# likelihood's confusion already covers the decoder's errors, and 0.05 found 10.8 EEG tasks per session where
+# 0.1 found 8.2 (none wrong; 0.02: 3 wrong).
 FRAME_DEFAULTS = {"feedback": {"likelihood": "matching", "labels": "prior", "confidence": 0.9, "learner_alpha": 0.05},
                   "guidance": {"likelihood": "simple", "labels": "sampled", "confidence": 0.99, "learner_alpha": 0.1}}
 TEMPERINGS = ("balanced", "thesis")
@@ -80,6 +82,12 @@ DECODER_PRIORS = ("pooled", "fixed")
 PLANNERS = ("random", "greedy", "epsilon-greedy", "task-uncertainty", "signal-uncertainty", "signal-and-goal")
 # The first sweeps (results/signals) named the planners by their strategy: what those names mean now.
 LEGACY_PLANNERS = {"random": "random", "greedy": "greedy", "egreedy": "epsilon-greedy"}
+
+
+def frame_default(frame: str, field: str):
+    """``FRAME_DEFAULTS``' value of ``field`` in ``frame`` (an unknown frame: the feedback frame's, so that
+    validation names the frame, not the field)."""
+    return FRAME_DEFAULTS.get(frame, FRAME_DEFAULTS["feedback"])[field]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -388,9 +396,9 @@ class SignalsConfig:
     batch_runs: int = 1
 
     def __post_init__(self):
-        for field, value in FRAME_DEFAULTS.get(self.frame, FRAME_DEFAULTS["feedback"]).items():
-            if getattr(self, field) is None:  # the frame's default
-                object.__setattr__(self, field, value)
+        for field in FRAME_DEFAULTS["feedback"]:
+            if getattr(self, field) is None:
+                object.__setattr__(self, field, frame_default(self.frame, field))
         self.validate()
 
     def validate(self) -> None:

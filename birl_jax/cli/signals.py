@@ -131,7 +131,7 @@ def sweep_signals(args, options: dict) -> int:
     start_distributed(args)
     runs, steps = integer(options, "runs"), integer(options, "steps")
     explicit = options.get("strategies") not in (None, "active,random") or args.strategies is not None
-    from birl_jax.configs import FRAME_DEFAULTS, SignalsConfig
+    from birl_jax.configs import SignalsConfig, frame_default
 
     planners = parse_list(options.get("planners") or options.get("planner") or SignalsConfig.planner, "planners", str)
     for token in planners:
@@ -140,8 +140,8 @@ def sweep_signals(args, options: dict) -> int:
                              "(epsilon-greedy:E sets its epsilon)")
     calibrations = parse_list(options.get("calibrations") or str(options.get("calibration") or 0), "calibrations",
                               int)
-    frame_default = FRAME_DEFAULTS.get(options.get("frame") or "feedback", FRAME_DEFAULTS["feedback"])
-    likelihoods = parse_list(options.get("likelihoods") or options.get("likelihood") or frame_default["likelihood"],
+    likelihoods = parse_list(options.get("likelihoods") or options.get("likelihood")
+                             or frame_default(options.get("frame") or SignalsConfig.frame, "likelihood"),
                              "likelihoods", str, LIKELIHOODS)
     for field, values in (("planners", planners), ("calibrations", calibrations), ("likelihoods", likelihoods)):
         if len(set(values)) != len(values):

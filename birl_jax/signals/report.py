@@ -12,6 +12,7 @@ import warnings
 import numpy as np
 
 from birl_jax.report import paired_event_steps
+from birl_jax.signals.datasets import parse_synthetic
 from birl_jax.signals.planners import LEGACY_PLANNERS
 from birl_jax.stats import bootstrap_interval, paired_comparison, wilson_interval
 
@@ -80,10 +81,7 @@ def planner_token(condition: dict) -> str:
 def quality_of(condition: dict) -> tuple[float, float] | None:
     """The quality range of a condition's synthetic signal set (``--qualities``), or None."""
     spec = condition.get("signals", "")
-    if not spec.startswith("synthetic"):
-        return None
-    low, _, high = next(part for part in spec.split(":", 1)[1].split(",") if part.startswith("quality="))[8:].partition("-")
-    return float(low), float(high or low)
+    return parse_synthetic(spec)["quality"] if spec.startswith("synthetic") else None
 
 
 def _label(condition: dict) -> str:
@@ -123,11 +121,7 @@ def plot_quality_curve(metrics: dict, conditions: list[dict], path: str, *, titl
     wrong.set(xlabel="dataset quality (10-fold accuracy)", ylabel="wrong tasks, all runs")
     first.set(xlabel="dataset quality (10-fold accuracy)", ylabel="steps to the first task (median)")
     right.legend(fontsize=7)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path, title)
 
 
 def compare_planners(metrics: dict, conditions: list[dict], planners: tuple[str, str], *, n_resamples: int = 10_000,
@@ -240,6 +234,13 @@ def plot_signals(metrics: dict, conditions: list[dict], path: str, *, title: str
     tasks.set(xlabel="step", ylabel="tasks reached (cumulative)", title="right (solid) and wrong (dashed) tasks")
     accuracy.set(xlabel="step", ylabel="accuracy", ylim=(0, 1), title="decoder of the identified task")
     first.legend(fontsize=7)
+    _save(fig, path, title)
+
+
+def _save(fig, path: str, title: str) -> None:
+    """The figure with its title (if any) to a PNG, then closed."""
+    import matplotlib.pyplot as plt
+
     if title:
         fig.suptitle(title)
     fig.tight_layout()

@@ -216,7 +216,8 @@ class Labelling(NamedTuple):
 def make_labelling(config: SignalsConfig) -> Labelling:
     """The ``Labelling`` of ``config.labels``: ``prior`` (the frame's probabilities, the thesis's), ``posterior``
     (``W[h, c] t_hc(x)`` normalised) or ``sampled`` (a Rao-Blackwellised particle filter over the signals'
-    meanings: ``label_particles`` decoders per hypothesis, each trained on one sampled assignment)."""
+    meanings: ``label_particles`` decoders per hypothesis, each trained on one sampled assignment; with a
+    calibration, whose fixed decoder learns nothing, one particle)."""
     def prior(key, weights, log_t, log_weights, active):
         return jnp.broadcast_to(weights[:, None, :], weights.shape[:1] + log_t.shape[1:]), None, log_weights
 
@@ -431,7 +432,8 @@ def _init(tables: _Tables, config: SignalsConfig, key) -> tuple[SessionState, ja
     state = SessionState(
         state=jax.random.randint(k_state, (), 0, num_states, jnp.int32),
         target=jax.random.randint(k_target, (), 0, num_hyp, jnp.int32),
-        stats=stats, pooled=pooled, confusion=confusion, particle_log_weights=jnp.full((leading, particles), -np.log(particles), dtype),
+        stats=stats, pooled=pooled, confusion=confusion,
+        particle_log_weights=jnp.full((leading, particles), -np.log(particles), dtype),
         log_lik=jnp.zeros(num_hyp, dtype), agreement=jnp.zeros(num_hyp, dtype), draws=draws,
         history=jnp.zeros((steps, dim), dtype), meanings=jnp.full(steps, -1, jnp.int32),
         tasks_right=jnp.zeros((), jnp.int32), tasks_wrong=jnp.zeros((), jnp.int32))
