@@ -24,16 +24,17 @@ from birl_jax.signals.frames import num_meanings
 from birl_jax.signals.sweep import signals_runner
 from birl_jax.signals.worlds import parse_world
 
-CASES = {  # the old defaults pinned (planner; the guidance frame's likelihood, labels, confidence), then the new ones
-    "epsilon_greedy": {"planner": "epsilon-greedy"},
-    "greedy_model": {"planner": "greedy", "likelihood": "model"},
-    "random_simple_posterior": {"planner": "random", "likelihood": "simple", "labels": "posterior"},
-    "task_uncertainty_pairwise": {"planner": "task-uncertainty", "confidence_rule": "pairwise"},
-    "signal_uncertainty_thesis": {"planner": "signal-uncertainty", "planner_samples": 5, "tempering": "thesis"},
-    "signal_and_goal_power": {"planner": "signal-and-goal", "planner_samples": 5, "power_prior": True},
-    "calibration": {"calibration": 8, "planner": "epsilon-greedy"},
-    "guidance": {"frame": "guidance", "planner": "signal-uncertainty", "planner_samples": 4, "likelihood": "matching",
-                 "labels": "prior", "confidence": 0.9},
+OLD = {"learner_alpha": 0.1}  # the defaults before the frame's: pinned, so that the old cases stay comparable
+CASES = {  # the old defaults pinned (planner, learner alpha; guidance's likelihood, labels, confidence), then the new
+    "epsilon_greedy": {**OLD, "planner": "epsilon-greedy"},
+    "greedy_model": {**OLD, "planner": "greedy", "likelihood": "model"},
+    "random_simple_posterior": {**OLD, "planner": "random", "likelihood": "simple", "labels": "posterior"},
+    "task_uncertainty_pairwise": {**OLD, "planner": "task-uncertainty", "confidence_rule": "pairwise"},
+    "signal_uncertainty_thesis": {**OLD, "planner": "signal-uncertainty", "planner_samples": 5, "tempering": "thesis"},
+    "signal_and_goal_power": {**OLD, "planner": "signal-and-goal", "planner_samples": 5, "power_prior": True},
+    "calibration": {**OLD, "calibration": 8, "planner": "epsilon-greedy"},
+    "guidance": {**OLD, "frame": "guidance", "planner": "signal-uncertainty", "planner_samples": 4,
+                 "likelihood": "matching", "labels": "prior", "confidence": 0.9},
     "defaults": {"planner_samples": 5},
     "guidance_defaults": {"frame": "guidance", "planner_samples": 4, "label_particles": 4},
 }
