@@ -17,6 +17,10 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
 # Programs of every size: the two xdist workers and the subprocesses compile many of the same small ones (5 % of
 # the CPU time on the eager-heavy files, measured cold; docs/performance.md).
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+# The suite's time is mostly XLA compiling small programs: without LLVM's optimisation passes a tiny chain
+# sweep compiles with 30 % less CPU (docs/performance.md). The numbers are the same to the rounding, not to
+# the bit: tests/test_bit_identity.py compares the default compilation, what a user runs, in subprocesses.
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 settings.register_profile(
     "default", deadline=None, max_examples=25,
@@ -64,6 +68,20 @@ def random_mdp_arrays(rng, num_states, num_actions, num_succ):
     weights[rng.random(weights.shape) < 0.3] = 0.0
     weights[..., 0] += 1e-3
     return next_state, weights / weights.sum(axis=-1, keepdims=True)
+
+
+@pytest.fixture
+def default_compilation():
+    """XLA's default optimisations for the test's compilations (a user's bits, where a test asserts bits of two
+    code paths), every JAX cache cleared before and after so that no program crosses the switch."""
+    import jax
+
+    before = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", False)
+    jax.clear_caches()
+    yield
+    jax.config.update("jax_disable_most_optimizations", before)
+    jax.clear_caches()
 
 
 @pytest.fixture(scope="session")

@@ -5,7 +5,9 @@ one path of the learner (scheme, coupling, mixture prior, scoring); every array
 of its ``metrics.npz`` must equal, bit for bit, the one the code of
 ``REFERENCE_COMMIT`` wrote for the same command line on a machine with the same
 fingerprint (JAX's version and the CPU XLA compiles for: bits differ between
-them, never within one).
+them, never within one). Both sides are compiled as a user's sweep is, with
+XLA's default optimisations (``DEFAULT_COMPILATION``; the rest of the suite
+compiles without most of them, tests/conftest.py).
 
 Where the fixtures live: ``tests/data/bit_identity/<fingerprint id>/``, one
 folder per machine fingerprint, each with its ``platform.json`` (the
@@ -95,10 +97,24 @@ def fingerprint_id(fingerprint: dict) -> str:
     return hashlib.sha256(json.dumps(fingerprint, sort_keys=True).encode()).hexdigest()[:12]
 
 
+# The bits a user gets: XLA's default optimisations, which tests/conftest.py turns off for the rest of the suite.
+DEFAULT_COMPILATION = {"JAX_DISABLE_MOST_OPTIMIZATIONS": "0"}
+
+
 def _sweep(name: str, out: str) -> dict[str, np.ndarray]:
+    """Case ``name``'s metrics, swept in this process (the recorder's, run with ``DEFAULT_COMPILATION``)."""
     from birl_jax.cli import main
 
     assert main(["sweep", *CASES[name], *COMMON, "--out", out]) == 0
+    with np.load(os.path.join(out, "metrics.npz")) as data:
+        return dict(data)
+
+
+def _sweep_compiled_by_default(name: str, out: str) -> dict[str, np.ndarray]:
+    """Case ``name``'s metrics from a ``birl-jax sweep`` process with ``DEFAULT_COMPILATION``."""
+    done = subprocess.run([sys.executable, "-m", "birl_jax.cli", "sweep", *CASES[name], *COMMON, "--out", out],
+                          env={**os.environ, **DEFAULT_COMPILATION}, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
     with np.load(os.path.join(out, "metrics.npz")) as data:
         return dict(data)
 
@@ -130,7 +146,7 @@ def _record_from_reference(folder: str) -> None:
         subprocess.run([git, "-C", ROOT, "worktree", "add", "--detach", tree, REFERENCE_COMMIT], check=True,
                        capture_output=True)
         try:
-            env = {**os.environ, "PYTHONPATH": tree, "JAX_NUM_CPU_DEVICES": "1"}
+            env = {**os.environ, "PYTHONPATH": tree, "JAX_NUM_CPU_DEVICES": "1", **DEFAULT_COMPILATION}
             done = subprocess.run([sys.executable, os.path.abspath(__file__), "record", "--here", "--out", folder,
                                    "--commit", REFERENCE_COMMIT], cwd=tree, env=env, capture_output=True, text=True)
         finally:
@@ -160,7 +176,7 @@ def fixture_folder() -> str:
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_sweep_is_bit_identical_to_the_reference_commit(name, tmp_path, fixture_folder, record_property):
     """Every metric array equals the reference commit's, and every one is finite at every step."""
-    got = _sweep(name, str(tmp_path / name))
+    got = _sweep_compiled_by_default(name, str(tmp_path / name))
     for metric, values in got.items():
         assert np.all(np.isfinite(values)), f"{name}: {metric}"
     with np.load(os.path.join(fixture_folder, f"{name}.npz")) as expected:
@@ -209,6 +225,7 @@ def _record(argv: list[str]) -> None:
 if __name__ == "__main__":  # python tests/test_bit_identity.py record [--here] [NAME ...]
     os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")  # as in the tests (tests/conftest.py)
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    os.environ.update(DEFAULT_COMPILATION)
     if sys.argv[1:2] != ["record"]:
         sys.exit("usage: python tests/test_bit_identity.py record [--here] [--out FOLDER] [--commit SHA] [NAME ...]")
     _record(sys.argv[2:])

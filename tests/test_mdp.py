@@ -260,9 +260,9 @@ def test_mdp_is_a_pytree_that_vmaps():
 
 @settings(max_examples=15)
 @given(seed=st.integers(0, 10_000), soft=st.booleans(), stay=st.booleans())
-def test_shared_successor_rows_give_the_same_bits(seed, soft, stay):
+def test_shared_successor_rows_give_the_same_bits(default_compilation, seed, soft, stay):
     """Rows shared between (state, action) pairs are summed in the same order, and an action that keeps every
-    state where it is reads the values themselves: bit-identical values."""
+    state where it is reads the values themselves: bit-identical values (as a user's programs are compiled)."""
     rng = np.random.default_rng(seed)
     next_state, next_prob = random_mdp_arrays(rng, 7, 3, 3)
     next_state[:3, 1], next_prob[:3, 1] = next_state[4, 2], next_prob[4, 2]  # some shared rows
