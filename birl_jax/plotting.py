@@ -7,6 +7,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from birl_jax.paths import make_parent
+
 __all__ = ["BANDS", "PANELS", "SYMBOL_PANELS", "Line", "band", "figure_series", "plot_figure", "plot_run"]
 
 # (metric, axis label) of the paper's three panels: policy loss, the true feedback model, the symbols.
@@ -168,5 +170,5 @@ def plot_figure(series, path: str, *, title: str = "", symbols: str | None = Non
     if title:
         axes[0].set_title(title, fontsize=10, wrap=True)  # a long title (the band named) stays on the page
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(make_parent(path), dpi=100)
     plt.close(fig)

@@ -25,6 +25,7 @@ from birl_jax.families import PARTICLE
 from birl_jax.feedback import NUM_PROFILES
 from birl_jax.language import Vocabulary
 from birl_jax.options import DEFAULT_EPSILON
+from birl_jax.paths import make_parent
 from birl_jax.tasks import Task, make_task
 from birl_jax.validation import is_integer
 
@@ -105,7 +106,7 @@ class Session:
 
 def write_session(path, session: Session) -> None:
     """Write a session as JSON Lines, atomically (a temporary file, then a rename)."""
-    tmp = f"{path}.tmp{os.getpid()}"
+    tmp = f"{make_parent(path)}.tmp{os.getpid()}"
     with open(tmp, "w", encoding="utf-8") as out:
         out.write(json.dumps(session.header(), allow_nan=False) + "\n")
         for record in session.step_records():

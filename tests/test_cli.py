@@ -102,16 +102,25 @@ def test_a_toml_seed_of_the_wrong_type_is_named(tmp_path, capsys):
 
 
 def test_output_paths_are_checked_before_any_work(tmp_path, capsys):
-    folder = tmp_path / "a_folder"
+    """A path whose folders ``mkdir -p`` would make is accepted (and nothing is made before the work); a file in
+    the way is refused, named."""
+    folder, a_file = tmp_path / "a_folder", tmp_path / "a_file"
     folder.mkdir()
+    a_file.write_text("")
     for argv, message in ((["run", "--task", "chain", "--plot", str(folder)], "is a folder"),
-                          (["run", "--task", "chain", "--plot", str(tmp_path / "no" / "run.png")], "does not exist"),
+                          (["run", "--task", "chain", "--plot", str(a_file / "run.png")],
+                           f"{a_file} is a file, so the folder {a_file} cannot be made"),
                           (["run", "--task", "chain", "--plot", str(tmp_path / "run")], "must end in .png"),
                           (["sweep", "--task", "chain", "--out", __file__], "is a file, not a folder"),
+                          (["sweep", "--task", "chain", "--out", str(a_file / "deeper" / "sweep")],
+                           f"{a_file} is a file, so the folder"),
                           (["plot", str(tmp_path), "--out", str(folder)], "is a folder")):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0], err
+    # accepted, then refused later for another reason: the missing folders were not made
+    assert main(["run", "--task", "chain", "--plot", str(tmp_path / "new" / "run.png"), "--steps", "0"]) == 2
+    assert not (tmp_path / "new").exists()
 
 
 @pytest.mark.parametrize("argv", [["solve", "--task", "chain", "--tol", "nan"],

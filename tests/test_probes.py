@@ -57,7 +57,7 @@ PROBES = [
     (["run", "--task", "gridworld:3", "--signals", "{tmp}/bad_signals.npz"], "--signals"),
     # output paths, before any work
     (["run", "--task", "chain", "--plot", "{tmp}/folder"], "--plot"),
-    (["run", "--task", "chain", "--plot", "{tmp}/missing/run.png"], "--plot"),
+    (["run", "--task", "chain", "--plot", "{tmp}/a_file/run.png"], "--plot"),  # a missing folder is made, a file in the way is not
     (["sweep", "--task", "chain", "--out", "{tmp}/a_file"], "--out"),
     (["plot", "{tmp}/sweep", "--out", "{tmp}/folder"], "--out"),
     # files that are not what they claim

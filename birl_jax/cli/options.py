@@ -73,36 +73,43 @@ def seed_of(options: dict, field: str = "seed") -> int:
     return require_integer(f"{flag_of(field)}:", options.get(field), low=0, high=MAX_SEED, error=UsageError)
 
 
+def _makeable(flag: str, folder: str) -> None:
+    """Refuse ``folder`` unless it exists or can be made: its deepest existing ancestor a writable folder."""
+    import os
+
+    from birl_jax.paths import nearest_existing
+
+    existing = nearest_existing(folder)
+    if not os.path.isdir(existing):
+        raise UsageError(f"{flag}: {existing} is a file, so the folder {folder} cannot be made")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UsageError(f"{flag}: the folder {existing} is not writable")
+
+
 def output_file(flag: str, path: str | None, suffix: str | None = None) -> str | None:
-    """``path`` if a file can be written there: not a folder, its folder exists and is writable, and (with
-    ``suffix``) it ends so (a plot library adds ``.png`` to a name without it). Checked before any work."""
+    """``path`` if a file can be written there: not a folder, its folder existing or makeable (made, with its
+    parents, when the file is written), and (with ``suffix``) ending so (a plot library adds ``.png`` to a name
+    without it). Checked before any work."""
     import os
 
     if path is None:
         return None
     if os.path.isdir(path):
         raise UsageError(f"{flag}: {path} is a folder; give a file name" + (f" ending in {suffix}" if suffix else ""))
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise UsageError(f"{flag}: the folder {folder} does not exist")
-    if not os.access(folder, os.W_OK):
-        raise UsageError(f"{flag}: the folder {folder} is not writable")
+    _makeable(flag, os.path.dirname(os.path.abspath(path)))
     if suffix is not None and not path.lower().endswith(suffix):
         raise UsageError(f"{flag}: {path} must end in {suffix}")
     return path
 
 
 def output_folder(flag: str, path: str) -> str:
-    """``path`` if a folder can be made or used there: not a file, its parent exists and is writable."""
+    """``path`` if a folder can be used or made there (with its parents, when the command writes): not a file,
+    no file in the way, its deepest existing ancestor writable."""
     import os
 
     if os.path.exists(path) and not os.path.isdir(path):
         raise UsageError(f"{flag}: {path} is a file, not a folder")
-    parent = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(path) and not os.path.isdir(parent):
-        raise UsageError(f"{flag}: the folder {parent} does not exist")
-    if not os.access(path if os.path.isdir(path) else parent, os.W_OK):
-        raise UsageError(f"{flag}: {path if os.path.isdir(path) else parent} is not writable")
+    _makeable(flag, os.path.abspath(path))
     return path
 
 

@@ -4,6 +4,7 @@ unlabelled teaching signals (``--signals``); ``summary`` and ``plot`` of their s
 from __future__ import annotations
 
 import json
+import os
 
 from birl_jax.cli.options import UsageError, config_from, integer, parse_list, usage_error
 from birl_jax.cli.runtime import start_distributed, use_cpu_devices
@@ -63,6 +64,9 @@ def run_signals(args, options: dict) -> int:
     from birl_jax.signals.sweep import signals_runner
 
     steps, every = integer(options, "steps"), integer(options, "print_every")
+    if args.log is not None and os.path.exists(args.log):
+        raise UsageError(f"--log: {args.log} exists; a session log is never overwritten (as teach --log): "
+                         "name a new file")
     use_cpu_devices(args.cpu_devices)  # before the world's optimal actions start JAX
     world, data, config = _setup(options, steps, "--strategy" if args.strategy is not None else None)
     start = time.perf_counter()

@@ -20,6 +20,7 @@ import numpy as np
 
 from birl_jax.configs import SignalsConfig
 from birl_jax.families import SIGNALS
+from birl_jax.paths import make_parent
 
 __all__ = ["LOG_FORMAT", "SignalsLog", "SignalsLogError", "read_log", "replay_log", "write_log"]
 
@@ -50,7 +51,7 @@ def write_log(path: str, world, data, config: SignalsConfig, seed: int, result, 
     states, actions, rows = (part[0] for part in result.log)
     header = {"format": LOG_FORMAT, "version": 1, "task": world.spec, "signals": data.spec, "seed": seed, "run": run,
               "config": config.describe()}
-    with open(path, "w") as f:
+    with open(make_parent(path), "x") as f:  # never over a file (the command refused one first)
         f.write(json.dumps(header) + "\n")
         for t in range(len(states)):
             if rows[t] < 0:  # a calibration step

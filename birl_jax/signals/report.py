@@ -11,6 +11,7 @@ import warnings
 
 import numpy as np
 
+from birl_jax.paths import make_parent
 from birl_jax.report import paired_event_steps
 from birl_jax.signals.datasets import parse_synthetic
 from birl_jax.signals.planners import LEGACY_PLANNERS
@@ -244,5 +245,5 @@ def _save(fig, path: str, title: str) -> None:
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(make_parent(path), dpi=110)
     plt.close(fig)

@@ -156,7 +156,7 @@ def test_run_and_sweep_commands(tmp_path, capsys):
     assert main(["run", "--task", "gridworld:3", "--signals", EASY, "--planner", "teleport"]) == 2
     assert "planner must be one of random, greedy, epsilon-greedy" in capsys.readouterr().err
 
-    out = tmp_path / "sweep"
+    out = tmp_path / "runs" / "sweep"  # the folders made, as mkdir -p would
     args = ["sweep", "--task", "gridworld:3", "--signals", EASY, "--runs", "3", "--steps", "30", "--chunk-runs", "2",
             "--likelihoods", "matching,simple", "--out", str(out)]
     assert main(args) == 0
@@ -186,13 +186,18 @@ def test_run_and_sweep_commands(tmp_path, capsys):
     assert len(rows) == 2 and set(rows[0]) >= {"first_target", "tasks_right", "tasks_wrong", "wrong_total"}
     assert rows[0]["first_target"]["right"] <= rows[0]["first_target"]["reached"] <= 3
     assert main(["summary", str(out)]) == 0 and "first target" in capsys.readouterr().out
-    assert main(["plot", str(out), "--out", str(tmp_path / "sweep.png")]) == 0
-    assert (tmp_path / "sweep.png").stat().st_size > 1000
+    assert main(["plot", str(out), "--out", str(tmp_path / "figures" / "sweep.png")]) == 0
+    assert (tmp_path / "figures" / "sweep.png").stat().st_size > 1000
 
 
 def test_a_logged_session_replays_to_the_run_s_posterior(tmp_path, capsys, easy):
-    log = tmp_path / "session.jsonl"
-    assert main(["run", "--task", "gridworld:3", "--signals", EASY, "--steps", "30", "--log", str(log)]) == 0
+    log = tmp_path / "logs" / "today" / "session.jsonl"  # its folders made, as mkdir -p would
+    run = ["run", "--task", "gridworld:3", "--signals", EASY, "--steps", "30", "--log", str(log)]
+    assert main(run) == 0
+    written = log.read_text()
+    assert main(run) == 2  # never overwritten
+    assert f"--log: {log} exists; a session log is never overwritten" in capsys.readouterr().err
+    assert log.read_text() == written
     lines = log.read_text().splitlines()
     assert json.loads(lines[0])["format"] == "birl_jax.signals.session" and len(lines) == 31
     step = json.loads(lines[5])
