@@ -14,6 +14,8 @@ A sweep runs every (profile, strategy) condition over runs
   temporary file, then a rename) as soon as it is computed, so a sweep killed
   at any moment loses at most the chunks in flight. ``read_diagnostics``
   assembles the logs and diagnostics, so a lock-in can be studied without a rerun.
+- ``.lock``: held (``fcntl.flock``) by the sweep writing the folder, with its process id and host; a second
+  writer is refused naming them, and a lock left by a process that died is taken over (said on stderr).
 - ``metrics.npz`` (one array ``[conditions, runs, steps + 1]`` per metric) and
   ``conditions.json``, assembled from the chunk files at the end, so a resumed
   sweep and an uninterrupted one write the same bytes.
@@ -26,10 +28,13 @@ hosts; each process writes the rows its devices computed.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import json
 import os
 import re
+import socket
 import sys
 import time
 import zipfile
@@ -57,6 +62,7 @@ _NOT_IDENTITY = ("chunk_runs", "versions", "device", "devices", "processes", "wa
                 "merged_from")
 _FINAL = "info_final_"  # the chunk arrays of a run's final belief ([runs, ...], not per step)
 _CHUNK = re.compile(r"c(\d{3})_r(\d{6})-(\d{6})\.npz")
+LOCK_NAME = ".lock"
 
 
 class SweepError(ValueError):
@@ -258,9 +264,48 @@ def run_conditions(out: str, family: Family, identity: dict[str, Any], work: Seq
     and its diagnostics (``info_`` + each ``info`` field).
 
     Raises:
-      SweepError: before any work, if ``out`` holds a sweep and ``resume`` is off, or one of another identity.
+      SweepError: before any work, if ``out`` holds a sweep and ``resume`` is off, or one of another identity,
+        or another sweep is writing it.
     """
-    identity = {"kind": family.kind, **identity}
+    with _writer_lock(out):
+        return _run_conditions(out, family, {"kind": family.kind, **identity}, work, chunk_runs, resume, progress)
+
+
+@contextlib.contextmanager
+def _writer_lock(out: str):
+    """``out`` held by this sweep while it writes (process 0 holds ``out/.lock`` for all of a multi-process
+    sweep): a second writer is refused naming the holder; a lock whose holder died (the kernel released it, its
+    note stayed) is taken over, said."""
+    if jax.process_index() != 0:
+        yield
+        return
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, LOCK_NAME), "a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "a process that has just started"
+            raise SweepError(f"--out: {out} is being written by another sweep ({holder}); wait for it to end, "
+                             "or choose another folder") from None
+        handle.seek(0)
+        previous = handle.read().strip()
+        if previous:
+            print(f"birl-jax sweep: {out} was held by a sweep that did not end ({previous}): taken over",
+                  file=sys.stderr)
+        handle.truncate(0)
+        handle.write(f"pid {os.getpid()} on {socket.gethostname()}, since {time.strftime('%Y-%m-%d %H:%M:%S')}")
+        handle.flush()
+        try:
+            yield
+        finally:
+            handle.truncate(0)  # ended: no note for the next writer (the kernel releases the lock on close)
+            handle.flush()
+
+
+def _run_conditions(out: str, family: Family, identity: dict[str, Any], work: Sequence[ConditionWork],
+                    chunk_runs: int | None, resume: bool, progress: Callable[[int, int], None] | None):
+    """``run_conditions``' work, with the folder held."""
     first_run, runs = identity["first_run"], identity["runs"]
     stored, chunk_runs = _check_folder(out, identity, resume, chunk_runs, work[0].runner.multiple)
     document = {**identity, "chunk_runs": chunk_runs, **_machine()}

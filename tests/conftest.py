@@ -104,10 +104,9 @@ def pytest_terminal_summary(terminalreporter):
                                 "to the reference commit's)")
 
 
-def kill_after_first_chunk(process, out: str, timeout: float = 300.0) -> None:
-    """SIGKILL a sweep's ``process`` as soon as its first chunk file lands in ``out/chunks`` (what a crash
-    mid-sweep leaves), then reap it."""
-    import signal
+def wait_for_first_chunk(process, out: str, timeout: float = 300.0) -> None:
+    """Return as soon as a sweep's ``process`` has written its first chunk file in ``out/chunks`` (it must still
+    be running)."""
     import time
 
     chunks, deadline = os.path.join(out, "chunks"), time.monotonic() + timeout
@@ -115,5 +114,13 @@ def kill_after_first_chunk(process, out: str, timeout: float = 300.0) -> None:
         assert process.poll() is None, process.stdout.read()
         assert time.monotonic() < deadline, f"no chunk within {timeout:.0f} s"
         time.sleep(0.02)
+
+
+def kill_after_first_chunk(process, out: str, timeout: float = 300.0) -> None:
+    """SIGKILL a sweep's ``process`` as soon as its first chunk file lands in ``out/chunks`` (what a crash
+    mid-sweep leaves), then reap it."""
+    import signal
+
+    wait_for_first_chunk(process, out, timeout)
     process.send_signal(signal.SIGKILL)
     process.wait()

@@ -17,7 +17,7 @@ from birl_jax.learner import LearnerConfig, StepInfo
 from birl_jax.metrics import METRIC_NAMES
 from birl_jax.sweep import LOG_NAMES, differing_fields, read_diagnostics, sweep_identity
 from birl_jax.tasks import chain
-from tests.conftest import kill_after_first_chunk
+from tests.conftest import kill_after_first_chunk, wait_for_first_chunk
 
 TINY = ["--n-reward", "20", "--reward-moves", "4", "--n-tables", "16", "--n-unknown", "2"]
 SWEEP = ["sweep", "--task", "chain", "--profiles", "3", "--strategies", "active,random", "--steps", "40",
@@ -91,7 +91,7 @@ def test_chunks_keep_the_logs_and_step_diagnostics(reference):
     np.testing.assert_array_equal(log[1], diagnostics["log_actions"][1, 2:4])
 
 
-def test_killed_sweep_resumes_to_the_same_metrics(reference, tmp_path):
+def test_killed_sweep_resumes_to_the_same_metrics(reference, tmp_path, capsys):
     out = str(tmp_path / "killed")
     # Eight chunks of one run (chunking never changes a number); the second needs the random-query
     # program, so a kill right after the first chunk file lands mid-way.
@@ -102,10 +102,25 @@ def test_killed_sweep_resumes_to_the_same_metrics(reference, tmp_path):
     with open(os.path.join(chunks, "c001_r000003-000004.npz.tmp999"), "wb") as f:
         f.write(b"half a file")  # what a kill during a write leaves
     assert main([*SWEEP, "--runs", "4", "--chunk-runs", "1", "--out", out]) == 2  # no --resume: refused
+    assert "was held by a sweep that did not end (pid" in capsys.readouterr().err  # the dead one's lock, taken
     assert main([*SWEEP, "--runs", "4", "--out", out, "--resume"]) == 0
+    assert "did not end" not in capsys.readouterr().err  # released by the refused one
     _assert_same_metrics(reference, out)
     assert not [n for n in os.listdir(chunks) if ".tmp" in n]
     assert json.loads(open(os.path.join(out, "config.json")).read())["resumed"] is True
+
+
+def test_a_second_writer_is_refused_while_a_sweep_writes(reference, tmp_path, capsys):
+    """Two sweeps on one folder at once: the second is refused in one line naming the first's process, and the
+    first's results are whole."""
+    out = str(tmp_path / "busy")
+    first = _subprocess([*SWEEP, "--runs", "4", "--chunk-runs", "1", "--out", out])
+    wait_for_first_chunk(first, out)
+    assert main([*SWEEP, "--runs", "4", "--chunk-runs", "1", "--out", out, "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"is being written by another sweep (pid {first.pid} on " in err[0], err
+    assert first.wait(timeout=300) == 0, first.stdout.read()
+    _assert_same_metrics(reference, out)
 
 
 def test_resume_refuses_another_config_naming_the_fields(reference, tmp_path, capsys):
