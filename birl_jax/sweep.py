@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import fcntl
+import hashlib
 import json
 import os
 import re
@@ -51,7 +52,7 @@ from birl_jax.metrics import METRIC_NAMES
 from birl_jax.runner import Runner, make_runner, run_local
 from birl_jax.teacher import pure_mixture
 
-__all__ = ["ConditionWork", "LOG_NAMES", "SweepError", "differing_fields", "merge_sweeps", "read_chunks",
+__all__ = ["ConditionWork", "LOG_NAMES", "SweepError", "differing_fields", "input_digest", "merge_sweeps", "read_chunks",
            "read_diagnostics", "read_partial", "read_sweep", "run_conditions", "run_sweep", "sweep_conditions",
            "sweep_identity", "write_metrics"]
 
@@ -107,6 +108,25 @@ def differing_fields(a: Any, b: Any, prefix: str = "") -> list[str]:
                 out.extend(differing_fields(a[key], b[key], path))
         return out
     return [] if a == b else [prefix or "(value)"]
+
+
+def input_digest(*arrays: np.ndarray) -> str:
+    """The SHA-256 of arrays' contents (dtype, shape and bytes): an input file named by what it holds, so that a
+    sweep's ``inputs`` (``{spec: digest}``) tell on ``--resume`` a file changed at the same path."""
+    digest = hashlib.sha256()
+    for array in arrays:
+        array = np.ascontiguousarray(array)
+        digest.update(f"{array.dtype.str}{array.shape}".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
+
+
+def _changed_inputs(stored: dict, identity: dict) -> list[str]:
+    """The inputs (specs) whose digest differs between a stored sweep and this one (both must list them)."""
+    before, now = stored.get("inputs"), identity.get("inputs")
+    if not isinstance(before, dict) or not isinstance(now, dict):
+        return []
+    return [spec for spec in now if spec in before and before[spec] != now[spec]]
 
 
 def _describe_difference(stored: dict, new: dict, fields: list[str]) -> str:
@@ -367,6 +387,10 @@ def _check_folder(out: str, identity: dict, resume: bool, chunk_runs: int | None
         if not resume:
             raise SweepError(f"--out: {out} already holds a sweep (config.json); pass --resume to continue it, "
                              "or choose another folder")
+        changed = _changed_inputs(stored, identity)
+        if changed:
+            raise SweepError(f"--resume: {', '.join(changed)} changed since the sweep in {out} began (its content's "
+                             "SHA-256 differs): its runs would mix two inputs; sweep into another folder")
         fields = differing_fields(sweep_identity(stored), identity)
         if fields:
             raise SweepError(f"--resume: the sweep in {out} has another configuration: "

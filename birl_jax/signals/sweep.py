@@ -22,7 +22,7 @@ from birl_jax.runner import Runner, runner_of
 from birl_jax.signals.datasets import SignalSet
 from birl_jax.signals.session import SignalsConfig, make_signals_run
 from birl_jax.signals.worlds import World
-from birl_jax.sweep import ConditionWork, run_conditions
+from birl_jax.sweep import ConditionWork, input_digest, run_conditions
 
 __all__ = ["SIGNAL_LOG_NAMES", "make_conditions", "planner_condition", "run_signals_sweep", "signals_runner"]
 
@@ -72,7 +72,8 @@ def run_signals_sweep(world: World | Sequence[World], data: SignalSet | Sequence
     condition then names its ``signals``).
 
     Raises ``birl_jax.sweep.SweepError`` before any work if ``out`` holds a sweep and ``resume`` is off, or
-    one of another configuration (the differing fields named).
+    one of another configuration (the differing fields named), or of inputs whose content changed since (the
+    identity's ``inputs``: each world's and signal set's ``input_digest``, by spec).
     """
     worlds = {w.spec: w for w in ([world] if isinstance(world, World) else world)}
     sets = {d.spec: d for d in ([data] if isinstance(data, SignalSet) else data)}
@@ -81,7 +82,9 @@ def run_signals_sweep(world: World | Sequence[World], data: SignalSet | Sequence
                                          dataclasses.replace(config, **{k: v for k, v in condition.items()
                                                                         if k != "task"})))
             for condition in conditions]
-    identity = {"task": ",".join(worlds), "signals": " | ".join(sets), "conditions": conditions,
+    inputs = {**{spec: input_digest(w.next_state, w.optimal, w.goals) for spec, w in worlds.items()},
+              **{spec: input_digest(d.signals, d.meanings) for spec, d in sets.items()}}
+    identity = {"task": ",".join(worlds), "signals": " | ".join(sets), "inputs": inputs, "conditions": conditions,
                 "first_run": first_run, "runs": runs, "steps": config.steps, "seed": seed,
                 "signals_config": {k: v for k, v in config.describe().items() if k not in conditions[0]}}
     return run_conditions(out, SIGNALS, identity, work, chunk_runs=chunk_runs, resume=resume, progress=progress)

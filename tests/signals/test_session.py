@@ -213,6 +213,25 @@ def test_a_logged_session_replays_to_the_run_s_posterior(tmp_path, capsys, easy)
     assert "--log: only a world task" in capsys.readouterr().err
 
 
+def test_resume_refuses_a_signal_file_changed_on_disk(tmp_path, capsys, easy):
+    """The sweep stores its inputs' content digests: a resume with the same file goes on, one after the file at
+    the same path changed is refused in one line naming it (its runs would mix two datasets)."""
+    recorded = tmp_path / "recorded.npz"
+    np.savez(recorded, X=easy.signals, Y=easy.meanings + 1)
+    out = tmp_path / "sweep"
+    args = ["sweep", "--task", "gridworld:3", "--signals", str(recorded), "--runs", "2", "--steps", "20",
+            "--out", str(out)]
+    assert main(args) == 0
+    inputs = json.loads((out / "config.json").read_text())["inputs"]
+    assert sorted(inputs) == sorted(["gridworld:3", str(recorded)]) and all(len(d) == 64 for d in inputs.values())
+    assert main([*args, "--resume"]) == 0
+    capsys.readouterr()
+    np.savez(recorded, X=easy.signals[::-1], Y=easy.meanings[::-1] + 1)  # another recording, the same path
+    assert main([*args, "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"--resume: {recorded} changed since the sweep in {out} began" in err[0], err
+
+
 def test_a_damaged_chunk_is_set_aside_and_redone(tmp_path, capsys):
     out = tmp_path / "sweep"
     args = ["sweep", "--task", "gridworld:3", "--signals", EASY, "--runs", "4", "--steps", "20", "--chunk-runs", "2",
