@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from birl_jax.cli import main
+from birl_jax.cli.options import counted
 from birl_jax.exact import exact_posterior
 from birl_jax.session import read_session
 
@@ -99,6 +100,10 @@ def test_a_toml_seed_of_the_wrong_type_is_named(tmp_path, capsys):
     config.write_text("seed = 1.5\n")
     assert main(["run", "--task", "chain", "--config", str(config)]) == 2
     assert "--seed: must be an integer in 0..4294967295, got 1.5" in capsys.readouterr().err
+
+
+def test_counts_name_their_noun_in_the_singular_once():
+    assert [counted(n, "condition") for n in (0, 1, 2)] == ["0 conditions", "1 condition", "2 conditions"]
 
 
 def test_output_paths_are_checked_before_any_work(tmp_path, capsys):

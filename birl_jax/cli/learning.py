@@ -10,6 +10,7 @@ from birl_jax.cli.options import (
     add_size_options,
     add_task_options,
     config_from,
+    counted,
     integer,
     non_negative_int,
     output_file,
@@ -221,7 +222,8 @@ def sweep_particle(args, options: dict) -> int:
                                resume=args.resume, progress=Progress(config.steps))
     if jax.process_index() == 0:
         shape = next(iter(metrics.values())).shape
-        print(f"wrote {options['out']}/metrics.npz ({shape[0]} conditions x {shape[1]} runs x {shape[2]} steps)")
+        print(f"wrote {options['out']}/metrics.npz ({counted(shape[0], 'condition')} x {counted(shape[1], 'run')} x "
+              f"{shape[2]} steps)")
         print_impossible(options["out"])
     return 0
 

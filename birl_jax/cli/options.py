@@ -73,6 +73,11 @@ def seed_of(options: dict, field: str = "seed") -> int:
     return require_integer(f"{flag_of(field)}:", options.get(field), low=0, high=MAX_SEED, error=UsageError)
 
 
+def counted(count: int, noun: str) -> str:
+    """``"1 condition"``, ``"2 conditions"``: a count and its noun, plural unless one."""
+    return f"{count} {noun}" + ("" if count == 1 else "s")
+
+
 def _makeable(flag: str, folder: str) -> None:
     """Refuse ``folder`` unless it exists or can be made: its deepest existing ancestor a writable folder."""
     import os

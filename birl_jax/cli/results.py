@@ -6,7 +6,15 @@ import argparse
 import json
 import math
 
-from birl_jax.cli.options import Command, UsageError, non_negative_int, output_file, parse_list, resolve
+from birl_jax.cli.options import (
+    Command,
+    UsageError,
+    counted,
+    non_negative_int,
+    output_file,
+    parse_list,
+    resolve,
+)
 from birl_jax.progress import working
 
 __all__ = ["plot_particle", "register", "summary_particle"]
@@ -168,7 +176,7 @@ def _cmd_merge(args) -> int:
     except SweepError as err:
         raise UsageError(str(err)) from None
     shape = next(iter(metrics.values())).shape
-    print(f"wrote {args.out}/metrics.npz ({shape[0]} conditions x {shape[1]} runs "
+    print(f"wrote {args.out}/metrics.npz ({counted(shape[0], 'condition')} x {counted(shape[1], 'run')} "
           f"{config.get('first_run', 0)}..{config.get('first_run', 0) + shape[1] - 1} x {shape[2]} steps)")
     return 0
 

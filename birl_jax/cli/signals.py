@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import os
 
-from birl_jax.cli.options import UsageError, config_from, integer, parse_list, usage_error
+from birl_jax.cli.options import UsageError, config_from, counted, integer, parse_list, usage_error
 from birl_jax.cli.runtime import start_distributed, use_cpu_devices
 from birl_jax.progress import working
 
@@ -172,7 +172,8 @@ def sweep_signals(args, options: dict) -> int:
                                     first_run=options["first_run"], chunk_runs=chunk, resume=args.resume,
                                     progress=Progress(steps))
     shape = metrics["tasks_right"].shape
-    print(f"wrote {options['out']}/metrics.npz ({shape[0]} conditions x {shape[1]} runs x {shape[2]} steps)")
+    print(f"wrote {options['out']}/metrics.npz ({counted(shape[0], 'condition')} x {counted(shape[1], 'run')} x "
+          f"{shape[2]} steps)")
     return 0
 
 

@@ -62,7 +62,7 @@ def check_signals(signals, labels, num_meanings: int, spec: str) -> SignalSet:
                            if np.issubdtype(signals.dtype, np.number) else f"{where} X is not numeric")
     if not np.issubdtype(labels.dtype, np.number) or not np.all(labels == np.round(labels)):
         raise SignalsError(f"{where} Y must hold integer labels 1..{num_meanings}")
-    present = set(np.unique(labels).astype(int))
+    present = {int(label) for label in np.unique(labels)}  # plain ints: the message prints 0, not np.int64(0)
     if not present <= set(range(1, num_meanings + 1)):
         raise SignalsError(f"{where} labels {sorted(present)} do not fit the frame's {num_meanings} meanings "
                            f"(allowed: 1..{num_meanings})")

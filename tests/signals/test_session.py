@@ -62,7 +62,7 @@ def test_a_quality_sweep_has_one_condition_per_range_and_plots_the_curve(tmp_pat
 
 
 @pytest.mark.parametrize("arrays, message", [
-    ({"X": np.zeros((20, 2)), "Y": np.repeat([1, 3], 10)}, "do not fit the frame's 2 meanings"),
+    ({"X": np.zeros((20, 2)), "Y": np.repeat([1, 3], 10)}, "labels \\[1, 3\\] do not fit the frame's 2 meanings"),
     ({"X": np.zeros((20, 2)), "Y": np.repeat([1, 2], 9)}, "X must be \\[n, d\\] and Y \\[n\\]"),
     ({"X": np.full((20, 2), np.nan), "Y": np.repeat([1, 2], 10)}, "NaN"),
     ({"X": np.zeros((6, 2)), "Y": np.asarray([1, 1, 1, 1, 1, 2])}, "too few signals"),
