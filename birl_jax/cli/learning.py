@@ -17,6 +17,7 @@ from birl_jax.cli.options import (
     output_folder,
     parse_list,
     positive_int,
+    refuse_other_groups,
     resolve,
     seed_int,
     seed_of,
@@ -43,6 +44,21 @@ _TEACHER_FOLLOWS = {"teacher_epsilon": "epsilon"}
 
 PARTICLE_GROUP = "the particle learner (--task chain, grid or object_collecting)"
 SIGNALS_GROUP = "the signals learner (--task gridworld:N, pick_and_place, a world .npz, with --signals)"
+
+
+# Each family's --help group, and the flags of the other group it reads too: --batch-runs (both learners, by
+# design), and a world task's --strategy / --strategies, which it refuses itself with a pointer to --planner.
+_FAMILY_GROUPS = {"particle": PARTICLE_GROUP, "signals": SIGNALS_GROUP}
+_ALSO_READ = {"signals": {"batch_runs", "strategy", "strategies"}}
+
+
+def _family_of_flags(args, options: dict):
+    """The family ``--task`` names, once no flag of the other family's group was given (its learner would
+    ignore it without a word)."""
+    family = family_of_task(options.get("task"))
+    where = f"the {family.kind} learner that --task {options.get('task')} runs"
+    refuse_other_groups(args, _FAMILY_GROUPS[family.kind], where, _ALSO_READ.get(family.kind, set()))
+    return family
 
 
 def add_learning_options(command: Command) -> None:
@@ -101,7 +117,8 @@ def _cmd_run(args) -> int:
     options["seed"] = seed_of(options)
     output_file("--plot", args.plot, ".png")
     output_file("--log", args.log)
-    return family_of_task(options.get("task")).commands().run(args, options)
+    family = _family_of_flags(args, options)
+    return family.commands().run(args, options)
 
 
 def run_particle(args, options: dict) -> int:
@@ -190,8 +207,9 @@ def _cmd_sweep(args) -> int:
     output_folder("--out", options["out"])
     options["seed"] = seed_of(options)
     integer(options, "first_run", low=0)
+    family = _family_of_flags(args, options)
     try:
-        return family_of_task(options.get("task")).commands().sweep(args, options)
+        return family.commands().sweep(args, options)
     except ValueError as err:  # a folder that cannot be used as asked, in any family's sweep
         from birl_jax.sweep import SweepError
 

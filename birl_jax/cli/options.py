@@ -23,7 +23,7 @@ __all__ = ["MAX_SEED", "Command", "UsageError", "add_size_options", "add_task_op
            "non_negative_int", "output_file", "output_folder", "parse_list", "positive_int", "resolve", "seed_int", "seed_of", "task_from",
            "usage_error"]
 
-_BOOKKEEPING = ("handler", "command", "defaults", "config", "config_keys", "fields", "overrides")
+_BOOKKEEPING = ("handler", "command", "defaults", "config", "config_keys", "fields", "overrides", "groups")
 
 
 class UsageError(ValueError):
@@ -146,8 +146,10 @@ class Command:
         self.config_keys: set[str] = set()  # the options a --config file may set
         self.fields: dict[str, dataclasses.Field] = {}  # the options that are config fields, by dest
         self.overrides: dict[str, Any] = {}  # this command's own defaults of config fields, by dest
+        self.groups: dict[str, str | None] = {}  # each option's --help group (None: shared), by dest
+        self._title: str | None = None
         self.parser.set_defaults(handler=handler, defaults=self.defaults, config_keys=self.config_keys,
-                                 fields=self.fields, overrides=self.overrides)
+                                 fields=self.fields, overrides=self.overrides, groups=self.groups)
 
     def add(self, *flags: str, default=None, help: str, type=str, dest: str | None = None, in_file: bool = True,
             default_text: str | None = None, **kwargs) -> None:
@@ -155,6 +157,7 @@ class Command:
         dest = dest or flags[0].lstrip("-").replace("-", "_")
         type = finite_float if type is float else type  # every float option finite, in one place
         self.defaults[dest] = default
+        self.groups[dest] = self._title
         if in_file:
             self.config_keys.add(dest)
         shown = default_text if default_text is not None else _shown(default)
@@ -164,6 +167,7 @@ class Command:
     def group(self, title: str | None, description: str | None = None) -> None:
         """Put the options added from now on under ``title`` in ``--help`` (None: back to the ungrouped ones)."""
         self._target = self.parser if title is None else self.parser.add_argument_group(title, description)
+        self._title = title
 
     def add_fields(self, cls, *, defaults: dict | None = None) -> None:
         """A flag per option field of the config dataclass ``cls`` (``defaults``: this command's own)."""
@@ -178,6 +182,7 @@ class Command:
 
     def flag(self, *flags: str, help: str) -> None:
         """A switch (off by default)."""
+        self.groups[flags[0].lstrip("-").replace("-", "_")] = self._title
         self._target.add_argument(*flags, action="store_true", help=help)
 
 
@@ -202,6 +207,21 @@ def _file_options(path, allowed: set[str]) -> dict:
         raise UsageError(f"--config: unknown option(s) {', '.join(unknown)} in {path}; "
                          f"allowed: {', '.join(sorted(allowed))}")
     return options
+
+
+def given_options(args) -> set[str]:
+    """The options (dests) a user gave: on the command line or in the ``--config`` file."""
+    on_line = {key for key, value in vars(args).items() if key not in _BOOKKEEPING and value not in (None, False)}
+    return on_line | set(_file_options(getattr(args, "config", None), args.config_keys))
+
+
+def refuse_other_groups(args, own: str, where: str, allowed: set[str] = frozenset()) -> None:
+    """Refuse, in one line, a given option of another ``--help`` group than ``own`` (shared ones, group None,
+    and ``allowed`` pass): a flag the command's learner would silently ignore. ``where``: why ``own`` applies."""
+    for dest in sorted(given_options(args) - set(allowed)):
+        group = args.groups.get(dest)
+        if group is not None and group != own:
+            raise UsageError(f"--{dest.replace('_', '-')}: an option of {group}, not used by {where}; drop it")
 
 
 def resolve(args, defaults: dict | None = None) -> dict:
