@@ -61,6 +61,10 @@ def test_a_flag_of_the_other_family_is_refused_naming_it(tmp_path, capsys, comma
     assert not (tmp_path / "sweep").exists()
 
 
+def test_a_zero_is_a_value_given():
+    assert main(["run", "--task", "chain", "--calibration", "0"]) == 2
+
+
 def test_the_config_file_is_held_to_the_same_rule(tmp_path, capsys):
     config = tmp_path / "run.toml"
     config.write_text('n_reward = 50\n')

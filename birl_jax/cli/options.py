@@ -211,7 +211,8 @@ def _file_options(path, allowed: set[str]) -> dict:
 
 def given_options(args) -> set[str]:
     """The options (dests) a user gave: on the command line or in the ``--config`` file."""
-    on_line = {key for key, value in vars(args).items() if key not in _BOOKKEEPING and value not in (None, False)}
+    on_line = {key for key, value in vars(args).items()
+               if key not in _BOOKKEEPING and value is not None and value is not False}  # 0 is given, False not
     return on_line | set(_file_options(getattr(args, "config", None), args.config_keys))
 
 
