@@ -10,7 +10,6 @@ from birl_jax.cli.options import (
     add_size_options,
     add_task_options,
     config_from,
-    counted,
     integer,
     non_negative_int,
     output_file,
@@ -21,6 +20,7 @@ from birl_jax.cli.options import (
     resolve,
     seed_int,
     seed_of,
+    sweep_written,
     task_from,
 )
 from birl_jax.cli.runtime import start_distributed, use_cpu_devices
@@ -56,8 +56,9 @@ def _family_of_flags(args, options: dict):
     """The family ``--task`` names, once no flag of the other family's group was given (its learner would
     ignore it without a word)."""
     family = family_of_task(options.get("task"))
-    where = f"the {family.kind} learner that --task {options.get('task')} runs"
-    refuse_other_groups(args, _FAMILY_GROUPS[family.kind], where, _ALSO_READ.get(family.kind, set()))
+    if family.kind in _FAMILY_GROUPS:  # a family registered elsewhere has no group here: its commands check
+        where = f"the {family.kind} learner that --task {options.get('task')} runs"
+        refuse_other_groups(args, _FAMILY_GROUPS[family.kind], where, _ALSO_READ.get(family.kind, set()))
     return family
 
 
@@ -239,9 +240,7 @@ def sweep_particle(args, options: dict) -> int:
                                out=options["out"], first_run=options["first_run"], chunk_runs=chunk,
                                resume=args.resume, progress=Progress(config.steps))
     if jax.process_index() == 0:
-        shape = next(iter(metrics.values())).shape
-        print(f"wrote {options['out']}/metrics.npz ({counted(shape[0], 'condition')} x {counted(shape[1], 'run')} x "
-              f"{shape[2]} steps)")
+        print(sweep_written(options["out"], next(iter(metrics.values())).shape))
         print_impossible(options["out"])
     return 0
 

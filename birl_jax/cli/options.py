@@ -78,6 +78,12 @@ def counted(count: int, noun: str) -> str:
     return f"{count} {noun}" + ("" if count == 1 else "s")
 
 
+def sweep_written(out: str, shape: tuple[int, ...]) -> str:
+    """What a sweep command prints at its end, of its metrics' ``shape`` ``[conditions, runs, steps + 1]``."""
+    runs = f"{counted(shape[0], 'condition')} x {counted(shape[1], 'run')}"
+    return f"wrote {out}/metrics.npz ({runs} x {shape[2]} steps)"
+
+
 def _makeable(flag: str, folder: str) -> None:
     """Refuse ``folder`` unless it exists or can be made: its deepest existing ancestor a writable folder."""
     import os

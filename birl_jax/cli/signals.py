@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import os
 
-from birl_jax.cli.options import UsageError, config_from, counted, integer, parse_list, usage_error
+from birl_jax.cli.options import UsageError, config_from, integer, parse_list, sweep_written, usage_error
 from birl_jax.cli.runtime import start_distributed, use_cpu_devices
 from birl_jax.progress import working
 
@@ -171,9 +171,7 @@ def sweep_signals(args, options: dict) -> int:
                                     runs=runs, seed=options["seed"], out=options["out"],
                                     first_run=options["first_run"], chunk_runs=chunk, resume=args.resume,
                                     progress=Progress(steps))
-    shape = metrics["tasks_right"].shape
-    print(f"wrote {options['out']}/metrics.npz ({counted(shape[0], 'condition')} x {counted(shape[1], 'run')} x "
-          f"{shape[2]} steps)")
+    print(sweep_written(options["out"], metrics["tasks_right"].shape))
     return 0
 
 
