@@ -17,8 +17,8 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
 # Programs of every size: the two xdist workers and the subprocesses compile many of the same small ones (5 % of
 # the CPU time on the eager-heavy files, measured cold; docs/performance.md).
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-# The suite's time is mostly XLA compiling small programs: without LLVM's optimisation passes a tiny chain
-# sweep compiles with 30 % less CPU (docs/performance.md). The numbers are the same to the rounding, not to
+# The suite's time is mostly XLA compiling small programs: without most of XLA's optimisations a tiny chain
+# sweep takes 28-30 % less CPU (docs/performance.md). The numbers are the same to the rounding, not to
 # the bit: tests/test_bit_identity.py compares the default compilation, what a user runs, in subprocesses.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 

@@ -101,13 +101,17 @@ def fingerprint_id(fingerprint: dict) -> str:
 DEFAULT_COMPILATION = {"JAX_DISABLE_MOST_OPTIMIZATIONS": "0"}
 
 
+def _metrics(out: str) -> dict[str, np.ndarray]:
+    with np.load(os.path.join(out, "metrics.npz")) as data:
+        return dict(data)
+
+
 def _sweep(name: str, out: str) -> dict[str, np.ndarray]:
     """Case ``name``'s metrics, swept in this process (the recorder's, run with ``DEFAULT_COMPILATION``)."""
     from birl_jax.cli import main
 
     assert main(["sweep", *CASES[name], *COMMON, "--out", out]) == 0
-    with np.load(os.path.join(out, "metrics.npz")) as data:
-        return dict(data)
+    return _metrics(out)
 
 
 def _sweep_compiled_by_default(name: str, out: str) -> dict[str, np.ndarray]:
@@ -115,8 +119,7 @@ def _sweep_compiled_by_default(name: str, out: str) -> dict[str, np.ndarray]:
     done = subprocess.run([sys.executable, "-m", "birl_jax.cli", "sweep", *CASES[name], *COMMON, "--out", out],
                           env={**os.environ, **DEFAULT_COMPILATION}, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-3000:]
-    with np.load(os.path.join(out, "metrics.npz")) as data:
-        return dict(data)
+    return _metrics(out)
 
 
 def _fixture_is_current(folder: str, fingerprint: dict) -> bool:

@@ -61,8 +61,9 @@ def test_a_flag_of_the_other_family_is_refused_naming_it(tmp_path, capsys, comma
     assert not (tmp_path / "sweep").exists()
 
 
-def test_a_zero_is_a_value_given():
+def test_a_zero_is_a_value_given(capsys):
     assert main(["run", "--task", "chain", "--calibration", "0"]) == 2
+    assert "--calibration: an option of the signals learner" in capsys.readouterr().err
 
 
 def test_the_config_file_is_held_to_the_same_rule(tmp_path, capsys):

@@ -187,7 +187,9 @@ def test_merge_of_disjoint_run_ranges_equals_one_sweep(reference, tmp_path, caps
     active = [*SWEEP, "--strategies", "active", "--chunk-runs", "2"]  # the reference's program: no compilation
     assert main([*active, "--runs", "1", "--out", first]) == 0
     assert main([*active, "--runs", "3", "--first-run", "1", "--out", second]) == 0
+    capsys.readouterr()
     assert main(["merge", second, first, "--out", merged]) == 0
+    assert f"wrote {merged}/metrics.npz (1 condition x 4 runs 0..3 x 41 steps)" in capsys.readouterr().out
     _assert_same_metrics(reference, merged, conditions=slice(0, 1))  # condition 0: profile 3, active
     config = json.loads(open(os.path.join(merged, "config.json")).read())
     assert (config["first_run"], config["runs"]) == (0, 4) and config["merged_from"] == [first, second]

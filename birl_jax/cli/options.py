@@ -78,9 +78,12 @@ def counted(count: int, noun: str) -> str:
     return f"{count} {noun}" + ("" if count == 1 else "s")
 
 
-def sweep_written(out: str, shape: tuple[int, ...]) -> str:
-    """What a sweep command prints at its end, of its metrics' ``shape`` ``[conditions, runs, steps + 1]``."""
+def sweep_written(out: str, shape: tuple[int, ...], first_run: int | None = None) -> str:
+    """What a sweep command prints at its end, of its metrics' ``shape`` ``[conditions, runs, steps + 1]`` (with
+    ``first_run``, the runs' range too: ``merge``'s)."""
     runs = f"{counted(shape[0], 'condition')} x {counted(shape[1], 'run')}"
+    if first_run is not None:
+        runs += f" {first_run}..{first_run + shape[1] - 1}"
     return f"wrote {out}/metrics.npz ({runs} x {shape[2]} steps)"
 
 
@@ -142,6 +145,11 @@ def non_negative_int(text: str) -> int:
     return value
 
 
+def _dest_of(flags: tuple[str, ...]) -> str:
+    """argparse's destination of an option named ``flags``: ``--n-reward`` -> ``n_reward``."""
+    return flags[0].lstrip("-").replace("-", "_")
+
+
 class Command:
     """One subcommand's parser, with each option's default recorded once (``defaults``) and shown in its help."""
 
@@ -160,7 +168,7 @@ class Command:
     def add(self, *flags: str, default=None, help: str, type=str, dest: str | None = None, in_file: bool = True,
             default_text: str | None = None, **kwargs) -> None:
         """A command option: argparse sees default None; ``default`` is its one default (``resolve``)."""
-        dest = dest or flags[0].lstrip("-").replace("-", "_")
+        dest = dest or _dest_of(flags)
         type = finite_float if type is float else type  # every float option finite, in one place
         self.defaults[dest] = default
         self.groups[dest] = self._title
@@ -188,7 +196,7 @@ class Command:
 
     def flag(self, *flags: str, help: str) -> None:
         """A switch (off by default)."""
-        self.groups[flags[0].lstrip("-").replace("-", "_")] = self._title
+        self.groups[_dest_of(flags)] = self._title
         self._target.add_argument(*flags, action="store_true", help=help)
 
 

@@ -9,11 +9,11 @@ import math
 from birl_jax.cli.options import (
     Command,
     UsageError,
-    counted,
     non_negative_int,
     output_file,
     parse_list,
     resolve,
+    sweep_written,
 )
 from birl_jax.progress import working
 
@@ -175,9 +175,7 @@ def _cmd_merge(args) -> int:
         metrics, conditions, config = merge_sweeps(args.dirs, args.out)
     except SweepError as err:
         raise UsageError(str(err)) from None
-    shape = next(iter(metrics.values())).shape
-    print(f"wrote {args.out}/metrics.npz ({counted(shape[0], 'condition')} x {counted(shape[1], 'run')} "
-          f"{config.get('first_run', 0)}..{config.get('first_run', 0) + shape[1] - 1} x {shape[2]} steps)")
+    print(sweep_written(args.out, next(iter(metrics.values())).shape, config.get("first_run", 0)))
     return 0
 
 
