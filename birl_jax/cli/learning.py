@@ -168,18 +168,11 @@ def run_particle(args, options: dict) -> int:
 def check_memory(task, config, flags: str = "--n-reward, --steps, --n-tables") -> None:
     """Refuse, before any work, a run whose learner state alone (from its shapes: ``runner.run_state_bytes``) needs
     more memory than this machine has, naming the size it would need and the ``flags`` that set it."""
-    import os
-
+    from birl_jax.memory import check_fits
     from birl_jax.runner import run_state_bytes
 
-    need = run_state_bytes(task, config)
-    try:
-        have = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):  # no such query here: nothing to compare with
-        return
-    if need > have:
-        raise UsageError(f"{flags}: one run's learner state needs {need / 2**30:,.1f} GiB, "
-                         f"more than this machine's {have / 2**30:,.1f} GiB; make them smaller")
+    check_fits(run_state_bytes(task, config), f"{flags}: one run's learner state",
+               lambda message: UsageError(f"{message}; make them smaller"))
 
 
 def _walking(options: dict, strategies: list[str]) -> list[str]:
