@@ -22,9 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["MIN_PER_MEANING", "SignalSet", "SignalsError", "cross_validated_accuracy", "load_signals",
+__all__ = ["MAX_ABS_SIGNAL", "MIN_PER_MEANING", "SignalSet", "SignalsError", "cross_validated_accuracy", "load_signals",
            "parse_synthetic", "synthetic_signals"]
 
+MAX_ABS_SIGNAL = 1e12  # a feature beyond this overflows the decoder's float32 sums of squares (1e38 gave NaN)
 MIN_PER_MEANING = 5  # fewer signals of a meaning than this cannot feed a 10-fold accuracy nor a session
 
 
@@ -51,20 +52,34 @@ class SignalSet(NamedTuple):
         return table, np.asarray([len(r) for r in rows], np.int32)
 
 
+def _real_numbers(array: np.ndarray) -> bool:
+    """Whether ``array`` holds real numbers (integers or floats; not booleans, complex numbers or text)."""
+    return array.dtype.kind in "iuf"
+
+
 def check_signals(signals, labels, num_meanings: int, spec: str) -> SignalSet:
-    """Validate ``X``, ``Y`` for a frame of ``num_meanings`` meanings; raise ``SignalsError`` in one line."""
+    """Validate ``X``, ``Y`` for a frame of ``num_meanings`` meanings; raise ``SignalsError`` in one line naming
+    the array and the problem (nothing is cast silently: no NumPy warning reaches the user)."""
     signals, labels = np.asarray(signals), np.asarray(labels)
     where = f"--signals: {spec}:"
     if signals.ndim != 2 or labels.ndim != 1 or signals.shape[0] != labels.shape[0]:
         raise SignalsError(f"{where} X must be [n, d] and Y [n], got X {signals.shape} and Y {labels.shape}")
-    if not np.issubdtype(signals.dtype, np.number) or not np.isfinite(signals).all():
-        raise SignalsError(f"{where} X has NaN or infinite features (row {int(np.argwhere(~np.isfinite(signals))[0, 0])})"
-                           if np.issubdtype(signals.dtype, np.number) else f"{where} X is not numeric")
-    if not np.issubdtype(labels.dtype, np.number) or not np.all(labels == np.round(labels)):
-        raise SignalsError(f"{where} Y must hold integer labels 1..{num_meanings}")
+    if signals.shape[1] == 0:
+        raise SignalsError(f"{where} X must have at least one feature, got X {signals.shape}")
+    if not _real_numbers(signals):
+        raise SignalsError(f"{where} X must hold real numbers, got {signals.dtype} ({signals.dtype.kind!r} kind)")
+    with np.errstate(invalid="ignore", over="ignore"):
+        bad = ~np.isfinite(signals) | (np.abs(signals.astype(np.float64)) > MAX_ABS_SIGNAL)
+    if bad.any():
+        row, column = (int(i) for i in np.argwhere(bad)[0])
+        raise SignalsError(f"{where} X must hold finite numbers (no NaN or inf) within +-{MAX_ABS_SIGNAL:g} (the decoder sums their "
+                           f"squares in float32); X[{row}, {column}] is {float(signals[row, column])!r}")
+    if not _real_numbers(labels) or (labels.dtype.kind == "f" and not np.all(np.isfinite(labels)
+                                                                            & (labels == np.round(labels)))):
+        raise SignalsError(f"{where} Y must hold integer labels 1..{num_meanings}, got {labels.dtype} values")
     present = {int(label) for label in np.unique(labels)}  # plain ints: the message prints 0, not np.int64(0)
     if not present <= set(range(1, num_meanings + 1)):
-        raise SignalsError(f"{where} labels {sorted(present)} do not fit the frame's {num_meanings} meanings "
+        raise SignalsError(f"{where} Y's labels {sorted(present)} do not fit the frame's {num_meanings} meanings "
                            f"(allowed: 1..{num_meanings})")
     counts = np.bincount(labels.astype(int) - 1, minlength=num_meanings)
     if counts.min() < MIN_PER_MEANING:
@@ -140,14 +155,25 @@ def _all_folds(signals, labels, fold_of, folds: int, shrink: float):
     return jax.vmap(fold)(jnp.arange(folds))
 
 
+def synthetic_signals_bytes(num_meanings: int, per_class: int, dim: int, folds: int = 10) -> int:
+    """Bytes the making of a synthetic set holds at once: its noise and points in float64, then the 10 folds'
+    decoders over every signal (class densities, masks and per-signal scatters in float32)."""
+    total = num_meanings * per_class
+    return total * dim * 8 * 3 + folds * total * (num_meanings + dim * dim + 2) * 4
+
+
 def synthetic_signals(spec: str, num_meanings: int) -> SignalSet:
     """A synthetic set: ``num_meanings`` Gaussian classes (random means on a sphere, random covariances),
     their spread scaled by bisection until the 10-fold accuracy lies in the spec's quality range; below what the
     covariances alone give (about 0.8 for two 2-D classes), the classes' means coincide and their covariances are
     drawn together instead (at chance, 0.5 for two, the classes are one distribution)."""
+    from birl_jax.memory import check_fits
+
     fields = parse_synthetic(spec)
     low, high = fields["quality"]
     dim, per_class = fields["d"], fields["n"]
+    check_fits(synthetic_signals_bytes(num_meanings, per_class, dim), f"--signals: {spec}: making {num_meanings} x {per_class} "
+               f"signals of {dim} features and their 10-fold accuracy", SignalsError)
     rng = np.random.default_rng(fields["seed"])
     directions = rng.normal(size=(num_meanings, dim))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
