@@ -22,7 +22,8 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = ["GAMMA", "GRID_ACTIONS", "PICK_AND_PLACE_ACTIONS", "World", "WorldError", "gridworld", "load_world",
-           "optimal_actions", "parse_world", "pick_and_place", "q_values", "world_from_arrays", "is_world_spec"]
+           "check_degenerate", "optimal_actions", "parse_world", "pick_and_place", "q_values", "unreachable_goals",
+           "world_bytes", "world_from_arrays", "is_world_spec"]
 
 GAMMA = 0.95
 GRID_ACTIONS = ("N", "S", "E", "W", "noop")
@@ -91,9 +92,44 @@ def _optimal_of(q: np.ndarray) -> np.ndarray:
     return q >= best - 1e-6 * np.maximum(np.abs(best), 1e-12)
 
 
+MAX_ABS_REWARD = 1e30  # a reward beyond this overflows its values (up to 1 / (1 - gamma) times it) in float32
+
+
+def world_bytes(num_hypotheses: int, num_states: int, num_actions: int) -> int:
+    """Bytes a world's value iteration holds at once: rewards, two sweeps of Q values and their maxima in float64,
+    then the float32 values and the optimal table (about 37 bytes per hypothesis, state and action)."""
+    return 37 * num_hypotheses * num_states * num_actions
+
+
+def _integer_table(name: str, array, ndim: int, shape: str) -> np.ndarray:
+    """``array`` as given, refused unless it is an integer array of ``ndim`` dimensions (booleans, floats or text
+    are not states)."""
+    array = np.asarray(array)
+    if array.ndim != ndim or array.dtype.kind not in "iu" or array.size == 0:
+        raise WorldError(f"{name}: must be a non-empty integer {shape} array, got {array.dtype} {array.shape}")
+    return array
+
+
+def _reward_tables(rewards, num_states: int, num_actions: int) -> np.ndarray:
+    """``rewards`` as float64, refused unless real, finite and within ``MAX_ABS_REWARD``, ``[H, S(, A)]``."""
+    rewards = np.asarray(rewards)
+    if rewards.dtype.kind not in "iuf":
+        raise WorldError(f"rewards: must hold real numbers, got {rewards.dtype}")
+    if rewards.ndim not in (2, 3) or rewards.shape[0] == 0 or rewards.shape[1] != num_states or \
+            (rewards.ndim == 3 and rewards.shape[2] != num_actions):
+        raise WorldError(f"rewards: must be [H, {num_states}] or [H, {num_states}, {num_actions}], got "
+                         f"{rewards.shape}")
+    rewards = rewards.astype(np.float64)
+    if not (np.isfinite(rewards) & (np.abs(rewards) <= MAX_ABS_REWARD)).all():
+        raise WorldError(f"rewards: must be finite and within +-{MAX_ABS_REWARD:g} (their values are kept in "
+                         "float32)")
+    return rewards
+
+
 def world_from_arrays(next_state, goals=None, rewards=None, *, action_names=None, gamma: float = GAMMA,
                       spec: str = "arrays") -> World:
-    """A world from a transition table and a hypothesis set.
+    """A world from a transition table and a hypothesis set (any, degenerate ones included: ``load_world``,
+    the commands' reader, refuses those with ``check_degenerate``).
 
     Args:
       next_state: ``[S, A]`` ints, the state each action leads to (deterministic worlds).
@@ -101,36 +137,67 @@ def world_from_arrays(next_state, goals=None, rewards=None, *, action_names=None
       rewards: ``[H, S]`` or ``[H, S, A]`` reward tables, one per hypothesis (exactly one of the two).
       action_names: ``A`` names (default ``a0, a1, ...``).
     """
-    next_state = np.asarray(next_state)
-    if next_state.ndim != 2 or not np.issubdtype(next_state.dtype, np.integer):
-        raise WorldError(f"next_state: must be an integer [states, actions] table, got {next_state.dtype} "
-                         f"{next_state.shape}")
+    from birl_jax.memory import check_fits
+
+    next_state = _integer_table("next_state", next_state, 2, "[states, actions]")
     num_states, num_actions = next_state.shape
-    if next_state.min(initial=0) < 0 or next_state.max(initial=0) >= num_states:
+    if next_state.min() < 0 or next_state.max() >= num_states:
         raise WorldError(f"next_state: every entry must be a state in 0..{num_states - 1}")
     if (goals is None) == (rewards is None):
         raise WorldError("goals, rewards: give exactly one (goal states, or reward tables [H, S] / [H, S, A])")
     if goals is not None:
-        goals = np.asarray(goals)
-        if goals.ndim != 1 or not np.issubdtype(goals.dtype, np.integer) or goals.size == 0 \
-                or goals.min() < 0 or goals.max() >= num_states:
-            raise WorldError(f"goals: must be a non-empty list of states in 0..{num_states - 1}")
+        goals = _integer_table("goals", goals, 1, "[H]")
+        if goals.min() < 0 or goals.max() >= num_states:
+            raise WorldError(f"goals: must be states in 0..{num_states - 1}")
+    num_hyp = len(goals) if goals is not None else np.shape(rewards)[0]
+    check_fits(world_bytes(num_hyp, num_states, num_actions),
+               f"--task {spec}: the world's values ({num_hyp} hypotheses x {num_states} states x {num_actions} "
+               "actions)", WorldError)
+    if goals is not None:
         rewards = np.zeros((goals.size, num_states))
         rewards[np.arange(goals.size), goals] = 1.0
-    rewards = np.asarray(rewards, np.float64)
-    if rewards.ndim not in (2, 3) or rewards.shape[1] != num_states or \
-            (rewards.ndim == 3 and rewards.shape[2] != num_actions) or not np.isfinite(rewards).all():
-        raise WorldError(f"rewards: must be finite [H, {num_states}] or [H, {num_states}, {num_actions}], "
-                         f"got {rewards.shape}")
+    rewards = _reward_tables(rewards, num_states, num_actions)
     if goals is None:
-        per_state = rewards if rewards.ndim == 2 else rewards.max(axis=2)
-        goals = per_state.argmax(axis=1)
+        goals = (rewards if rewards.ndim == 2 else rewards.max(axis=2)).argmax(axis=1)
     names = tuple(action_names) if action_names is not None else tuple(f"a{a}" for a in range(num_actions))
-    if len(names) != num_actions:
-        raise WorldError(f"action_names: {len(names)} names for {num_actions} actions")
+    if len(names) != num_actions or not all(isinstance(name, str) and name for name in names):
+        raise WorldError(f"action_names: must be {num_actions} non-empty names, got {len(names)}")
     q = q_values(next_state, rewards, gamma)
     return World(next_state.astype(np.int32), _optimal_of(q), np.asarray(goals, np.int32), names, spec,
                  q.astype(np.float32))
+
+
+def check_degenerate(world: World) -> None:
+    """Refuse, in one line, a world whose hypotheses no teacher's signal can tell apart: a single hypothesis or
+    action, a hypothesis under which every action is optimal everywhere (its rewards identical across states),
+    or two hypotheses with the same optimal actions everywhere (duplicate goals, identical rewards)."""
+    where = f"--task {world.spec}:"
+    if world.num_hypotheses < 2:
+        raise WorldError(f"{where} one task hypothesis: there is nothing to learn (give at least 2 goals)")
+    if world.num_actions < 2:
+        raise WorldError(f"{where} one action: every hypothesis wants it, no signal can tell them apart")
+    flat = np.flatnonzero(world.optimal.all(axis=(1, 2)))
+    if flat.size:
+        raise WorldError(f"{where} under hypothesis {int(flat[0])} every action is optimal in every state (its "
+                         "rewards do not differ between states): no signal can tell it from the others")
+    rows = world.optimal.reshape(world.num_hypotheses, -1)
+    _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    twins = np.flatnonzero(first[inverse.reshape(-1)] != np.arange(world.num_hypotheses))
+    if twins.size:
+        twin = int(twins[0])
+        raise WorldError(f"{where} hypotheses {int(first[inverse.reshape(-1)][twin])} and {twin} want the same "
+                         "actions in every state (duplicate goals or identical rewards): no signal can tell "
+                         "them apart")
+
+
+def unreachable_goals(world: World) -> np.ndarray:
+    """The hypotheses ``[k]`` whose goal some state cannot reach (there, every action is optimal under them)."""
+    reach = world.goals[None, :] == np.arange(world.num_states)[:, None]  # reach[s, h]: goal h reachable from s
+    while True:
+        grown = reach | reach[world.next_state].any(axis=1)  # [S, A, H] -> [S, H]
+        if (grown == reach).all():
+            return np.flatnonzero(~reach.all(axis=0))
+        reach = grown
 
 
 def grid_next_state(n: int) -> np.ndarray:
@@ -151,6 +218,10 @@ def gridworld(n: int) -> World:
     """The ``n x n`` gridworld, one hypothesis per goal state (hypothesis h: reach state h)."""
     if not isinstance(n, (int, np.integer)) or n < 2:
         raise WorldError(f"gridworld: the size must be an integer >= 2, got {n!r}")
+    from birl_jax.memory import check_fits
+
+    check_fits(world_bytes(n * n, n * n, len(GRID_ACTIONS)), f"--task gridworld:{n}: the world's values ({n * n} "
+               f"hypotheses x {n * n} states x {len(GRID_ACTIONS)} actions)", WorldError)
     return world_from_arrays(grid_next_state(n), goals=np.arange(n * n), action_names=GRID_ACTIONS,
                              spec=f"gridworld:{n}")
 
@@ -203,7 +274,7 @@ def pick_and_place() -> World:
 
 def load_world(path: str) -> World:
     """A world from an ``.npz`` file: ``next_state [S, A]`` and ``goals [H]`` or ``rewards [H, S(, A)]``
-    (optional ``action_names``)."""
+    (optional ``action_names``); a degenerate one refused."""
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}
@@ -212,8 +283,13 @@ def load_world(path: str) -> World:
     if "next_state" not in arrays:
         raise WorldError(f"--task: {path} has no next_state array (it holds {', '.join(arrays) or 'nothing'})")
     names = arrays.get("action_names")
-    return world_from_arrays(arrays["next_state"], arrays.get("goals"), arrays.get("rewards"),
-                             action_names=None if names is None else [str(x) for x in names], spec=path)
+    try:
+        world = world_from_arrays(arrays["next_state"], arrays.get("goals"), arrays.get("rewards"),
+                                  action_names=None if names is None else [str(x) for x in names], spec=path)
+        check_degenerate(world)
+        return world
+    except WorldError as err:
+        raise WorldError(str(err) if str(err).startswith("--task") else f"--task {path}: {err}") from None
 
 
 def is_world_spec(spec: str | None) -> bool:
