@@ -78,7 +78,8 @@ def test_only_the_families_module_reads_a_sweep_s_kind_or_a_log_s_format():
             elif isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "get" \
                     and node.args and isinstance(node.args[0], ast.Constant):
                 key = node.args[0].value
-            if key == "kind" or (key == "format" and path.name != "session.py"):  # session.py: its own reader
+            own_reader = path.name == "session.py" or path.relative_to(PACKAGE).as_posix() == "signals/log.py"
+            if key == "kind" or (key == "format" and not own_reader):  # a family's log reader checks its own
                 readers.append(f"{path.relative_to(PACKAGE)}:{node.lineno}")
     assert readers == []
 

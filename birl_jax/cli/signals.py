@@ -53,7 +53,27 @@ def _setup(options: dict, steps: int, strategy_flag: str | None, many_worlds: bo
         if config.frame == "guidance" and world.num_actions < 4:
             raise UsageError(f"--frame: guidance means one of the world's first 4 actions; {world.spec} has "
                              f"{world.num_actions}")
+        check_session(world, data, config)
     return (worlds if many_worlds else worlds[0]), data, config
+
+
+def check_session(world, data, config, flags: str = "--task, --signals, --batch-runs") -> None:
+    """Refuse a session whose arrays (``session.session_bytes``) exceed this machine's memory, and say in one
+    line on stderr which hypotheses' goals some states cannot reach (their robot cannot get there from
+    everywhere: the learner tells them apart only where it can)."""
+    import sys
+
+    from birl_jax.memory import check_fits
+    from birl_jax.signals.session import session_bytes
+    from birl_jax.signals.worlds import unreachable_goals
+
+    check_fits(session_bytes(world, data.dim, data.signals.shape[0], config),
+               f"{flags}: a session on {world.spec} with {data.dim}-feature signals", UsageError)
+    far = unreachable_goals(world)
+    if far.size:
+        shown = ", ".join(str(int(h)) for h in far[:5]) + (", ..." if far.size > 5 else "")
+        print(f"birl-jax: warning: --task {world.spec}: the goals of {far.size} of {world.num_hypotheses} "
+              f"hypotheses ({shown}) cannot be reached from every state", file=sys.stderr)
 
 
 def run_signals(args, options: dict) -> int:
@@ -102,6 +122,7 @@ def replay_signals(args) -> int:
     prints the posterior over hypotheses (``--json``: one object)."""
     import numpy as np
 
+    from birl_jax.signals.datasets import SignalSet
     from birl_jax.signals.log import SignalsLogError, read_log, replay_log
     from birl_jax.signals.worlds import WorldError
 
@@ -109,10 +130,11 @@ def replay_signals(args) -> int:
         log = read_log(args.log)
     except SignalsLogError as err:
         raise UsageError(f"LOG: {err}") from None
+    check_session(log.world, SignalSet(log.signals, log.meanings, log.signals_spec), log.config, "LOG")
     try:
         result = replay_log(log)
     except (SignalsLogError, WorldError) as err:
-        raise UsageError(f"LOG: {args.log}: {err}") from None
+        raise UsageError(f"LOG: {err}") from None
     if args.json:
         print(json.dumps(result, allow_nan=False))
         return 0

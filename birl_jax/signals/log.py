@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -28,11 +29,15 @@ LOG_FORMAT = SIGNALS.log_format
 
 
 class SignalsLogError(ValueError):
-    """A log that cannot be read or replayed (the message names the file and what is wrong)."""
+    """A log that cannot be read or replayed: ``file:line: field: problem`` (line 0: the file itself)."""
+
+    def __init__(self, path, line: int, field: str, problem: str):
+        self.path, self.line, self.field = str(path), line, field
+        super().__init__(f"{path}:{line}: {field}: {problem}")
 
 
 class SignalsLog(NamedTuple):
-    """A read log: its header fields and its steps' arrays (``T`` logged steps)."""
+    """A read log: its header fields, its world and its steps' arrays (``T`` logged steps)."""
 
     task: str
     signals_spec: str
@@ -43,6 +48,15 @@ class SignalsLog(NamedTuple):
     actions: np.ndarray  # [T] int32
     signals: np.ndarray  # [T, d] float32
     meanings: np.ndarray  # [T] int32
+    world: Any = None  # the header's signals.worlds.World (None: parsed when replayed)
+    path: str = "LOG"  # the file it was read from
+
+
+def world_digest(world) -> str:
+    """The content digest a log's header keeps of its world (``inputs``): a world file replaced since is told."""
+    from birl_jax.sweep import input_digest
+
+    return input_digest(world.next_state, world.optimal, world.goals)
 
 
 def write_log(path: str, world, data, config: SignalsConfig, seed: int, result, run: int = 0) -> None:
@@ -50,7 +64,7 @@ def write_log(path: str, world, data, config: SignalsConfig, seed: int, result, 
     ``path``."""
     states, actions, rows = (part[0] for part in result.log)
     header = {"format": LOG_FORMAT, "version": 1, "task": world.spec, "signals": data.spec, "seed": seed, "run": run,
-              "config": config.describe()}
+              "config": config.describe(), "inputs": {world.spec: world_digest(world)}}
     with open(make_parent(path), "x") as f:  # never over a file (the command refused one first)
         f.write(json.dumps(header) + "\n")
         for t in range(len(states)):
@@ -62,33 +76,128 @@ def write_log(path: str, world, data, config: SignalsConfig, seed: int, result, 
                                 "target": int(result.info["target"][0, t])}) + "\n")
 
 
-def read_log(path: str) -> SignalsLog:
-    """The log at ``path``; ``SignalsLogError`` naming the file for a header or a step it cannot read."""
+def _records(path: str) -> list[tuple[int, Any]]:
+    """``(line number, JSON value)`` of each non-blank line of ``path``; a line that is not JSON is named."""
     try:
-        with open(path) as f:
-            lines = [json.loads(line) for line in f if line.strip()]
-    except (OSError, ValueError, RecursionError) as err:
-        raise SignalsLogError(f"{path}: not a readable signal session log ({err})") from None
-    if not lines or not isinstance(lines[0], dict):
-        raise SignalsLogError(f"{path}: not a readable signal session log (no header line)")
-    header, steps = lines[0], lines[1:]
-    try:
-        config = SignalsConfig.from_dict(header["config"])
-        task, spec, seed, run = str(header["task"]), str(header["signals"]), int(header["seed"]), \
-            int(header.get("run", 0))
-    except (KeyError, TypeError, ValueError) as err:
-        raise SignalsLogError(f"{path}: not a readable signal session header ({err})") from None
-    if not steps:
-        raise SignalsLogError(f"{path}: no step to replay")
-
-    def column(name: str, dtype) -> np.ndarray:
+        with open(path, "rb") as f:
+            raw = f.read().split(b"\n")
+    except OSError as err:
+        raise SignalsLogError(path, 0, "file", err.strerror or str(err)) from None
+    records = []
+    for number, line in enumerate(raw, start=1):
+        if not line.strip():
+            continue
         try:
-            return np.asarray([step[name] for step in steps], dtype)
-        except (KeyError, TypeError, ValueError) as err:
-            raise SignalsLogError(f"{path}: a step's {name!r} cannot be read ({err!r})") from None
+            records.append((number, json.loads(line.decode("utf-8"))))
+        except UnicodeDecodeError as err:
+            raise SignalsLogError(path, number, "file", f"not UTF-8 text (byte {err.start} of the line)") from None
+        except json.JSONDecodeError as err:
+            raise SignalsLogError(path, number, "json", f"bad JSON: {err.msg} at column {err.colno}") from None
+        except RecursionError:
+            raise SignalsLogError(path, number, "json", "JSON nested too deep") from None
+    if not records:
+        raise SignalsLogError(path, 1, "header", "the file is empty")
+    return records
 
-    return SignalsLog(task, spec, seed, run, config, column("state", np.int32), column("action", np.int32),
-                      column("signal", np.float32), column("meaning", np.int32))
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _header(path: str, number: int, record) -> tuple:
+    """``(task, signals spec, seed, run, config, world)`` of the header line; each bad field named."""
+    from birl_jax.signals.worlds import WorldError, parse_world
+
+    def require(ok: bool, field: str, problem: str) -> None:
+        if not ok:
+            raise SignalsLogError(path, number, field, problem)
+
+    require(number == 1 and isinstance(record, dict), "header", "line 1 must be the header, a JSON object")
+    require(record.get("format") == LOG_FORMAT, "format", f"must be {LOG_FORMAT!r}, got {record.get('format')!r}")
+    require(record.get("version") == 1, "version", f"must be 1, got {record.get('version')!r}")
+    for field in ("task", "signals"):
+        require(isinstance(record.get(field), str), field, f"must be a string, got {record.get(field)!r}")
+    for field, default in (("seed", None), ("run", 0)):
+        value = record.get(field, default)
+        require(_is_int(value) and 0 <= value < 2**32, field, f"must be an integer in 0..2**32-1, got {value!r}")
+    require(isinstance(record.get("config"), dict), "config", "must be a JSON object of SignalsConfig fields")
+    try:
+        config = SignalsConfig.from_dict(record["config"])
+    except (TypeError, ValueError) as err:
+        raise SignalsLogError(path, number, "config", str(err)) from None
+    try:
+        world = parse_world(record["task"])
+    except WorldError as err:
+        raise SignalsLogError(path, number, "task", str(err).removeprefix("--task: ")) from None
+    inputs = record.get("inputs", {})
+    require(isinstance(inputs, dict), "inputs", "must be a JSON object {spec: digest}")
+    if inputs and record["task"] not in inputs:
+        raise SignalsLogError(path, number, "task", f"{record['task']} is not the world the header's inputs name "
+                              f"({', '.join(map(str, inputs))})")
+    if record["task"] in inputs and inputs[record["task"]] != world_digest(world):
+        raise SignalsLogError(path, number, "task", f"the world {record['task']} is not the one of the session "
+                              "(its file changed since the log was written)")
+    return record["task"], record["signals"], record["seed"], record.get("run", 0), config, world
+
+
+def _step(path: str, number: int, record, world, meanings: int, dim: int | None) -> tuple:
+    """``(t, state, action, signal, meaning)`` of a step line, each field of its type and in range."""
+    from birl_jax.signals.datasets import MAX_ABS_SIGNAL
+
+    if not isinstance(record, dict):
+        raise SignalsLogError(path, number, "step", "must be a JSON object")
+    bounds = {"t": None, "state": world.num_states, "action": world.num_actions, "meaning": meanings,
+              "target": world.num_hypotheses}
+    for field, bound in bounds.items():
+        value = record.get(field)
+        if not _is_int(value) or value < 0 or (bound is not None and value >= bound):
+            allowed = "an integer >= 0" if bound is None else f"an integer in 0..{bound - 1}"
+            raise SignalsLogError(path, number, field, f"must be {allowed}, got {value!r}")
+    signal = record.get("signal")
+    if not isinstance(signal, list) or not signal or (dim is not None and len(signal) != dim):
+        size = f"{dim} numbers (as the first step's)" if dim is not None else "a non-empty list of numbers"
+        raise SignalsLogError(path, number, "signal", f"must be {size}, got {str(signal)[:60]}")
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+               and abs(v) <= MAX_ABS_SIGNAL for v in signal):
+        raise SignalsLogError(path, number, "signal", f"must hold finite numbers within +-{MAX_ABS_SIGNAL:g}, "
+                              f"got {str(signal)[:60]}")
+    return record["t"], record["state"], record["action"], signal, record["meaning"]
+
+
+def _check_order(path: str, numbers: list[int], steps: list[tuple], world, first_t: int) -> None:
+    """Steps in order, none missing or repeated, each move one the world makes from the logged state."""
+    for i, (number, (t, state, *_)) in enumerate(zip(numbers, steps)):
+        expected = first_t if i == 0 else steps[i - 1][0] + 1
+        if t != expected:
+            problem = "repeated" if i and t <= steps[i - 1][0] else "missing"
+            raise SignalsLogError(path, number, "t", f"must be {expected} (steps in order, one per line), got {t}: "
+                                  f"a step {problem} or out of order")
+        if i:
+            before, action = steps[i - 1][1], steps[i - 1][2]
+            moved_to = int(world.next_state[before, action])
+            if state != moved_to:
+                raise SignalsLogError(path, number, "state", f"{state} is not where action {action} leads from "
+                                      f"state {before} (line {numbers[i - 1]}): {moved_to} in {world.spec}")
+
+
+def read_log(path: str) -> SignalsLog:
+    """The log at ``path``, every line validated against its header's world: ``SignalsLogError`` names the first
+    bad one (``file:line: field: problem``)."""
+    from birl_jax.signals.frames import num_meanings
+
+    records = _records(path)
+    task, spec, seed, run, config, world = _header(path, *records[0])
+    if len(records) == 1:
+        raise SignalsLogError(path, records[0][0] + 1, "step", "no step to replay")
+    steps, dim = [], None
+    for number, record in records[1:]:
+        steps.append(_step(path, number, record, world, num_meanings(config.frame), dim))
+        dim = len(steps[-1][3])
+    numbers = [number for number, _ in records[1:]]
+    _check_order(path, numbers, steps, world, config.calibration)
+    _, states, actions, signals, meanings = zip(*steps)
+    return SignalsLog(task, spec, seed, run, config, np.asarray(states, np.int32), np.asarray(actions, np.int32),
+                      np.asarray(signals, np.float32), np.asarray(meanings, np.int32), world, str(path))
 
 
 def replay_log(log: SignalsLog) -> dict[str, Any]:
@@ -103,14 +212,18 @@ def replay_log(log: SignalsLog) -> dict[str, Any]:
     from birl_jax.tasks import parse_task
 
     if log.config.calibration:
-        raise SignalsLogError("a calibration session (its calibration signals are not logged); replay takes "
-                              "self-calibrating sessions")
-    world = parse_task(log.task)
+        raise SignalsLogError(log.path, 1, "config.calibration", "a calibration session (its calibration signals are "
+                              "not logged); replay takes self-calibrating sessions")
+    world = log.world if log.world is not None else parse_task(log.task)
     data = SignalSet(log.signals, log.meanings, log.signals_spec)
     replay = make_signals_replay(world, data, dataclasses.replace(log.config, steps=len(log.states)))
     key = jax.random.key_data(run_key(log.seed, log.run))
     state, (metrics, _) = jax.jit(replay)(key, log.states, log.actions, log.signals, log.meanings)
     scores = np.asarray(state.log_lik, np.float64)
+    if not np.isfinite(scores).all():
+        raise SignalsLogError(log.path, 0, "signal", f"the replayed log-likelihoods are not finite (hypothesis "
+                              f"{int(np.flatnonzero(~np.isfinite(scores))[0])}): the logged signals overflow "
+                              "the decoders")
     posterior = np.asarray(confidence_probs(state.log_lik, "normalized"), np.float64)
     best = int(np.argmax(scores))
     return {"steps": len(log.states), "best": best, "posterior": posterior.tolist(), "log_lik": scores.tolist(),

@@ -76,7 +76,8 @@ from birl_jax.signals.worlds import GAMMA, World
 
 __all__ = ["CONFIDENCE_RULES", "LABELS", "LIKELIHOODS", "TEMPERINGS", "SIGNAL_METRICS",
            "Likelihood", "Planner", "SessionState", "SignalsConfig", "SignalsLearner", "confidence_probs",
-           "make_likelihood", "make_planner", "make_signals_learner", "make_signals_replay", "make_signals_run"]
+           "make_likelihood", "make_planner", "make_signals_learner", "make_signals_replay", "make_signals_run",
+           "session_bytes"]
 
 SIGNAL_METRICS = SIGNALS.metric_names  # what a run records per step ([steps + 1]; index 0 before any signal)
 
@@ -574,6 +575,23 @@ def _tables(world: World, data: SignalSet, config: SignalsConfig, dtype) -> _Tab
                                     world.q_values if config.planner == "signal-and-goal" else None, dtype, GAMMA)
     return _Tables(jnp.asarray(world.next_state), jnp.asarray(world.optimal), jnp.asarray(world.goals),
                    jnp.asarray(data.signals, dtype), class_table, class_counts, plan)
+
+
+def session_bytes(world: World, dim: int, num_signals: int, config: SignalsConfig) -> int:
+    """Bytes a session program holds at once, from the shapes alone: the world's tables and the signal set
+    (shared), and per run (``batch_runs`` at a time) its decoders ``[H, P, C]`` (count, mean ``[d]``, scatter
+    ``[d, d]``) three times over (before, after, the predictive's factors), the received signals and, for a bonus
+    planner, its sampled signals' meaning probabilities over the states and actions."""
+    count, particles = num_meanings(config.frame), make_labelling(config).particles
+    num_hyp, num_states, num_actions = world.optimal.shape
+    shared = num_hyp * num_states * num_actions * (1 + 4) + num_signals * dim * 4
+    if config.planner in planners.BONUS_PLANNERS:
+        shared += num_hyp * num_states * num_actions * (count + count * (count + 1) // 2) * 4
+    leading = 1 if config.calibration else num_hyp
+    per_run = 3 * leading * particles * count * (1 + dim + dim * dim) * 4 + config.steps * dim * 4
+    if config.planner in planners.BONUS_PLANNERS:
+        per_run += config.planner_samples * (num_hyp * count + num_states * num_actions) * 4 * 2
+    return int(shared + config.batch_runs * per_run)
 
 
 def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype=jnp.float32):
