@@ -21,6 +21,7 @@ from typing import NamedTuple
 __all__ = ["Commands", "DEFAULT_KIND", "Family", "FamilyError", "PARTICLE", "SIGNALS", "family_named", "family_of",
            "family_of_config", "family_of_log", "family_of_sweep", "family_of_task", "register", "unregister"]
 
+_INF = float("inf")
 DEFAULT_KIND = "particle"  # a task no other family claims, and a sweep written before sweeps named their kind
 
 
@@ -54,6 +55,8 @@ class Family(NamedTuple):
       metric_names: its runs' metrics (``[steps + 1]`` each; a sweep's ``metrics.npz``).
       log_names: the chunk files' names of its runs' log parts (``[steps]`` each).
       commands: its ``Commands``, imported when first asked for (they import JAX).
+      metric_bounds: ``(name, low, high, nan_allowed)`` of the metrics whose values have bounds: what a sweep's
+        reader checks (a damaged ``metrics.npz`` is named, not tabulated).
     """
 
     kind: str
@@ -62,6 +65,7 @@ class Family(NamedTuple):
     metric_names: tuple[str, ...]
     log_names: tuple[str, ...]
     commands: Callable[[], Commands]
+    metric_bounds: tuple[tuple[str, float, float, bool], ...] = ()
 
 
 def _particle_commands() -> Commands:
@@ -92,7 +96,13 @@ PARTICLE = Family(
                   "identifiable_symbols_correct", "heard_symbols", "heard_symbols_correct",
                   "heard_distinguishable_symbols", "heard_distinguishable_symbols_correct"),
     log_names=("log_states", "log_actions", "log_utterances"),
-    commands=_particle_commands)
+    commands=_particle_commands,
+    metric_bounds=(("policy_loss", -1e-3, _INF, False),
+                   *((name, 0.0, 1.0, False) for name in ("wrong_action_fraction", "true_profile_weight",
+                                                          "mixture_tv")),
+                   *((name, 0.0, _INF, False) for name in (
+                       "symbols_correct", "identifiable_symbols_correct", "heard_symbols", "heard_symbols_correct",
+                       "heard_distinguishable_symbols", "heard_distinguishable_symbols_correct"))))
 
 SIGNALS = Family(
     kind="signals",
@@ -100,7 +110,10 @@ SIGNALS = Family(
     log_format="birl_jax.signals.session",
     metric_names=("tasks_right", "tasks_wrong", "decoder_accuracy", "labels_right", "target_posterior", "confident"),
     log_names=("log_states", "log_actions", "log_signals"),
-    commands=_signals_commands)
+    commands=_signals_commands,
+    metric_bounds=(("tasks_right", 0.0, _INF, False), ("tasks_wrong", 0.0, _INF, False),
+                   *((name, 0.0, 1.0, True) for name in ("decoder_accuracy", "labels_right", "target_posterior")),
+                   ("confident", 0.0, 1.0, False)))
 
 _REGISTRY: dict[str, Family] = {PARTICLE.kind: PARTICLE, SIGNALS.kind: SIGNALS}
 

@@ -52,7 +52,7 @@ from birl_jax.metrics import METRIC_NAMES
 from birl_jax.runner import Runner, make_runner, run_local
 from birl_jax.teacher import pure_mixture
 
-__all__ = ["ConditionWork", "LOG_NAMES", "SweepError", "differing_fields", "input_digest", "merge_sweeps",
+__all__ = ["ConditionWork", "LOG_NAMES", "SweepError", "check_metrics", "differing_fields", "input_digest", "merge_sweeps",
            "read_chunks", "read_diagnostics", "read_partial", "read_sweep", "run_conditions", "run_sweep",
            "sweep_conditions", "sweep_identity", "write_metrics"]
 
@@ -580,13 +580,46 @@ def read_sweep(folder: str, with_config: bool = True) -> tuple[dict[str, np.ndar
 
     metrics = read("metrics.npz", lambda f: dict(np.load(f)))
     conditions = read("conditions.json", json.load)
-    config = read("config.json", json.load) if with_config else None
-    counts = {name: value.shape[0] for name, value in metrics.items()}
+    config = read("config.json", json.load) if with_config or os.path.exists(os.path.join(folder, "config.json")) \
+        else None
+    counts = {name: value.shape[0] if value.ndim else 0 for name, value in metrics.items()}
     if not isinstance(conditions, list) or any(count != len(conditions) for count in counts.values()):
         shown = sorted(set(counts.values()))
         raise SweepError(f"{folder}: conditions.json lists {len(conditions) if isinstance(conditions, list) else '?'} "
                          f"conditions but metrics.npz holds {', '.join(map(str, shown))}: the files disagree")
-    return metrics, conditions, config
+    check_metrics(metrics, folder, config)
+    return metrics, conditions, config if with_config else None
+
+
+def check_metrics(metrics: dict[str, np.ndarray], folder: str, config: dict | None) -> None:
+    """Refuse, naming the array, a ``metrics.npz`` whose arrays are not one real ``[conditions, runs, steps + 1]``
+    shape or whose values leave their family's bounds (``Family.metric_bounds``): a damaged file is named, never
+    tabulated as a result."""
+    from birl_jax.families import FamilyError, family_named, family_of_config
+
+    try:
+        family = family_of_config(config, folder) if config is not None else family_named(
+            "signals" if "tasks_right" in metrics else "particle")
+    except FamilyError as err:
+        raise SweepError(str(err)) from None
+    shapes = {value.shape for value in metrics.values()}
+    if len(shapes) > 1 or any(len(shape) != 3 for shape in shapes):
+        raise SweepError(f"{folder}: metrics.npz's arrays must share one [conditions, runs, steps + 1] shape, got "
+                         + ", ".join(f"{name} {value.shape}" for name, value in sorted(metrics.items())))
+    for name, low, high, nan_allowed in family.metric_bounds:
+        value = metrics.get(name)
+        if value is None:
+            continue
+        if value.dtype.kind not in "iuf":
+            raise SweepError(f"{folder}: metrics.npz: {name} must hold real numbers, got {value.dtype}")
+        value = value.astype(np.float64)
+        outside = np.isinf(value) | (~np.isnan(value) & ((value < low - 1e-5) | (value > high + 1e-5)))
+        if not nan_allowed:
+            outside |= np.isnan(value)
+        if outside.any():
+            where = tuple(int(i) for i in np.argwhere(outside)[0])
+            raise SweepError(f"{folder}: metrics.npz: {name}{list(where)} is {float(value[where])!r}, outside its "
+                             f"bounds {low:g}..{high:g}{' (or NaN)' if nan_allowed else ''}: the file is damaged")
 
 
 def merge_sweeps(folders: Sequence[str], out: str) -> tuple[dict[str, np.ndarray], list[dict], dict[str, Any]]:
