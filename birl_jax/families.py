@@ -19,7 +19,8 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 __all__ = ["Commands", "DEFAULT_KIND", "Family", "FamilyError", "PARTICLE", "SIGNALS", "family_named", "family_of",
-           "family_of_config", "family_of_log", "family_of_sweep", "family_of_task", "register", "unregister"]
+           "family_of_config", "family_of_log", "family_of_sweep", "family_of_task", "log_formats", "register",
+           "unregister"]
 
 _INF = float("inf")
 DEFAULT_KIND = "particle"  # a task no other family claims, and a sweep written before sweeps named their kind
@@ -196,6 +197,11 @@ def log_format(path: str) -> str | None:
     except (OSError, ValueError, RecursionError):
         return None
     return header.get("format") if isinstance(header, dict) else None
+
+
+def log_formats() -> list[str]:
+    """The ``format`` each registered family's session logs write (in registration order)."""
+    return [family.log_format for family in _REGISTRY.values() if family.log_format is not None]
 
 
 def family_of_log(path: str) -> Family:

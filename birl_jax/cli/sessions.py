@@ -186,9 +186,14 @@ def _posterior(session, method: str, config, seed: int) -> dict:
 
 
 def _cmd_replay(args) -> int:
-    """``birl-jax replay LOG``: the family whose format the log's header names replays it."""
-    from birl_jax.families import family_of_log
+    """``birl-jax replay LOG``: the family whose format the log's header names replays it (a format no family
+    writes refused here, naming those that are)."""
+    from birl_jax.families import family_of_log, log_format, log_formats
 
+    found, known = log_format(args.log), log_formats()
+    if isinstance(found, str) and found not in known:
+        raise UsageError(f"{args.log}:1: format: {found!r} is no session log's format (allowed: "
+                         f"{', '.join(map(repr, known))})")
     return family_of_log(args.log).commands().replay(args)
 
 

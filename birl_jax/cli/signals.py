@@ -129,12 +129,12 @@ def replay_signals(args) -> int:
     try:
         log = read_log(args.log)
     except SignalsLogError as err:
-        raise UsageError(f"LOG: {err}") from None
+        raise UsageError(str(err)) from None
     check_session(log.world, SignalSet(log.signals, log.meanings, log.signals_spec), log.config, "LOG")
     try:
         result = replay_log(log)
     except (SignalsLogError, WorldError) as err:
-        raise UsageError(f"LOG: {err}") from None
+        raise UsageError(str(err)) from None
     if args.json:
         print(json.dumps(result, allow_nan=False))
         return 0
