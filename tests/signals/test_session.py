@@ -65,6 +65,13 @@ def test_a_quality_sweep_has_one_condition_per_range_and_plots_the_curve(tmp_pat
     ({"X": np.zeros((20, 2)), "Y": np.repeat([1, 3], 10)}, "labels \\[1, 3\\] do not fit the frame's 2 meanings"),
     ({"X": np.zeros((20, 2)), "Y": np.repeat([1, 2], 9)}, "X must be \\[n, d\\] and Y \\[n\\]"),
     ({"X": np.full((20, 2), np.nan), "Y": np.repeat([1, 2], 10)}, "NaN"),
+    ({"X": np.full((20, 2), 1e38), "Y": np.repeat([1, 2], 10)}, "within \\+-1e\\+12 .* X\\[0, 0\\] is 1e\\+38"),
+    ({"X": np.zeros((20, 2)) + 1j, "Y": np.repeat([1, 2], 10)}, "X must hold real numbers, got complex128"),
+    ({"X": np.zeros((20, 2), bool), "Y": np.repeat([1, 2], 10)}, "X must hold real numbers, got bool"),
+    ({"X": np.full((20, 2), "1"), "Y": np.repeat([1, 2], 10)}, "X must hold real numbers"),
+    ({"X": np.zeros((20, 0)), "Y": np.repeat([1, 2], 10)}, "at least one feature"),
+    ({"X": np.zeros((20, 2)), "Y": np.repeat([1.0, 1.5], 10)}, "Y must hold integer labels 1..2, got float64"),
+    ({"X": np.zeros((20, 2)), "Y": np.repeat(["1", "2"], 10)}, "Y must hold integer labels"),
     ({"X": np.zeros((6, 2)), "Y": np.asarray([1, 1, 1, 1, 1, 2])}, "too few signals"),
     ({"X": np.zeros((20, 2))}, "no Y array"),
 ])
