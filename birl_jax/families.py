@@ -18,8 +18,8 @@ import os
 from collections.abc import Callable
 from typing import NamedTuple
 
-__all__ = ["Commands", "DEFAULT_KIND", "Family", "FamilyError", "PARTICLE", "SIGNALS", "family_named", "family_of",
-           "family_of_config", "family_of_log", "family_of_sweep", "family_of_task", "log_formats", "register",
+__all__ = ["Commands", "DEFAULT_KIND", "Family", "FamilyError", "PARTICLE", "SIGNALS", "all_families", "family_named",
+           "family_of", "family_of_config", "family_of_log", "family_of_sweep", "family_of_task", "log_formats", "register",
            "unregister"]
 
 _INF = float("inf")
@@ -36,7 +36,8 @@ class Commands(NamedTuple):
     ``run(args, options)`` and ``sweep(args, options)`` take the parsed arguments and the resolved options
     (``cli.options.resolve``; the seed resolved, the output paths checked); ``summary(args, metrics,
     conditions)`` and ``plot(args, metrics, conditions)`` a sweep's read files (metrics ``[conditions, runs,
-    steps + 1]``); ``replay(args)`` a session log (``args.log``).
+    steps + 1]``); ``replay(args)`` a session log (``args.log``); ``rerun(args)`` and ``diagnose(args)`` a
+    sweep's folder (``args.dir``), None where the family has none (the command says so in one line).
     """
 
     run: Callable[..., int]
@@ -44,6 +45,8 @@ class Commands(NamedTuple):
     summary: Callable[..., int]
     plot: Callable[..., int]
     replay: Callable[..., int]
+    rerun: Callable[..., int] | None = None
+    diagnose: Callable[..., int] | None = None
 
 
 class Family(NamedTuple):
@@ -58,6 +61,8 @@ class Family(NamedTuple):
       commands: its ``Commands``, imported when first asked for (they import JAX).
       metric_bounds: ``(name, low, high, nan_allowed)`` of the metrics whose values have bounds: what a sweep's
         reader checks (a damaged ``metrics.npz`` is named, not tabulated).
+      condition_keys: the fields every condition of its sweeps' ``conditions.json`` has (a folder whose files
+        come from two families is named).
     """
 
     kind: str
@@ -67,13 +72,14 @@ class Family(NamedTuple):
     log_names: tuple[str, ...]
     commands: Callable[[], Commands]
     metric_bounds: tuple[tuple[str, float, float, bool], ...] = ()
+    condition_keys: tuple[str, ...] = ()
 
 
 def _particle_commands() -> Commands:
     from birl_jax.cli import learning, results, sessions
 
     return Commands(learning.run_particle, learning.sweep_particle, results.summary_particle, results.plot_particle,
-                    sessions.replay_particle)
+                    sessions.replay_particle, results.rerun_particle, results.diagnose_particle)
 
 
 def _signals_commands() -> Commands:
@@ -103,7 +109,8 @@ PARTICLE = Family(
                                                           "mixture_tv")),
                    *((name, 0.0, _INF, False) for name in (
                        "symbols_correct", "identifiable_symbols_correct", "heard_symbols", "heard_symbols_correct",
-                       "heard_distinguishable_symbols", "heard_distinguishable_symbols_correct"))))
+                       "heard_distinguishable_symbols", "heard_distinguishable_symbols_correct"))),
+    condition_keys=("profile", "strategy"))
 
 SIGNALS = Family(
     kind="signals",
@@ -114,7 +121,8 @@ SIGNALS = Family(
     commands=_signals_commands,
     metric_bounds=(("tasks_right", 0.0, _INF, False), ("tasks_wrong", 0.0, _INF, False),
                    *((name, 0.0, 1.0, True) for name in ("decoder_accuracy", "labels_right", "target_posterior")),
-                   ("confident", 0.0, 1.0, False)))
+                   ("confident", 0.0, 1.0, False)),
+    condition_keys=("calibration", "likelihood"))  # the planner: "planner" ("strategy" in older sweeps)
 
 _REGISTRY: dict[str, Family] = {PARTICLE.kind: PARTICLE, SIGNALS.kind: SIGNALS}
 
@@ -199,9 +207,14 @@ def log_format(path: str) -> str | None:
     return header.get("format") if isinstance(header, dict) else None
 
 
+def all_families() -> list[Family]:
+    """The registered families, in registration order."""
+    return list(_REGISTRY.values())
+
+
 def log_formats() -> list[str]:
     """The ``format`` each registered family's session logs write (in registration order)."""
-    return [family.log_format for family in _REGISTRY.values() if family.log_format is not None]
+    return [family.log_format for family in all_families() if family.log_format is not None]
 
 
 def family_of_log(path: str) -> Family:

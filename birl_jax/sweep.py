@@ -46,13 +46,14 @@ import jax
 import numpy as np
 
 from birl_jax.experiment import RunConfig, describe, upgrade_description
-from birl_jax.families import PARTICLE, Family
+from birl_jax.families import PARTICLE, Family, FamilyError, family_named, family_of_config
 from birl_jax.learner import Learner, StepInfo
 from birl_jax.metrics import METRIC_NAMES
+from birl_jax.paths import read_npz
 from birl_jax.runner import Runner, make_runner, run_local
 from birl_jax.teacher import pure_mixture
 
-__all__ = ["ConditionWork", "LOG_NAMES", "SweepError", "check_metrics", "differing_fields", "input_digest", "merge_sweeps",
+__all__ = ["ConditionWork", "LOG_NAMES", "SweepError", "check_sweep", "differing_fields", "input_digest", "merge_sweeps",
            "read_chunks", "read_diagnostics", "read_partial", "read_sweep", "run_conditions", "run_sweep",
            "sweep_conditions", "sweep_identity", "write_metrics"]
 
@@ -135,9 +136,11 @@ def _describe_difference(stored: dict, new: dict, fields: list[str]) -> str:
             if not isinstance(config, dict) or part not in config:
                 return "(absent)"
             config = config[part]
-        return json.dumps(config)
+        text = json.dumps(config)
+        return text if len(text) <= 80 else text[:77] + "..."
 
-    return "; ".join(f"{path}: {value(stored, path)} there, {value(new, path)} here" for path in fields)
+    shown = "; ".join(f"{path}: {value(stored, path)} there, {value(new, path)} here" for path in fields[:4])
+    return shown + (f"; and {len(fields) - 4} more fields" if len(fields) > 4 else "")
 
 
 def _atomic_write(path: str, write: Callable, binary: bool = False) -> None:
@@ -163,10 +166,13 @@ def _chunk_path(out: str, condition: int, lo: int, hi: int) -> str:
 
 
 def _readable_chunk(path: str) -> bool:
-    """Whether a chunk file opens and holds its run indices (a truncated or damaged one does not)."""
+    """Whether a chunk file opens, every array of it loads (a truncated file, or one holding an object array,
+    does not) and it holds its run indices."""
     try:
-        with np.load(path) as chunk:
-            return chunk["run_indices"].ndim == 1 and chunk["condition"].ndim == 0
+        with np.load(path, allow_pickle=False) as chunk:
+            loaded = [chunk[name] for name in chunk.files]
+            return chunk["run_indices"].ndim == 1 and chunk["condition"].ndim == 0 and all(
+                array.dtype.kind in "biuf" for array in loaded)
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
         return False
 
@@ -546,8 +552,6 @@ def read_partial(folder: str, names: Sequence[str] | None = None) -> tuple[dict[
             config = json.load(f)
         conditions = sweep_conditions(config)
         if names is None:
-            from birl_jax.families import family_of_config
-
             names = family_of_config(config, folder).metric_names
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise SweepError(f"cannot read a sweep in {folder}: not a finished sweep, nor a running one ({err!r})") \
@@ -568,40 +572,60 @@ def read_partial(folder: str, names: Sequence[str] | None = None) -> tuple[dict[
     return metrics, conditions, config, np.asarray(runs, np.int64)
 
 
+def _read_json(path: str):
+    with open(path, "rb") as f:
+        return json.load(f)
+
+
 def read_sweep(folder: str, with_config: bool = True) -> tuple[dict[str, np.ndarray], list[dict], dict | None]:
     """A finished sweep's ``(metrics, conditions, config)``; ``config`` is None without ``with_config``."""
     def read(name, load):
         try:
-            with open(os.path.join(folder, name), "rb") as f:
-                return load(f)
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+            return load(os.path.join(folder, name))
+        except (OSError, ValueError) as err:
             raise SweepError(f"cannot read a sweep in {folder}: not a finished sweep, or {name} is damaged "
                              f"({err})") from None
 
-    metrics = read("metrics.npz", lambda f: dict(np.load(f)))
-    conditions = read("conditions.json", json.load)
-    config = read("config.json", json.load) if with_config or os.path.exists(os.path.join(folder, "config.json")) \
+    metrics = read("metrics.npz", read_npz)
+    conditions = read("conditions.json", _read_json)
+    config = read("config.json", _read_json) if with_config or os.path.exists(os.path.join(folder, "config.json")) \
         else None
-    counts = {name: value.shape[0] if value.ndim else 0 for name, value in metrics.items()}
-    if not isinstance(conditions, list) or any(count != len(conditions) for count in counts.values()):
-        shown = sorted(set(counts.values()))
-        raise SweepError(f"{folder}: conditions.json lists {len(conditions) if isinstance(conditions, list) else '?'} "
-                         f"conditions but metrics.npz holds {', '.join(map(str, shown))}: the files disagree")
-    check_metrics(metrics, folder, config)
+    check_sweep(metrics, conditions, folder, config)
     return metrics, conditions, config if with_config else None
 
 
-def check_metrics(metrics: dict[str, np.ndarray], folder: str, config: dict | None) -> None:
-    """Refuse, naming the array, a ``metrics.npz`` whose arrays are not one real ``[conditions, runs, steps + 1]``
-    shape or whose values leave their family's bounds (``Family.metric_bounds``): a damaged file is named, never
-    tabulated as a result."""
-    from birl_jax.families import FamilyError, family_named, family_of_config
-
+def check_sweep(metrics: dict[str, np.ndarray], conditions, folder: str, config: dict | None) -> None:
+    """Refuse, in one line naming the file and the array, a sweep whose files disagree (``conditions.json`` and
+    ``metrics.npz`` of different sweeps or families) or whose ``metrics.npz`` is not one real ``[conditions,
+    runs, steps + 1]`` table within its family's bounds (``Family.metric_bounds``): a damaged or mixed folder is
+    named, never tabulated as a result."""
     try:
         family = family_of_config(config, folder) if config is not None else family_named(
             "signals" if "tasks_right" in metrics else "particle")
     except FamilyError as err:
         raise SweepError(str(err)) from None
+    counts = {name: value.shape[0] if value.ndim else 0 for name, value in metrics.items()}
+    if not isinstance(conditions, list) or any(count != len(conditions) for count in counts.values()):
+        listed = (f"{len(conditions)} condition" + ("" if len(conditions) == 1 else "s")) if isinstance(conditions, list) \
+            else "no list of conditions"
+        raise SweepError(f"{folder}: conditions.json lists {listed} but metrics.npz holds "
+                         f"{', '.join(map(str, sorted(set(counts.values()))))}: the files disagree")
+    foreign = sorted(set(metrics) - set(family.metric_names))
+    if foreign or not metrics:
+        def some(names) -> str:
+            return ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+
+        raise SweepError(f"{folder}: metrics.npz holds {some(foreign) or 'no array'}, not a {family.kind} sweep's "
+                         f"metrics ({some(family.metric_names)}; config.json's kind): the files disagree")
+    for i, condition in enumerate(conditions):
+        lacking = [key for key in family.condition_keys if not isinstance(condition, dict) or key not in condition]
+        if lacking:
+            raise SweepError(f"{folder}: conditions.json's condition {i} has no {', '.join(lacking)}, as every "
+                             f"{family.kind} sweep's has: the files disagree")
+    _check_metric_values(metrics, folder, family)
+
+
+def _check_metric_values(metrics: dict[str, np.ndarray], folder: str, family) -> None:
     shapes = {value.shape for value in metrics.values()}
     if len(shapes) > 1 or any(len(shape) != 3 for shape in shapes):
         raise SweepError(f"{folder}: metrics.npz's arrays must share one [conditions, runs, steps + 1] shape, got "
@@ -642,6 +666,10 @@ def merge_sweeps(folders: Sequence[str], out: str) -> tuple[dict[str, np.ndarray
         return {k: v for k, v in sweep_identity(config).items() if k not in ("first_run", "runs")}
 
     for _, _, config, folder in sweeps[1:]:
+        kinds = [family_of_config(c, f).kind for c, f in ((config, folder), (reference[2], reference[3]))]
+        if kinds[0] != kinds[1]:
+            raise SweepError(f"merge: {folder} is a {kinds[0]} sweep, {reference[3]} a {kinds[1]} one: only sweeps "
+                             "of one family merge")
         fields = differing_fields(without_range(reference[2]), without_range(config))
         if fields:
             raise SweepError(f"merge: {folder} and {reference[3]} have different configurations: "

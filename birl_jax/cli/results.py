@@ -149,7 +149,23 @@ def _print_table(headings, rows) -> None:
         print("| " + " | ".join(map(str, cells)) + " |")
 
 
-def _cmd_diagnose(args) -> int:
+def _family_command(args, name: str) -> int:
+    """``birl-jax rerun|diagnose DIR``: the sweep's family's ``name`` command; a family without one is told in one
+    line, naming the families that have it."""
+    from birl_jax.families import all_families
+
+    family = _family(args.dir)
+    command = getattr(family.commands(), name)
+    if command is None:
+        having = [f.kind for f in all_families() if getattr(f.commands(), name) is not None]
+        hint = (f" (run R of a {family.kind} sweep comes back the same from its sweep command with --first-run R "
+                "--runs 1)" if name == "rerun" else "")
+        raise UsageError(f"DIR: {args.dir} is a {family.kind} sweep; {name} applies to {' and '.join(having)} "
+                         f"sweeps only{hint}")
+    return command(args)
+
+
+def diagnose_particle(args) -> int:
     from birl_jax.diagnose import diagnose_sweep
     from birl_jax.sweep import SweepError
 
@@ -267,7 +283,7 @@ def _register_summary(sub) -> None:
 
 def _register_diagnose(sub) -> None:
     diagnose = Command(sub, "diagnose", "unsolved runs of a sweep: lock-in (the truth scores higher than the "
-                                        "learner's final belief) or genuinely ambiguous", _resolved(_cmd_diagnose))
+                                        "learner's final belief) or genuinely ambiguous", _resolved(lambda args: _family_command(args, "diagnose")))
     diagnose.parser.add_argument("dir", help="a finished sweep's folder")
     diagnose.add("--run", type=non_negative_int, in_file=False, default_text="every unsolved run",
                  help="only this run, solved or not")
@@ -309,7 +325,7 @@ def _print_reruns(records: list, settings: dict) -> None:
                   for r in records])
 
 
-def _cmd_rerun(args) -> int:
+def rerun_particle(args) -> int:
     from birl_jax.rerun import rerun_sweep_runs
     from birl_jax.sweep import SweepError
 
@@ -335,7 +351,7 @@ def _cmd_rerun(args) -> int:
 
 def _register_rerun(sub) -> None:
     rerun = Command(sub, "rerun", "rerun chosen runs of a finished sweep, as they were (bit-identical, else "
-                                  "exit 1) or with learner fields changed, and compare", _resolved(_cmd_rerun))
+                                  "exit 1) or with learner fields changed, and compare", _resolved(lambda args: _family_command(args, "rerun")))
     rerun.parser.add_argument("dir", help="a finished sweep's folder")
     rerun.add("--runs", type=_picked, nargs="+", required=True, in_file=False,
               help="C:R,R,... a condition (its index in conditions.json) and its runs, A-B a range with "

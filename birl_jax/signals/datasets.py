@@ -22,6 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from birl_jax.paths import read_npz
+
 __all__ = ["MAX_ABS_SIGNAL", "MIN_PER_MEANING", "SignalSet", "SignalsError", "cross_validated_accuracy", "load_signals",
            "parse_synthetic", "synthetic_signals"]
 
@@ -222,8 +224,7 @@ def load_signals(spec: str, num_meanings: int) -> SignalSet:
     if not os.path.isfile(spec):
         raise SignalsError(f"--signals: no file {spec} (give an .npz with X [n, d] and Y [n], or synthetic:d=..)")
     try:
-        with np.load(spec, allow_pickle=False) as data:
-            arrays = {name: data[name] for name in data.files}
+        arrays = read_npz(spec)
     except (OSError, ValueError) as err:
         raise SignalsError(f"--signals: cannot read {spec}: {err}") from None
     missing = [name for name in ("X", "Y") if name not in arrays]

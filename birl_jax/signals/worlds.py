@@ -21,6 +21,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from birl_jax.paths import read_npz
+
 __all__ = ["GAMMA", "GRID_ACTIONS", "PICK_AND_PLACE_ACTIONS", "World", "WorldError", "gridworld", "load_world",
            "check_degenerate", "optimal_actions", "parse_world", "pick_and_place", "q_values", "unreachable_goals",
            "world_bytes", "world_from_arrays", "is_world_spec"]
@@ -276,8 +278,7 @@ def load_world(path: str) -> World:
     """A world from an ``.npz`` file: ``next_state [S, A]`` and ``goals [H]`` or ``rewards [H, S(, A)]``
     (optional ``action_names``); a degenerate one refused."""
     try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {name: data[name] for name in data.files}
+        arrays = read_npz(path)
     except (OSError, ValueError) as err:
         raise WorldError(f"--task: cannot read the world file {path}: {err}") from None
     if "next_state" not in arrays:
