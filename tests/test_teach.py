@@ -485,10 +485,14 @@ def test_the_terminal_grid_draws_what_the_robot_holds_and_explains_task_labels()
     state = {"step": 0, "action": "left", "world": {"size": 3, "robot": [1, 2], "visible": None, "held": 2},
              "beliefs": beliefs}
     screen = render(state)
-    assert "| . | . |R<b|" in screen and "holds object 2 ('b' on the grid)" in screen
+    assert "|  . |  . |R< b|" in screen and "holds object 2 (the letter 'b' beside R)" in screen
+    assert "most probable tasks (collect=1,0 dest=" in screen  # the example has the task's 2 classes
     assert "delivered to cell dest[k] = row x 3 + column" in screen
     state["world"].update(visible=1)
-    assert "| . | . |R<1|" in render(state)  # what it sees comes first
+    screen = render(state)
+    assert "|  . |  . |R<1b|" in screen and "sees object 1 (its number beside R)" in screen  # both drawn
+    beliefs.update(collect=[0.5] * 3, delivery=[[0.1] * 9] * 3)
+    assert "most probable tasks (collect=1,0,1 dest=" in render(state)
     page = (Path(__file__).resolve().parents[1] / "birl_jax" / "teach" / "teach.html").read_text()
     assert 'id="task-legend"' in page and "cell = row &times; size + column" in page
 

@@ -38,32 +38,34 @@ def _heat_maps(collect, delivery, size: int) -> list[str]:
     return rows
 
 
+def legend_example(num_classes: int, size: int) -> str:
+    """A task label of ``num_classes`` classes on a ``size x size`` grid, the legend's example."""
+    collect = ",".join("1" if k % 2 == 0 else "0" for k in range(num_classes))
+    dest = ",".join(str((3 * size + 2 - k) % (size * size)) for k in range(num_classes))
+    return f"collect={collect} dest={dest}"
+
+
 def render(state: dict[str, Any]) -> str:
-    """The screen of one step: the grid (R the robot, its action's arrow beside it), what it sees and holds,
-    then the beliefs."""
+    """The screen of one step: the grid (R the robot, its action's arrow, the number of the object it sees, the
+    letter of the one it holds), what it sees and holds, then the beliefs."""
     world, beliefs = state["world"], state["beliefs"]
     size, (row, col) = world["size"], world["robot"]
     action = state["action"]
+    held_letter = chr(ord("a") + world["held"] - 1) if world["held"] else " "
     lines = [f"step {state['step'] + 1}: the robot does '{action}' here"]
-    border = "+" + "---+" * size
+    border = "+" + "----+" * size
     for r in range(size):
-        cells = []
-        for c in range(size):
-            if (r, c) == (row, col):  # R, the action's arrow, the object it sees (1, 2, ...) or else holds (a, b, ...)
-                seen_or_held = str(world["visible"]) if world["visible"] else (
-                    chr(ord("a") + world["held"] - 1) if world["held"] else " ")
-                cells.append(f"R{ARROWS[action]}{seen_or_held}")
-            else:
-                cells.append(" . ")
+        cells = [f"R{ARROWS[action]}{world['visible'] or ' '}{held_letter}" if (r, c) == (row, col) else "  . "
+                 for c in range(size)]
         lines += [border, "|" + "|".join(cells) + "|"]
     lines.append(border)
-    seen = f"object {world['visible']}" if world["visible"] else "no object"
-    held = f"object {world['held']} ('{chr(ord('a') + world['held'] - 1)}' on the grid)" if world["held"] else "nothing"
+    seen = f"object {world['visible']} (its number beside R)" if world["visible"] else "no object"
+    held = f"object {world['held']} (the letter '{held_letter}' beside R)" if world["held"] else "nothing"
     lines.append(f"the robot at row {row}, col {col} sees {seen} and holds {held};  "
                  f"action: {action} ({ARROWS[action]})")
     lines.append("")
-    lines.append("most probable tasks (collect=1,0 dest=8,3: class k's object collected (1) or left (0), and "
-                 f"delivered to cell dest[k] = row x {size} + column, from 0 at the top left):")
+    lines.append(f"most probable tasks ({legend_example(len(beliefs['collect']), size)}: class k's object collected "
+                 f"(1) or left (0), and delivered to cell dest[k] = row x {size} + column, from 0 at the top left):")
     for label, p in beliefs["tasks"]:
         lines.append(f"  {p:6.3f}  {label}")
     lines.append("where each class is delivered (0-9: tenths of P(collect and deliver to the cell); '.' < 0.05):")
