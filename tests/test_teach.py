@@ -528,3 +528,23 @@ def test_ctrl_c_while_the_learner_compiles_ends_cleanly(tmp_path):
     else:  # the compilation was already cached and done: an interrupted session, ended normally
         assert process.returncode == 0, out
     assert json.loads(log.read_text().splitlines()[0])["format"] == "birl-session/1"
+
+
+def test_a_client_gone_mid_body_records_nothing_and_raises_nothing():
+    """The ASGI server says ``http.disconnect`` before the body's end: the answer handler returns quietly
+    (Starlette's ClientDisconnect once reached the server's log as a traceback) and the session is not asked."""
+    import asyncio
+
+    from starlette.requests import Request
+
+    from birl_jax.teach.web import _answer
+
+    messages = [{"type": "http.request", "body": b'{"utterance": "o', "more_body": True}, {"type": "http.disconnect"}]
+
+    async def receive():
+        return messages.pop(0)
+
+    scope = {"type": "http", "method": "POST", "path": "/api/answer", "headers": [(b"content-length", b"40")],
+             "query_string": b""}
+    response = asyncio.run(_answer(None, Request(scope, receive)))  # None: a session would fail if asked
+    assert response.status_code == 400 and messages == []

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import math
 
@@ -83,9 +85,12 @@ def _cmd_summary(args) -> int:
     if args.compare is not None and len(parse_list(args.compare, "compare", str)) != 2:
         raise UsageError("--compare: two comma-separated strategies (e.g. active,random; a signal sweep: planners, "
                          f"e.g. signal-and-goal,greedy), got {args.compare!r}")
-    family = _family(args.dir)
-    metrics, conditions = _read_running(args.dir)
-    return family.commands().summary(args, metrics, conditions)
+    family, tables = _family(args.dir), io.StringIO()
+    with working(f"summary: reading {args.dir} and computing its intervals"), contextlib.redirect_stdout(tables):
+        metrics, conditions = _read_running(args.dir)
+        status = family.commands().summary(args, metrics, conditions)
+    print(tables.getvalue(), end="")  # at once, after the progress line
+    return status
 
 
 def _family(folder: str):
@@ -216,9 +221,12 @@ def _cmd_plot(args) -> int:
         if value not in allowed:
             raise UsageError(f"{flag}: {value!r} is not allowed; allowed: {', '.join(allowed)}")
     output_file("--out", args.out, ".png")
-    family = _family(args.dir)
-    metrics, conditions = _read(args.dir)
-    return family.commands().plot(args, metrics, conditions)
+    family, said = _family(args.dir), io.StringIO()
+    with working(f"plot: reading {args.dir} and drawing {args.out}"), contextlib.redirect_stdout(said):
+        metrics, conditions = _read(args.dir)
+        status = family.commands().plot(args, metrics, conditions)
+    print(said.getvalue(), end="")
+    return status
 
 
 def plot_particle(args, metrics: dict, conditions: list[dict]) -> int:

@@ -104,10 +104,11 @@ def _cmd_simulate(args) -> int:
 
     hypothesis = None if options["hypothesis"] is None else _hypothesis(task, options["hypothesis"])
     vocabulary, true_table = default_vocabulary(task.action_names, options["unknown"])
-    session = simulate_session(
-        task, vocabulary, true_table, mixture, steps=options["steps"], rng_key=jax.random.key(seed_of(options)),
-        epsilon=teacher.epsilon, eta=options["eta"], hypothesis=hypothesis, teacher_eta=teacher.eta,
-    )
+    with working(f"simulate: compiling the teacher and drawing {options['steps']} steps on {task!r}"):
+        session = simulate_session(
+            task, vocabulary, true_table, mixture, steps=options["steps"], rng_key=jax.random.key(seed_of(options)),
+            epsilon=teacher.epsilon, eta=options["eta"], hypothesis=hypothesis, teacher_eta=teacher.eta,
+        )
     write_session(options["out"], session)
     print(f"wrote {options['out']}: {session.num_steps} steps on {task!r}, truth {session.truth}")
     return 0

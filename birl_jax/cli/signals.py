@@ -132,7 +132,8 @@ def replay_signals(args) -> int:
         raise UsageError(str(err)) from None
     check_session(log.world, SignalSet(log.signals, log.meanings, log.signals_spec), log.config, "LOG")
     try:
-        result = replay_log(log)
+        with working(f"replay: compiling and replaying {len(log.states)} steps on {log.task}"):
+            result = replay_log(log)
     except (SignalsLogError, WorldError) as err:
         raise UsageError(str(err)) from None
     if args.json:

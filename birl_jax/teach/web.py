@@ -7,7 +7,7 @@ without it). The API (a contract: scripts drive it too):
 - ``GET /api/status`` -> ``{"ready": bool, "step": int | null, "done": bool}`` (never waits);
 - ``POST /api/answer`` ``{"utterance": "ok", "step": N}`` -> the new state; 400 (an utterance not
   in the vocabulary, a body that is not that object, nothing recorded), 409 (``step`` no longer
-  current, or the session over), 413 (a body over 4096 bytes);
+  current, or the session over), 413 (a body over 4096 bytes); a client gone mid-body: nothing recorded;
 - ``POST /api/done`` -> ``{"log": path, "summary": {...}}``; the server stops ``STOP_DELAY_S`` later.
 
 One session per server; every tab sees it. The engine's lock orders the answers; the
@@ -27,7 +27,7 @@ from importlib import resources
 
 from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
-from starlette.requests import Request
+from starlette.requests import ClientDisconnect, Request
 from starlette.responses import HTMLResponse, JSONResponse, Response
 from starlette.routing import Route
 
@@ -95,7 +95,10 @@ async def _answer(session: TeachSession, request: Request) -> Response:
     ``MAX_BODY_BYTES`` is 413; one that is not that object (bad JSON, nesting or numbers past Python's limits,
     a ``step`` that is not an integer, an ``utterance`` that is not a string) is 400, its values cut short."""
     usage = '{"utterance": "...", "step": N} ("" is silence)'
-    raw = await _body(request)
+    try:
+        raw = await _body(request)
+    except ClientDisconnect:  # the client went away mid-body: nothing recorded, nobody to answer
+        return Response(status_code=400)
     if raw is None:
         return _error(f"the body is larger than {MAX_BODY_BYTES} bytes; an answer is {usage}", 413)
     try:
