@@ -120,8 +120,8 @@ SIGNALS = Family(
     log_names=("log_states", "log_actions", "log_signals"),
     commands=_signals_commands,
     metric_bounds=(("tasks_right", 0.0, _INF, False), ("tasks_wrong", 0.0, _INF, False),
-                   *((name, 0.0, 1.0, True) for name in ("decoder_accuracy", "labels_right", "target_posterior")),
-                   ("confident", 0.0, 1.0, False)),
+                   *((name, 0.0, 1.0, True) for name in ("decoder_accuracy", "labels_right")),  # NaN: no signal yet
+                   ("target_posterior", 0.0, 1.0, False), ("confident", 0.0, 1.0, False)),
     condition_keys=("calibration", "likelihood"))  # the planner: "planner" ("strategy" in older sweeps)
 
 _REGISTRY: dict[str, Family] = {PARTICLE.kind: PARTICLE, SIGNALS.kind: SIGNALS}

@@ -76,6 +76,17 @@ def check_session(world, data, config, flags: str = "--task, --signals, --batch-
               f"hypotheses ({shown}) cannot be reached from every state", file=sys.stderr)
 
 
+def check_outputs(result, spec: str) -> None:
+    """Refuse a session whose posterior is not a probability (non-finite log-likelihoods: signals that overflow
+    the decoders), naming the signal set, rather than print NaN as a result."""
+    import numpy as np
+
+    scores, posterior = np.asarray(result.info["final_log_lik"]), np.asarray(result.metrics["target_posterior"])
+    if not np.isfinite(scores).all() or not np.all((posterior >= 0) & (posterior <= 1)):
+        raise UsageError(f"--signals: {spec}: the session's posterior is not a probability (non-finite "
+                         "log-likelihoods): its signals overflow the decoders; rescale them")
+
+
 def run_signals(args, options: dict) -> int:
     """``birl-jax run --task gridworld:5 --signals ...``: one session, its metrics every ``--print-every`` steps."""
     import time
@@ -92,6 +103,7 @@ def run_signals(args, options: dict) -> int:
     start = time.perf_counter()
     with working(f"run: compiling and running {config.steps} steps on {world.spec}"):
         result = run_batch(signals_runner(world, data, config), options["seed"], [0])
+    check_outputs(result, data.spec)
     metrics = result.metrics
     print(f"birl-jax run: {world.spec} ({world.num_hypotheses} hypotheses), signals {data.spec} "
           f"({data.signals.shape[0]} x {data.dim}), {config.frame} frame, {config.planner} planner, "

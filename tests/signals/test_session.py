@@ -276,3 +276,19 @@ def test_merge_never_overwrites_and_disagreeing_files_are_named(tmp_path, capsys
     capsys.readouterr()
     assert main(["summary", str(tmp_path / "a")]) == 2
     assert "conditions.json lists 2 conditions but metrics.npz holds 1" in capsys.readouterr().err
+
+
+def test_a_posterior_that_is_not_a_probability_is_refused_naming_the_signals():
+    from types import SimpleNamespace
+
+    from birl_jax.cli.options import UsageError
+    from birl_jax.cli.signals import check_outputs
+
+    good = SimpleNamespace(info={"final_log_lik": np.zeros((1, 4))}, metrics={"target_posterior": np.full((1, 3), .25)})
+    check_outputs(good, "x.npz")
+    for info, posterior in ((np.asarray([[0.0, np.nan, 0, 0]]), np.full((1, 3), .25)),
+                            (np.zeros((1, 4)), np.asarray([[0.25, np.nan, 0.25]])),
+                            (np.zeros((1, 4)), np.asarray([[0.25, 1.5, 0.25]]))):
+        with pytest.raises(UsageError, match="--signals: x.npz: the session's posterior is not a probability"):
+            check_outputs(SimpleNamespace(info={"final_log_lik": info}, metrics={"target_posterior": posterior}),
+                          "x.npz")
