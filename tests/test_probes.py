@@ -26,6 +26,31 @@ def _files(root):
     (root / "profile.toml").write_text('profile = "three"\n')
     (root / "nan.toml").write_text("action_temperature = nan\n")
     np.savez(root / "bad_signals.npz", X=np.full((20, 2), np.nan), Y=np.repeat([1, 2], 10))
+    np.savez(root / "huge_signals.npz", X=np.full((20, 2), 1e38), Y=np.repeat([1, 2], 10))
+    np.savez(root / "complex_signals.npz", X=np.zeros((20, 2)) + 1j, Y=np.repeat([1, 2], 10))
+    (root / "text.npz").write_text("X,Y\n1,2\n")
+    line = np.asarray([[0, 1], [0, 2], [1, 2]])
+    np.savez(root / "twin_goals.npz", next_state=line, goals=[2, 2])
+    np.savez(root / "text_rewards.npz", next_state=line, rewards=np.asarray([["a", "b", "c"], ["c", "b", "a"]]))
+    header = {"format": "birl_jax.signals.session", "version": 1, "task": "gridworld:3", "signals": EASY, "seed": 0,
+              "run": 0, "config": {"signals": EASY}}
+    step = {"t": 0, "state": 4, "action": 9, "signal": [0.5, 0.5], "meaning": 0, "target": 1}
+    (root / "tampered.jsonl").write_text(json.dumps(header) + "\n" + json.dumps(step) + "\n")
+    (root / "other.jsonl").write_text(json.dumps({**header, "format": "birl-signals/9"}) + "\n")
+    (root / "existing.jsonl").write_text("a teaching log\n")
+    signals_sweep = root / "signals_sweep"
+    signals_sweep.mkdir()
+    (signals_sweep / "config.json").write_text(json.dumps({"kind": "signals", "runs": 1}))
+    (signals_sweep / "conditions.json").write_text(json.dumps([{"profile": 1, "strategy": "active"}]))
+    np.savez(signals_sweep / "metrics.npz", **{name: np.zeros((1, 1, 3)) for name in (
+        "tasks_right", "tasks_wrong", "decoder_accuracy", "labels_right", "target_posterior", "confident")})
+    damaged = root / "damaged_sweep"
+    damaged.mkdir()
+    (damaged / "config.json").write_text(json.dumps({"kind": "signals", "runs": 1}))
+    (damaged / "conditions.json").write_text(json.dumps([{"planner": "greedy", "calibration": 0,
+                                                          "likelihood": "matching"}]))
+    np.savez(damaged / "metrics.npz", **{name: np.full((1, 1, 3), -56.0 if name == "tasks_wrong" else 0.0) for name in (
+        "tasks_right", "tasks_wrong", "decoder_accuracy", "labels_right", "target_posterior", "confident")})
 
 
 PROBES = [
@@ -66,6 +91,26 @@ PROBES = [
     (["replay", "{tmp}/deep.jsonl"], "deep.jsonl"),
     (["summary", "{tmp}/sweep"], "metrics.npz"),
     (["summary", "{tmp}/nowhere"], "nowhere"),
+    # issue 43: signal and world files, memory, signals logs, the sweep readers on both families, no overwriting
+    (["run", "--task", "gridworld:3", "--signals", "{tmp}/huge_signals.npz"], "--signals"),
+    (["run", "--task", "gridworld:3", "--signals", "{tmp}/complex_signals.npz"], "--signals"),
+    (["run", "--task", "gridworld:3", "--signals", "{tmp}/text.npz"], "not a NumPy .npz file"),
+    (["run", "--task", "{tmp}/twin_goals.npz", "--signals", EASY], "hypotheses 0 and 1 want the same actions"),
+    (["run", "--task", "{tmp}/text_rewards.npz", "--signals", EASY], "rewards"),
+    (["run", "--task", "gridworld:400", "--signals", EASY], "GiB"),
+    (["sweep", "--task", "gridworld:400", "--signals", EASY, "--out", "{tmp}/new"], "GiB"),
+    (["run", "--task", "gridworld:3", "--signals", "synthetic:d=2,n=10000000000"], "GiB"),
+    (["replay", "{tmp}/tampered.jsonl"], "tampered.jsonl:2: action"),
+    (["replay", "{tmp}/other.jsonl"], "other.jsonl:1: format"),
+    (["run", "--task", "gridworld:3", "--signals", EASY, "--log", "{tmp}/existing.jsonl"], "--log"),
+    (["rerun", "{tmp}/signals_sweep", "--runs", "0:0"], "rerun applies to particle sweeps only"),
+    (["diagnose", "{tmp}/signals_sweep"], "diagnose applies to particle sweeps only"),
+    (["summary", "{tmp}/signals_sweep"], "the files disagree"),
+    (["plot", "{tmp}/signals_sweep", "--out", "{tmp}/p.png"], "the files disagree"),
+    (["summary", "{tmp}/damaged_sweep"], "tasks_wrong"),
+    (["merge", "{tmp}/damaged_sweep", "{tmp}/sweep", "--out", "{tmp}/merged"], "metrics.npz"),
+    (["run", "--task", "gridworld:3", "--signals", EASY, "--n-reward", "10"], "--n-reward"),
+    (["run", "--task", "object_collecting", "--signals", EASY], "--signals"),
     # the teach command's own checks
     (["teach", "--ui", "voice"], "--ui"),
     (["teach", "--port", "70000"], "--port"),
@@ -75,6 +120,7 @@ PROBES = [
 @pytest.mark.parametrize("argv, names", PROBES, ids=lambda value: " ".join(value) if isinstance(value, list) else "")
 def test_each_probe_is_one_line_naming_the_problem(tmp_path, capsys, argv, names):
     _files(tmp_path)
+    before = {path: path.stat().st_mtime_ns for path in tmp_path.rglob("*")}
     argv = [part.replace("{tmp}", str(tmp_path)) for part in argv]
     try:
         status = main(argv)
@@ -86,5 +132,6 @@ def test_each_probe_is_one_line_naming_the_problem(tmp_path, capsys, argv, names
     assert "Traceback" not in err
     assert names in lines[-1], err
     assert len([line for line in lines if not line.startswith("usage:")]) == 1, err
-    written = {path.name for path in tmp_path.glob("*.jsonl")} - {"latin1.jsonl", "deep.jsonl"}
-    assert not written, f"a refused command wrote {written}"
+    after = {path: path.stat().st_mtime_ns for path in tmp_path.rglob("*")}
+    changed = sorted(str(path.relative_to(tmp_path)) for path in after if before.get(path) != after[path])
+    assert not changed, f"a refused command wrote {changed}"
