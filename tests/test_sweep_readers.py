@@ -99,24 +99,6 @@ def test_a_particle_condition_count_that_disagrees_is_said_in_plain_words(sweeps
     assert "lists 0 conditions" in _one_line_error(capsys, ["summary", str(folder)])
 
 
-def test_a_chunk_holding_an_object_array_is_set_aside_and_redone(tmp_path, capsys):
-    out = tmp_path / "sweep"
-    args = ["sweep", "--task", "gridworld:3", "--signals", EASY, "--runs", "4", "--chunk-runs", "2", "--steps", "10",
-            "--out", str(out)]
-    assert main(args) == 0
-    first = dict(np.load(out / "metrics.npz"))
-    chunk = sorted((out / "chunks").glob("*.npz"))[0]
-    arrays = dict(np.load(chunk))
-    arrays["tasks_right"] = np.asarray([object(), 1], dtype=object)  # np.savez pickles it
-    np.savez(chunk, **arrays)
-    (out / "metrics.npz").unlink()
-    assert main([*args, "--resume"]) == 0
-    assert "is damaged" in capsys.readouterr().err
-    assert (out / "chunks" / f"{chunk.name}.damaged").exists()
-    for name, value in np.load(out / "metrics.npz").items():
-        np.testing.assert_array_equal(value, first[name])
-
-
 def test_read_npz_names_what_a_file_is_instead(tmp_path):
     (tmp_path / "text.npz").write_text("hello\n")
     with pytest.raises(ValueError, match="not a NumPy .npz file"):

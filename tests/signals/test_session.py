@@ -239,14 +239,25 @@ def test_resume_refuses_a_signal_file_changed_on_disk(tmp_path, capsys, easy):
     assert len(err) == 1 and f"--resume: {recorded} changed since the sweep in {out} began" in err[0], err
 
 
-def test_a_damaged_chunk_is_set_aside_and_redone(tmp_path, capsys):
+def _truncated(chunk) -> None:
+    chunk.write_bytes(chunk.read_bytes()[:100])  # a disk full, a copy cut short
+
+
+def _with_objects(chunk) -> None:
+    arrays = dict(np.load(chunk))
+    arrays["tasks_right"] = np.asarray([object(), 1], dtype=object)  # np.savez pickles it: never loaded
+    np.savez(chunk, **arrays)
+
+
+@pytest.mark.parametrize("damage", [_truncated, _with_objects])
+def test_a_damaged_chunk_is_set_aside_and_redone(tmp_path, capsys, damage):
     out = tmp_path / "sweep"
     args = ["sweep", "--task", "gridworld:3", "--signals", EASY, "--runs", "4", "--steps", "20", "--chunk-runs", "2",
             "--out", str(out)]
     assert main(args) == 0
     first = dict(np.load(out / "metrics.npz"))
     chunk = sorted((out / "chunks").glob("*.npz"))[0]
-    chunk.write_bytes(chunk.read_bytes()[:100])  # a truncated file (a disk full, a copy cut short)
+    damage(chunk)
     (out / "metrics.npz").write_bytes(b"PK not a zip")
     capsys.readouterr()
     assert main(["summary", str(out)]) == 2
