@@ -104,10 +104,10 @@ PARTICLE = Family(
                   "heard_distinguishable_symbols", "heard_distinguishable_symbols_correct"),
     log_names=("log_states", "log_actions", "log_utterances"),
     commands=_particle_commands,
-    metric_bounds=(("policy_loss", -1e-3, _INF, False),
-                   *((name, 0.0, 1.0, False) for name in ("wrong_action_fraction", "true_profile_weight",
-                                                          "mixture_tv")),
-                   *((name, 0.0, _INF, False) for name in (
+    metric_bounds=(("policy_loss", -1e-3, _INF, True),  # NaN: a step --metric-every does not measure
+                   *((name, 0.0, 1.0, True) for name in ("wrong_action_fraction", "true_profile_weight",
+                                                         "mixture_tv")),
+                   *((name, 0.0, _INF, True) for name in (
                        "symbols_correct", "identifiable_symbols_correct", "heard_symbols", "heard_symbols_correct",
                        "heard_distinguishable_symbols", "heard_distinguishable_symbols_correct"))),
     condition_keys=("profile", "strategy"))

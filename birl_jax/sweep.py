@@ -46,7 +46,7 @@ import jax
 import numpy as np
 
 from birl_jax.experiment import RunConfig, describe, upgrade_description
-from birl_jax.families import PARTICLE, Family, FamilyError, family_named, family_of_config
+from birl_jax.families import PARTICLE, Family, FamilyError, family_of_config, family_of_sweep
 from birl_jax.learner import Learner, StepInfo
 from birl_jax.metrics import METRIC_NAMES
 from birl_jax.paths import read_npz
@@ -600,8 +600,7 @@ def check_sweep(metrics: dict[str, np.ndarray], conditions, folder: str, config:
     runs, steps + 1]`` table within its family's bounds (``Family.metric_bounds``): a damaged or mixed folder is
     named, never tabulated as a result."""
     try:
-        family = family_of_config(config, folder) if config is not None else family_named(
-            "signals" if "tasks_right" in metrics else "particle")
+        family = family_of_config(config, folder) if config is not None else family_of_sweep(folder)
     except FamilyError as err:
         raise SweepError(str(err)) from None
     counts = {name: value.shape[0] if value.ndim else 0 for name, value in metrics.items()}

@@ -322,7 +322,7 @@ def test_terminal_through_a_pipe(tmp_path):
     assert "not recorded: 'nonsense' is not an utterance" in result.stdout and "'ok'" in result.stdout
     assert "session over after 4 steps" in result.stdout and str(log) in result.stdout
     assert [s["utterance"] for s in log_steps(log)] == ["ok", "", "ba", "left"]
-    assert "feedback profile" in result.stdout and "+---+---+---+" in result.stdout
+    assert "feedback profile" in result.stdout and "+----+----+----+" in result.stdout
     # each prompt's line ends with the answer read from the pipe, so the next step's text starts a line
     prompts = [line for line in result.stdout.splitlines() if line.startswith("answer ") and "> " in line[:12]]
     assert prompts[:5] == ["answer 1> ok", "answer 2> ", "answer 3> nonsense", "answer 3> ba", "answer 4> left"]
