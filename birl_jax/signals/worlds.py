@@ -163,7 +163,7 @@ def world_from_arrays(next_state, goals=None, rewards=None, *, action_names=None
         goals = (rewards if rewards.ndim == 2 else rewards.max(axis=2)).argmax(axis=1)
     names = tuple(action_names) if action_names is not None else tuple(f"a{a}" for a in range(num_actions))
     if len(names) != num_actions or not all(isinstance(name, str) and name for name in names):
-        raise WorldError(f"action_names: must be {num_actions} non-empty names, got {len(names)}")
+        raise WorldError(f"action_names: must be {num_actions} non-empty names, got {list(map(str, names))[:8]}")
     q = q_values(next_state, rewards, gamma)
     return World(next_state.astype(np.int32), _optimal_of(q), np.asarray(goals, np.int32), names, spec,
                  q.astype(np.float32))
