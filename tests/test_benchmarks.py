@@ -62,3 +62,20 @@ def test_signals_identity_records_then_names_what_moved(tmp_path, monkeypatch, c
     assert check.main(["compare", path]) == 1
     assert "moved: greedy_model/metrics/tasks_right" in capsys.readouterr().out
     assert check.main(["bogus"]) == 2
+
+
+def test_readme_blocks_finds_every_command_and_skips_only_the_ones_that_wait():
+    """benchmarks/readme_blocks.py's parse of the README: the install first, the test command and the lines that
+    wait for a person (or a cluster) skipped, the python blocks joined, nothing else skipped."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        import readme_blocks
+    finally:
+        sys.path.pop(0)
+    todo = readme_blocks.commands((ROOT / "README.md").read_text(), with_tests=False)
+    assert todo[0][0].startswith('pip install -e ".[dev,plot]" && birl-jax run') and todo[0][1] is None
+    skipped = [command for command, why in todo if why]
+    assert len(skipped) == 4 and any("pytest" in c for c in skipped) and any(c.startswith("srun") for c in skipped)
+    assert sum("birl-jax teach" in c for c in skipped) == 2
+    assert todo[-1][0].startswith("python - <<'EOF'") and "run_batch" in todo[-1][0]
+    assert any("--out runs/sweep" in c for c, why in todo if why is None)
