@@ -170,3 +170,20 @@ def test_a_reader_that_leaves_early_ends_the_command_quietly():
     process.stdout.close()  # the reader gone before the first line is written (as `| head -0` would be)
     err = process.stderr.read().decode()
     assert process.wait(timeout=120) == 141 and err == ""
+
+
+def test_version_is_the_one_version(capsys):
+    """``birl-jax --version``, ``birl_jax.__version__`` and the installed package's metadata agree, and the
+    changelog names the version."""
+    import importlib.metadata
+    from pathlib import Path
+
+    import birl_jax
+
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0
+    assert capsys.readouterr().out.strip() == f"birl-jax {birl_jax.__version__}"
+    assert importlib.metadata.version("birl_jax") == birl_jax.__version__
+    changelog = (Path(__file__).resolve().parents[1] / "CHANGELOG.md").read_text()
+    assert f"## {birl_jax.__version__}" in changelog

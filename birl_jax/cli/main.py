@@ -6,6 +6,7 @@ import argparse
 import os
 import sys
 
+from birl_jax import __version__
 from birl_jax.cli import learning, results, sessions, teach
 from birl_jax.cli.options import UsageError
 
@@ -26,6 +27,8 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="birl-jax", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"birl-jax {__version__}",
+                        help="print the version (the package's one: birl_jax.__version__) and exit")
     parser.add_argument("--debug", action="store_true",
                         help="show the traceback of an unexpected error, and XLA's own log lines (default: one line "
                              "naming the error; the commands say what they compile)")
