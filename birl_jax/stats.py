@@ -9,8 +9,6 @@ percentile-bootstrap interval and tested with the Wilcoxon signed-rank test
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 __all__ = ["bootstrap_interval", "normal_quantile", "paired_comparison", "probability", "wilcoxon_p",
@@ -31,20 +29,20 @@ def normal_quantile(level: float) -> float:
 
 
 def wilson_interval(successes: int, trials: int, level: float = 0.95) -> tuple[float, float]:
-    """The Wilson score interval of a binomial fraction ``successes / trials``.
+    """The Wilson score interval of a binomial fraction ``successes / trials`` (SciPy's
+    ``binomtest(...).proportion_ci(method="wilson")``, with this module's errors).
 
     Unlike the normal (Wald) interval it stays inside [0, 1] and is not empty at
     0 or 1 (99 of 100 solved: [0.946, 0.998]).
     """
+    from scipy.stats import binomtest
+
     if trials <= 0:
         raise ValueError(f"wilson_interval: trials must be positive, got {trials}")
     if not 0 <= successes <= trials:
         raise ValueError(f"wilson_interval: successes must be in 0..{trials}, got {successes}")
-    z = normal_quantile(level)
-    p = successes / trials
-    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
-    half = z / (1 + z * z / trials) * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials))
-    return max(0.0, centre - half), min(1.0, centre + half)
+    interval = binomtest(int(successes), int(trials)).proportion_ci(confidence_level=level, method="wilson")
+    return max(0.0, float(interval.low)), min(1.0, float(interval.high))
 
 
 def bootstrap_interval(values, statistic=np.median, *, n_resamples: int = 10_000, level: float = 0.95,

@@ -19,9 +19,17 @@ DIFFERENCES = np.asarray([-13, -4, 7, -22, -1, -9, 3, -30, -6, -15, 2, -11], np.
 
 
 @pytest.mark.parametrize("successes, trials", [(0, 10), (3, 10), (99, 100), (100, 100), (800, 800), (1, 1)])
-def test_wilson_interval_against_scipy(successes, trials):
-    expected = scipy.stats.binomtest(successes, trials).proportion_ci(confidence_level=0.95, method="wilson")
-    np.testing.assert_allclose(wilson_interval(successes, trials), (expected.low, expected.high), atol=1e-12)
+@pytest.mark.parametrize("level", [0.95, 0.8])
+def test_wilson_interval_against_its_closed_form(successes, trials, level):
+    """SciPy computes it; the Wilson score interval's formula, by hand, checks it."""
+    z = scipy.stats.norm.ppf(0.5 + level / 2)
+    p, n = successes / trials, trials
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    np.testing.assert_allclose(wilson_interval(successes, trials, level), (max(0.0, centre - half),
+                                                                         min(1.0, centre + half)), atol=1e-12)
+    if (successes, trials) == (99, 100) and level == 0.95:
+        np.testing.assert_allclose(wilson_interval(99, 100), (0.946, 0.998), atol=5e-4)  # the docstring's
 
 
 def test_wilson_interval_refuses_bad_counts():
