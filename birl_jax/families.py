@@ -18,9 +18,9 @@ import os
 from collections.abc import Callable
 from typing import NamedTuple
 
-__all__ = ["Commands", "DEFAULT_KIND", "Family", "FamilyError", "PARTICLE", "SIGNALS", "all_families", "family_named",
-           "family_of", "family_of_config", "family_of_log", "family_of_sweep", "family_of_task", "log_formats", "register",
-           "unregister"]
+__all__ = ["Commands", "DEFAULT_KIND", "Family", "FamilyError", "PARTICLE", "SIGNALS", "all_families",
+           "family_named", "family_of", "family_of_config", "family_of_log", "family_of_sweep", "family_of_task",
+           "log_formats", "register", "unregister"]
 
 _INF = float("inf")
 DEFAULT_KIND = "particle"  # a task no other family claims, and a sweep written before sweeps named their kind

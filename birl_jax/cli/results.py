@@ -85,11 +85,18 @@ def _cmd_summary(args) -> int:
     if args.compare is not None and len(parse_list(args.compare, "compare", str)) != 2:
         raise UsageError("--compare: two comma-separated strategies (e.g. active,random; a signal sweep: planners, "
                          f"e.g. signal-and-goal,greedy), got {args.compare!r}")
-    family, tables = _family(args.dir), io.StringIO()
-    with working(f"summary: reading {args.dir} and computing its intervals"), contextlib.redirect_stdout(tables):
-        metrics, conditions = _read_running(args.dir)
-        status = family.commands().summary(args, metrics, conditions)
-    print(tables.getvalue(), end="")  # at once, after the progress line
+    family = _family(args.dir)
+    return _after_progress(f"summary: reading {args.dir} and computing its intervals",
+                           lambda: family.commands().summary(args, *_read_running(args.dir)))
+
+
+def _after_progress(what: str, work) -> int:
+    """``work()``'s status, its standard output printed at once after ``working(what)``'s progress line (so
+    that a ticking line and the tables do not interleave on a terminal)."""
+    said = io.StringIO()
+    with working(what), contextlib.redirect_stdout(said):
+        status = work()
+    print(said.getvalue(), end="")
     return status
 
 
@@ -221,12 +228,9 @@ def _cmd_plot(args) -> int:
         if value not in allowed:
             raise UsageError(f"{flag}: {value!r} is not allowed; allowed: {', '.join(allowed)}")
     output_file("--out", args.out, ".png")
-    family, said = _family(args.dir), io.StringIO()
-    with working(f"plot: reading {args.dir} and drawing {args.out}"), contextlib.redirect_stdout(said):
-        metrics, conditions = _read(args.dir)
-        status = family.commands().plot(args, metrics, conditions)
-    print(said.getvalue(), end="")
-    return status
+    family = _family(args.dir)
+    return _after_progress(f"plot: reading {args.dir} and drawing {args.out}",
+                           lambda: family.commands().plot(args, *_read(args.dir)))
 
 
 def plot_particle(args, metrics: dict, conditions: list[dict]) -> int:
@@ -291,7 +295,8 @@ def _register_summary(sub) -> None:
 
 def _register_diagnose(sub) -> None:
     diagnose = Command(sub, "diagnose", "unsolved runs of a sweep: lock-in (the truth scores higher than the "
-                                        "learner's final belief) or genuinely ambiguous", _resolved(lambda args: _family_command(args, "diagnose")))
+                                        "learner's final belief) or genuinely ambiguous",
+                       _resolved(lambda args: _family_command(args, "diagnose")))
     diagnose.parser.add_argument("dir", help="a finished sweep's folder")
     diagnose.add("--run", type=non_negative_int, in_file=False, default_text="every unsolved run",
                  help="only this run, solved or not")
@@ -359,7 +364,8 @@ def rerun_particle(args) -> int:
 
 def _register_rerun(sub) -> None:
     rerun = Command(sub, "rerun", "rerun chosen runs of a finished sweep, as they were (bit-identical, else "
-                                  "exit 1) or with learner fields changed, and compare", _resolved(lambda args: _family_command(args, "rerun")))
+                                  "exit 1) or with learner fields changed, and compare",
+                    _resolved(lambda args: _family_command(args, "rerun")))
     rerun.parser.add_argument("dir", help="a finished sweep's folder")
     rerun.add("--runs", type=_picked, nargs="+", required=True, in_file=False,
               help="C:R,R,... a condition (its index in conditions.json) and its runs, A-B a range with "

@@ -24,8 +24,8 @@ import numpy as np
 
 from birl_jax.paths import read_npz
 
-__all__ = ["MAX_ABS_SIGNAL", "MIN_PER_MEANING", "SignalSet", "SignalsError", "cross_validated_accuracy", "load_signals",
-           "parse_synthetic", "synthetic_signals"]
+__all__ = ["MAX_ABS_SIGNAL", "MIN_PER_MEANING", "SignalSet", "SignalsError", "cross_validated_accuracy",
+           "load_signals", "parse_synthetic", "synthetic_signals"]
 
 MAX_ABS_SIGNAL = 1e12  # a feature beyond this overflows the decoder's float32 sums of squares (1e38 gave NaN)
 MIN_PER_MEANING = 5  # fewer signals of a meaning than this cannot feed a 10-fold accuracy nor a session
@@ -74,8 +74,9 @@ def check_signals(signals, labels, num_meanings: int, spec: str) -> SignalSet:
         bad = ~np.isfinite(signals) | (np.abs(signals.astype(np.float64)) > MAX_ABS_SIGNAL)
     if bad.any():
         row, column = (int(i) for i in np.argwhere(bad)[0])
-        raise SignalsError(f"{where} X must hold finite numbers (no NaN or inf) within +-{MAX_ABS_SIGNAL:g} (the decoder sums their "
-                           f"squares in float32); X[{row}, {column}] is {float(signals[row, column])!r}")
+        raise SignalsError(f"{where} X must hold finite numbers (no NaN or inf) within +-{MAX_ABS_SIGNAL:g} (the "
+                           f"decoder sums their squares in float32); X[{row}, {column}] is "
+                           f"{float(signals[row, column])!r}")
     if not _real_numbers(labels) or (labels.dtype.kind == "f" and not np.all(np.isfinite(labels)
                                                                             & (labels == np.round(labels)))):
         raise SignalsError(f"{where} Y must hold integer labels 1..{num_meanings}, got {labels.dtype} values")
@@ -174,8 +175,8 @@ def synthetic_signals(spec: str, num_meanings: int) -> SignalSet:
     fields = parse_synthetic(spec)
     low, high = fields["quality"]
     dim, per_class = fields["d"], fields["n"]
-    check_fits(synthetic_signals_bytes(num_meanings, per_class, dim), f"--signals: {spec}: making {num_meanings} x {per_class} "
-               f"signals of {dim} features and their 10-fold accuracy", SignalsError)
+    check_fits(synthetic_signals_bytes(num_meanings, per_class, dim), f"--signals: {spec}: making {num_meanings} "
+               f"x {per_class} signals of {dim} features and their 10-fold accuracy", SignalsError)
     rng = np.random.default_rng(fields["seed"])
     directions = rng.normal(size=(num_meanings, dim))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)

@@ -22,6 +22,7 @@ import numpy as np
 from birl_jax.configs import SignalsConfig
 from birl_jax.families import SIGNALS
 from birl_jax.paths import make_parent
+from birl_jax.signals.worlds import WorldError, parse_world, world_digest
 
 __all__ = ["LOG_FORMAT", "SignalsLog", "SignalsLogError", "read_log", "replay_log", "write_log"]
 
@@ -50,13 +51,6 @@ class SignalsLog(NamedTuple):
     meanings: np.ndarray  # [T] int32
     world: Any = None  # the header's signals.worlds.World (None: parsed when replayed)
     path: str = "LOG"  # the file it was read from
-
-
-def world_digest(world) -> str:
-    """The content digest a log's header keeps of its world (``inputs``): a world file replaced since is told."""
-    from birl_jax.sweep import input_digest
-
-    return input_digest(world.next_state, world.optimal, world.goals)
 
 
 def write_log(path: str, world, data, config: SignalsConfig, seed: int, result, run: int = 0) -> None:
@@ -106,8 +100,6 @@ def _is_int(value) -> bool:
 
 def _header(path: str, number: int, record) -> tuple:
     """``(task, signals spec, seed, run, config, world)`` of the header line; each bad field named."""
-    from birl_jax.signals.worlds import WorldError, parse_world
-
     def require(ok: bool, field: str, problem: str) -> None:
         if not ok:
             raise SignalsLogError(path, number, field, problem)

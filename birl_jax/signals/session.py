@@ -584,12 +584,13 @@ def session_bytes(world: World, dim: int, num_signals: int, config: SignalsConfi
     planner, its sampled signals' meaning probabilities over the states and actions."""
     count, particles = num_meanings(config.frame), make_labelling(config).particles
     num_hyp, num_states, num_actions = world.optimal.shape
+    bonus = config.planner in planners.BONUS_PLANNERS
     shared = num_hyp * num_states * num_actions * (1 + 4) + num_signals * dim * 4
-    if config.planner in planners.BONUS_PLANNERS:
+    if bonus:
         shared += num_hyp * num_states * num_actions * (count + count * (count + 1) // 2) * 4
     leading = 1 if config.calibration else num_hyp
     per_run = 3 * leading * particles * count * (1 + dim + dim * dim) * 4 + config.steps * dim * 4
-    if config.planner in planners.BONUS_PLANNERS:
+    if bonus:
         per_run += config.planner_samples * (num_hyp * count + num_states * num_actions) * 4 * 2
     return int(shared + config.batch_runs * per_run)
 

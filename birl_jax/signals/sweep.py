@@ -21,7 +21,7 @@ from birl_jax.families import SIGNALS
 from birl_jax.runner import Runner, runner_of
 from birl_jax.signals.datasets import SignalSet
 from birl_jax.signals.session import SignalsConfig, make_signals_run
-from birl_jax.signals.worlds import World
+from birl_jax.signals.worlds import World, world_digest
 from birl_jax.sweep import ConditionWork, input_digest, run_conditions
 
 __all__ = ["SIGNAL_LOG_NAMES", "make_conditions", "planner_condition", "run_signals_sweep", "signals_runner"]
@@ -82,7 +82,7 @@ def run_signals_sweep(world: World | Sequence[World], data: SignalSet | Sequence
                                          dataclasses.replace(config, **{k: v for k, v in condition.items()
                                                                         if k != "task"})))
             for condition in conditions]
-    inputs = {**{spec: input_digest(w.next_state, w.optimal, w.goals) for spec, w in worlds.items()},
+    inputs = {**{spec: world_digest(w) for spec, w in worlds.items()},
               **{spec: input_digest(d.signals, d.meanings) for spec, d in sets.items()}}
     identity = {"task": ",".join(worlds), "signals": " | ".join(sets), "inputs": inputs, "conditions": conditions,
                 "first_run": first_run, "runs": runs, "steps": config.steps, "seed": seed,

@@ -25,7 +25,7 @@ from birl_jax.paths import read_npz
 
 __all__ = ["GAMMA", "GRID_ACTIONS", "PICK_AND_PLACE_ACTIONS", "World", "WorldError", "gridworld", "load_world",
            "check_degenerate", "optimal_actions", "parse_world", "pick_and_place", "q_values", "unreachable_goals",
-           "world_bytes", "world_from_arrays", "is_world_spec"]
+           "world_bytes", "world_digest", "world_from_arrays", "is_world_spec"]
 
 GAMMA = 0.95
 GRID_ACTIONS = ("N", "S", "E", "W", "noop")
@@ -103,6 +103,22 @@ def world_bytes(num_hypotheses: int, num_states: int, num_actions: int) -> int:
     return 37 * num_hypotheses * num_states * num_actions
 
 
+def _check_world_fits(spec: str, num_hypotheses: int, num_states: int, num_actions: int) -> None:
+    """Refuse, before any table is built, a world whose values (``world_bytes``) exceed this machine's memory."""
+    from birl_jax.memory import check_fits
+
+    check_fits(world_bytes(num_hypotheses, num_states, num_actions), f"--task {spec}: the world's values "
+               f"({num_hypotheses} hypotheses x {num_states} states x {num_actions} actions)", WorldError)
+
+
+def world_digest(world: World) -> str:
+    """The SHA-256 of a world's content (its moves, optimal actions and goals): what a sweep's ``inputs`` and a
+    log's header keep, so that a world file changed at the same path is told."""
+    from birl_jax.sweep import input_digest
+
+    return input_digest(world.next_state, world.optimal, world.goals)
+
+
 def _integer_table(name: str, array, ndim: int, shape: str) -> np.ndarray:
     """``array`` as given, refused unless it is an integer array of ``ndim`` dimensions (booleans, floats or text
     are not states)."""
@@ -139,8 +155,6 @@ def world_from_arrays(next_state, goals=None, rewards=None, *, action_names=None
       rewards: ``[H, S]`` or ``[H, S, A]`` reward tables, one per hypothesis (exactly one of the two).
       action_names: ``A`` names (default ``a0, a1, ...``).
     """
-    from birl_jax.memory import check_fits
-
     next_state = _integer_table("next_state", next_state, 2, "[states, actions]")
     num_states, num_actions = next_state.shape
     if next_state.min() < 0 or next_state.max() >= num_states:
@@ -151,10 +165,7 @@ def world_from_arrays(next_state, goals=None, rewards=None, *, action_names=None
         goals = _integer_table("goals", goals, 1, "[H]")
         if goals.min() < 0 or goals.max() >= num_states:
             raise WorldError(f"goals: must be states in 0..{num_states - 1}")
-    num_hyp = len(goals) if goals is not None else np.shape(rewards)[0]
-    check_fits(world_bytes(num_hyp, num_states, num_actions),
-               f"--task {spec}: the world's values ({num_hyp} hypotheses x {num_states} states x {num_actions} "
-               "actions)", WorldError)
+    _check_world_fits(spec, len(goals) if goals is not None else np.shape(rewards)[0], num_states, num_actions)
     if goals is not None:
         rewards = np.zeros((goals.size, num_states))
         rewards[np.arange(goals.size), goals] = 1.0
@@ -184,10 +195,11 @@ def check_degenerate(world: World) -> None:
                          "rewards do not differ between states): no signal can tell it from the others")
     rows = world.optimal.reshape(world.num_hypotheses, -1)
     _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
-    twins = np.flatnonzero(first[inverse.reshape(-1)] != np.arange(world.num_hypotheses))
+    representative = first[inverse.reshape(-1)]  # [H]: the first hypothesis with the same optimal table
+    twins = np.flatnonzero(representative != np.arange(world.num_hypotheses))
     if twins.size:
         twin = int(twins[0])
-        raise WorldError(f"{where} hypotheses {int(first[inverse.reshape(-1)][twin])} and {twin} want the same "
+        raise WorldError(f"{where} hypotheses {int(representative[twin])} and {twin} want the same "
                          "actions in every state (duplicate goals or identical rewards): no signal can tell "
                          "them apart")
 
@@ -220,10 +232,7 @@ def gridworld(n: int) -> World:
     """The ``n x n`` gridworld, one hypothesis per goal state (hypothesis h: reach state h)."""
     if not isinstance(n, (int, np.integer)) or n < 2:
         raise WorldError(f"gridworld: the size must be an integer >= 2, got {n!r}")
-    from birl_jax.memory import check_fits
-
-    check_fits(world_bytes(n * n, n * n, len(GRID_ACTIONS)), f"--task gridworld:{n}: the world's values ({n * n} "
-               f"hypotheses x {n * n} states x {len(GRID_ACTIONS)} actions)", WorldError)
+    _check_world_fits(f"gridworld:{n}", n * n, n * n, len(GRID_ACTIONS))  # before its moves are built too
     return world_from_arrays(grid_next_state(n), goals=np.arange(n * n), action_names=GRID_ACTIONS,
                              spec=f"gridworld:{n}")
 
