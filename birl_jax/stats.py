@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["bootstrap_interval", "normal_quantile", "paired_comparison", "probability", "wilcoxon_p",
+__all__ = ["bootstrap_interval", "paired_comparison", "probability", "wilcoxon_p",
            "wilson_interval"]
 
 
@@ -19,13 +19,6 @@ def probability(p) -> float:
     """A probability as a Python float in [0, 1]: a sum of weights that rounding took to 1.0000000000000004 (or a
     hair below 0) is printed and written as 1 (or 0)."""
     return min(max(float(p), 0.0), 1.0)
-
-
-def normal_quantile(level: float) -> float:
-    """The two-sided standard-normal quantile of a ``level`` interval (1.96 for 0.95)."""
-    from scipy.stats import norm
-
-    return float(norm.ppf(0.5 + level / 2))
 
 
 def wilson_interval(successes: int, trials: int, level: float = 0.95) -> tuple[float, float]:
