@@ -28,7 +28,7 @@ def _mentions(doc: Path):
 
 def _exists(path: str) -> bool:
     path = path.rstrip(".")
-    return (ROOT / path).exists() or any(part.isupper() and len(part) > 1 for part in re.split(r"[/.]", path))
+    return (ROOT / path).exists() or any(re.fullmatch(r"[A-Z][A-Z_]+", part) for part in path.split("/"))
 
 
 @pytest.mark.parametrize("doc", DOCS, ids=lambda doc: str(doc.relative_to(ROOT)))
@@ -42,3 +42,4 @@ def test_the_check_sees_a_missing_path(tmp_path):
     found = [path for path, _ in _mentions(ROOT / "README.md")]
     assert "docs/results.md" in found and "benchmarks/full_experiment.py" in found
     assert not _exists("benchmarks/rerun_runs.py") and _exists("results/signals/NAME")
+    assert not _exists("docs/README.md")  # an upper-case file name is a file, not a placeholder
