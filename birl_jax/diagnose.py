@@ -30,7 +30,7 @@ def session_log_likelihood(task, vocabulary: Vocabulary, states, actions, uttera
     Args:
       hypothesis: one (unbatched) task hypothesis; mixture: ``[8]`` (one-hot for a pure profile);
       table: ``[n_unknown]`` meaning indices of the unknown words.
-      states, actions, utterances: ``[T]`` the logged steps.
+      states: ``[T]`` the logged states; actions: ``[T]`` their actions; utterances: ``[T]`` their words.
     """
     hypotheses = jax.tree.map(lambda x: jnp.asarray(x)[None], hypothesis)
     q, _ = value_iteration(task.mdp, task.reward(hypotheses), max_iters=vi_iters)

@@ -394,7 +394,7 @@ def reweight_resample_move(resample_key, move_key, spec: LearnerSpec, particles,
 
     Args:
       particles: a ``MixtureFilter`` or ``TableFilter`` ``(values[P, ...], log_lik[P], log_weights[P])``.
-      propose, draw: the sweeps' proposal (``metropolis_sweeps``).
+      propose: the sweeps' proposal; draw: its random numbers drawn at once, or None (``metropolis_sweeps``).
 
     Returns:
       ``(particles, ESS before resampling, acceptance rate)``.
