@@ -40,20 +40,24 @@ def wilson_interval(successes: int, trials: int, level: float = 0.95) -> tuple[f
 
 def bootstrap_interval(values, statistic=np.median, *, n_resamples: int = 10_000, level: float = 0.95,
                        seed: int = 0) -> tuple[float, float]:
-    """The percentile-bootstrap interval of ``statistic`` of ``values`` ``[n]``.
+    """The percentile-bootstrap interval of ``statistic`` of ``values`` ``[n]`` (SciPy's
+    ``scipy.stats.bootstrap(method="percentile")``, with this module's errors).
 
-    ``n_resamples`` resamples of ``n`` values with replacement (a seeded NumPy
-    generator, so the interval is a function of the data and the seed); the
-    interval runs between the ``(1 - level) / 2`` and ``(1 + level) / 2``
-    quantiles of the resampled statistics. ``statistic`` takes an ``axis``.
+    ``n_resamples`` resamples of ``n`` values with replacement, drawn by a NumPy generator seeded with ``seed``
+    (the interval is a function of the data and the seed); it runs between the ``(1 - level) / 2`` and
+    ``(1 + level) / 2`` quantiles of the resampled statistics. ``statistic`` takes an ``axis``. One value's
+    interval is that value (every resample is it; SciPy refuses a sample of one).
     """
+    from scipy.stats import bootstrap
+
     values = np.asarray(values, np.float64).reshape(-1)
     if values.size == 0:
         raise ValueError("bootstrap_interval: no values")
-    rng = np.random.default_rng(seed)
-    resampled = statistic(values[rng.integers(0, values.size, (n_resamples, values.size))], axis=1)
-    low, high = np.quantile(resampled, [(1 - level) / 2, (1 + level) / 2])
-    return float(low), float(high)
+    if values.size == 1 or np.all(values == values[0]):
+        return float(statistic(values)), float(statistic(values))
+    interval = bootstrap((values,), statistic, n_resamples=n_resamples, confidence_level=level,
+                         method="percentile", vectorized=True, rng=np.random.default_rng(seed)).confidence_interval
+    return float(interval.low), float(interval.high)
 
 
 def wilcoxon_p(differences) -> float | None:

@@ -53,15 +53,36 @@ def test_wilcoxon_against_exact_enumeration():
     assert wilcoxon_p(np.zeros(7)) is None  # nothing to test
 
 
-def test_bootstrap_interval_against_scipy():
-    """The same percentile bootstrap of the median as scipy's, up to resampling noise: with 40,000 resamples
-    each both ends land on the same order statistic or its neighbour (the data are integers)."""
-    ours = bootstrap_interval(DIFFERENCES, n_resamples=40_000, seed=1)
-    theirs = scipy.stats.bootstrap((DIFFERENCES,), np.median, n_resamples=40_000, method="percentile",
-                                   confidence_level=0.95, rng=np.random.default_rng(2)).confidence_interval
-    np.testing.assert_allclose(ours, (theirs.low, theirs.high), atol=1.5)
-    assert ours == bootstrap_interval(DIFFERENCES, n_resamples=40_000, seed=1)  # a function of data and seed
-    assert ours[0] <= np.median(DIFFERENCES) <= ours[1]
+def _hand_percentile_bootstrap(values, statistic, n_resamples, level, seed):
+    """The percentile bootstrap written out (birl_jax's own until SciPy's replaced it): the independent check."""
+    values = np.asarray(values, np.float64)
+    rng = np.random.default_rng(seed)
+    resampled = statistic(values[rng.integers(0, values.size, (n_resamples, values.size))], axis=1)
+    return tuple(np.quantile(resampled, [(1 - level) / 2, (1 + level) / 2]))
+
+
+@pytest.mark.parametrize("statistic", [np.median, np.mean])
+def test_bootstrap_interval_equals_the_hand_written_one(statistic):
+    """SciPy's percentile bootstrap against the one written out. At the same seed they are the same interval
+    (SciPy draws its resamples as ``rng.integers(0, n, (n_resamples, n))``, as the hand-written one did: the
+    intervals published in docs/ did not move when SciPy's replaced it); at another seed, within the Monte Carlo
+    error of a 2.5 % quantile at 40,000 resamples."""
+    ours = bootstrap_interval(DIFFERENCES, statistic, n_resamples=40_000, seed=1)
+    np.testing.assert_allclose(ours, _hand_percentile_bootstrap(DIFFERENCES, statistic, 40_000, 0.95, seed=1),
+                               rtol=1e-12, atol=1e-12)
+    hand = _hand_percentile_bootstrap(DIFFERENCES, statistic, 40_000, 0.95, seed=2)
+    np.testing.assert_allclose(ours, hand, atol=0.05 * np.ptp(DIFFERENCES))
+    assert ours == bootstrap_interval(DIFFERENCES, statistic, n_resamples=40_000, seed=1)  # data and seed decide
+    if statistic is np.mean:  # a median of integers lands on the same order statistics under most seeds
+        assert ours != bootstrap_interval(DIFFERENCES, statistic, n_resamples=40_000, seed=3)
+    assert ours[0] <= statistic(DIFFERENCES) <= ours[1]
+
+
+def test_bootstrap_interval_of_one_value_or_of_equal_values_is_that_value():
+    assert bootstrap_interval([4.0]) == (4.0, 4.0)
+    assert bootstrap_interval([2.0, 2.0, 2.0], np.mean) == (2.0, 2.0)
+    with pytest.raises(ValueError, match="no values"):
+        bootstrap_interval([])
 
 
 @settings(max_examples=25, deadline=None)
