@@ -21,7 +21,8 @@ It never skips. To record by hand (the same thing)::
 
     python tests/test_bit_identity.py record
 
-When a change moves the numbers on purpose (other arithmetic, not another
+(``prepare`` records it only where it is not current, under the tests' lock: .ci/run starts it in the
+background during the install, so that no test worker waits for it.) When a change moves the numbers on purpose (other arithmetic, not another
 model), commit it, set ``REFERENCE_COMMIT`` to that commit, delete the
 fingerprint folders and record again; say why in the commit message (the
 fixtures' history is git's).
@@ -160,20 +161,26 @@ def _record_from_reference(folder: str) -> None:
             raise RecordError(f"the recorder did not run the reference commit's code:\n{done.stdout[-3000:]}")
 
 
-@pytest.fixture(scope="module")
-def fixture_folder() -> str:
-    """This machine's fixture folder, recorded from the reference commit first if it has none."""
+def current_fixture() -> str:
+    """This machine's fixture folder, recorded from the reference commit first if it has none (RecordError if it
+    cannot be). One process records (an xdist worker, or ``prepare`` started early by .ci/run), the others wait."""
     fingerprint = platform_fingerprint()
     folder = os.path.join(DATA, fingerprint_id(fingerprint))
     os.makedirs(DATA, exist_ok=True)
-    with open(os.path.join(DATA, ".lock"), "w") as lock:  # one xdist worker records, the others wait
+    with open(os.path.join(DATA, ".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if not _fixture_is_current(folder, fingerprint):
-            try:
-                _record_from_reference(folder)
-            except RecordError as err:
-                pytest.fail(str(err))
+            _record_from_reference(folder)
     return folder
+
+
+@pytest.fixture(scope="module")
+def fixture_folder() -> str:
+    """This machine's fixture folder (``current_fixture``)."""
+    try:
+        return current_fixture()
+    except RecordError as err:
+        pytest.fail(str(err))
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
@@ -225,10 +232,19 @@ def _record(argv: list[str]) -> None:
         json.dump({"fingerprint": fingerprint, "commit": commit}, f, indent=1)
 
 
-if __name__ == "__main__":  # python tests/test_bit_identity.py record [--here] [NAME ...]
+USAGE = ("usage: python tests/test_bit_identity.py record [--here] [--out FOLDER] [--commit SHA] [NAME ...]\n"
+         "       python tests/test_bit_identity.py prepare  (record this machine's fixture unless it is current)")
+
+if __name__ == "__main__":
     os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")  # as in the tests (tests/conftest.py)
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     os.environ.update(DEFAULT_COMPILATION)
-    if sys.argv[1:2] != ["record"]:
-        sys.exit("usage: python tests/test_bit_identity.py record [--here] [--out FOLDER] [--commit SHA] [NAME ...]")
-    _record(sys.argv[2:])
+    if sys.argv[1:2] == ["record"]:
+        _record(sys.argv[2:])
+    elif sys.argv[1:] == ["prepare"]:
+        try:
+            print(f"bit-identity fixture: {current_fixture()}")
+        except RecordError as err:
+            sys.exit(str(err))
+    else:
+        sys.exit(USAGE)
