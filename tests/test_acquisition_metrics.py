@@ -118,6 +118,9 @@ def test_warm_metrics_equal_the_from_scratch_ones_along_a_run():
     pieces = make_run_steps(task, make_learner(task, config.learner), config)
     learner = pieces.learner
     step = jax.jit(pieces.step)
+    # the beliefs the metrics are computed from, in one program (eagerly, op by op, they took most of the test)
+    beliefs = jax.jit(lambda state: (learner.mean_reward(state, task), learner.mixture_mean(state),
+                                     learner.meaning_marginals(state)))
     checked = 0
     for run in range(1):
         context, carry, _ = jax.jit(pieces.start)(jax.random.key_data(run_key(0, run)),
@@ -127,8 +130,7 @@ def test_warm_metrics_equal_the_from_scratch_ones_along_a_run():
             if t + 1 not in (1, 3, 10, 20, 30):
                 continue
             state = carry.state
-            scratch = run_metrics(task, context.truth, learner.mean_reward(state, task), learner.mixture_mean(state),
-                                  learner.meaning_marginals(state), heard_counts=carry.heard_counts,
+            scratch = run_metrics(task, context.truth, *beliefs(state), heard_counts=carry.heard_counts,
                                   solve_iters=1500, eval_iters=1500)
             for name, value in scratch.items():
                 if name == "policy_loss":

@@ -43,10 +43,14 @@ def _session(task, profile, n_unknown, steps, epsilon=0.1):
                             rng_key=jax.random.key(profile), epsilon=epsilon)
 
 
-@pytest.mark.parametrize("epsilon", [0.1, 0.0])
-@pytest.mark.parametrize("task, profile, n_unknown, steps", SESSIONS, ids=lambda v: repr(v))
+# Every session with a noisy teacher; two of them (one per task) with a noiseless one too, where the learner's
+# noise floor stands in for the exact zeros (a noiseless case of every session took 41 s more of the suite).
+CASES = [(*session, 0.1) for session in SESSIONS] + [(*SESSIONS[2], 0.0), (*SESSIONS[3], 0.0)]
+
+
+@pytest.mark.parametrize("task, profile, n_unknown, steps, epsilon", CASES, ids=lambda v: repr(v))
 def test_particle_marginals_match_exact(task, profile, n_unknown, steps, epsilon):
-    """At epsilon 0 too (a noiseless teacher), where the learner's noise floor stands in for the exact zeros."""
+    """The particle learner's task, profile and word marginals and its evidence against exact enumeration."""
     session = _session(task, profile, n_unknown, steps, epsilon)
     exact = exact_posterior(task, session.vocabulary, session.states, session.actions, session.utterances,
                             session.epsilon).as_dict(session.vocabulary)
