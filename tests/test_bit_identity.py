@@ -236,8 +236,10 @@ USAGE = ("usage: python tests/test_bit_identity.py record [--here] [--out FOLDER
          "       python tests/test_bit_identity.py prepare  (record this machine's fixture unless it is current)")
 
 if __name__ == "__main__":
-    os.environ.setdefault("JAX_NUM_CPU_DEVICES", "1")  # as in the tests (tests/conftest.py)
-    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    # The tests' settings (tests/conftest.py), their compilation cache above all: the recorder's programs are the
+    # comparisons' (the same HLO), so a comparison after a recording loads them (7 s a case, not 15-39 s).
+    import conftest  # noqa: F401
+
     os.environ.update(DEFAULT_COMPILATION)
     if sys.argv[1:2] == ["record"]:
         _record(sys.argv[2:])
