@@ -21,8 +21,10 @@ It never skips. To record by hand (the same thing)::
 
     python tests/test_bit_identity.py record
 
-(``prepare`` records it only where it is not current, under the tests' lock: .ci/run starts it in the
-background during the install, so that no test worker waits for it.) When a change moves the numbers on purpose (other arithmetic, not another
+``prepare`` records it only where it is not current, under the tests' lock: .ci/run starts it in the
+background during the install, so that no test worker waits for it.
+
+When a change moves the numbers on purpose (other arithmetic, not another
 model), commit it, set ``REFERENCE_COMMIT`` to that commit, delete the
 fingerprint folders and record again; say why in the commit message (the
 fixtures' history is git's).
