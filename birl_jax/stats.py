@@ -46,15 +46,15 @@ def bootstrap_interval(values, statistic=np.median, *, n_resamples: int = 10_000
     ``n_resamples`` resamples of ``n`` values with replacement, drawn by a NumPy generator seeded with ``seed``
     (the interval is a function of the data and the seed); it runs between the ``(1 - level) / 2`` and
     ``(1 + level) / 2`` quantiles of the resampled statistics. ``statistic`` takes an ``axis``. One value's
-    interval is that value (every resample is it; SciPy refuses a sample of one).
+    interval is its statistic (every resample is that value; SciPy refuses a sample of one).
     """
     from scipy.stats import bootstrap
 
     values = np.asarray(values, np.float64).reshape(-1)
     if values.size == 0:
         raise ValueError("bootstrap_interval: no values")
-    if values.size == 1 or np.all(values == values[0]):
-        return float(statistic(values)), float(statistic(values))
+    if values.size == 1:  # every resample is this one value
+        return (float(statistic(values)),) * 2
     interval = bootstrap((values,), statistic, n_resamples=n_resamples, confidence_level=level,
                          method="percentile", vectorized=True, rng=np.random.default_rng(seed)).confidence_interval
     return float(interval.low), float(interval.high)

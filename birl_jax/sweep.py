@@ -54,8 +54,8 @@ from birl_jax.runner import Runner, make_runner, run_local
 from birl_jax.teacher import pure_mixture
 
 __all__ = ["ConditionWork", "LOG_NAMES", "SweepError", "check_sweep", "differing_fields", "input_digest",
-           "merge_sweeps", "read_chunks", "read_diagnostics", "read_partial", "read_sweep", "run_conditions", "run_sweep",
-           "sweep_conditions", "sweep_identity", "write_metrics"]
+           "merge_sweeps", "read_chunks", "read_diagnostics", "read_partial", "read_sweep", "run_conditions",
+           "run_sweep", "sweep_conditions", "sweep_identity", "write_metrics"]
 
 LOG_NAMES = PARTICLE.log_names
 

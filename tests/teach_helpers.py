@@ -36,10 +36,13 @@ def profile3_answer(mask: np.ndarray, state: dict) -> str:
     return action if mask[state["state"], names.index(action)] else WRONG_WORD
 
 
-def start_server(args, cwd) -> tuple[subprocess.Popen, str, str]:
-    """``birl-jax teach ARGS --port 0`` in the background: ``(process, base URL, token)``."""
-    process = subprocess.Popen([sys.executable, "-m", "birl_jax.cli", "teach", "--port", "0", *args], cwd=cwd,
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
+def start_server(args, cwd, python: str = sys.executable,
+                 env: dict | None = None) -> tuple[subprocess.Popen, str, str]:
+    """``birl-jax teach ARGS --port 0`` in the background, by ``python`` in ``env`` (default: this interpreter and
+    environment): ``(process, base URL, token)``."""
+    process = subprocess.Popen([python, "-m", "birl_jax.cli", "teach", "--port", "0", *args], cwd=cwd,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               env=dict(os.environ) if env is None else env)
     line = process.stdout.readline()
     match = re.search(r"(http://[^/\s]+)/\?token=(\S+)", line)
     if match is None:

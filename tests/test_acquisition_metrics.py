@@ -118,7 +118,7 @@ def test_warm_metrics_equal_the_from_scratch_ones_along_a_run():
     pieces = make_run_steps(task, make_learner(task, config.learner), config)
     learner = pieces.learner
     step = jax.jit(pieces.step)
-    # the beliefs the metrics are computed from, in one program (eagerly, op by op, they took most of the test)
+    # the beliefs the metrics are computed from, in one program (eagerly, op by op, a third of the test)
     beliefs = jax.jit(lambda state: (learner.mean_reward(state, task), learner.mixture_mean(state),
                                      learner.meaning_marginals(state)))
     checked = 0

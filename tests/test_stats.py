@@ -79,6 +79,7 @@ def test_bootstrap_interval_equals_the_hand_written_one(statistic):
 
 
 def test_bootstrap_interval_of_one_value_or_of_equal_values_is_that_value():
+    """One value SciPy refuses (stats.py answers it); equal values SciPy's bootstrap gives exactly."""
     assert bootstrap_interval([4.0]) == (4.0, 4.0)
     assert bootstrap_interval([2.0, 2.0, 2.0], np.mean) == (2.0, 2.0)
     with pytest.raises(ValueError, match="no values"):

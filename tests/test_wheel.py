@@ -10,12 +10,9 @@ installs it into a folder of its own, the dependencies coming from this environm
 download them).
 """
 
-import json
 import os
-import re
 import subprocess
 import sys
-import time
 import urllib.request
 import zipfile
 from pathlib import Path
@@ -85,28 +82,14 @@ def test_the_installed_wheel_runs_without_the_checkout(installed, tmp_path):
 
 @pytest.mark.slow
 def test_the_installed_wheel_serves_the_teach_page(installed, tmp_path):
+    from teach_helpers import SMALL, start_server, wait_ready
+
     _, python, env = installed
-    process = subprocess.Popen([python, "-m", "birl_jax.cli", "teach", "--task", "object_collecting", "--size", "3",
-                                "--n-reward", "60", "--max-steps", "40", "--words", "ba,ko", "--port", "0", "--log",
-                                "t.jsonl"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True)
+    process, base, token = start_server([*SMALL, "--log", "t.jsonl"], tmp_path, python, env)
     try:
-        line = process.stdout.readline()
-        match = re.search(r"(http://[^/\s]+)/\?token=(\S+)", line)
-        assert match, line
-        base, token = match.groups()
         with urllib.request.urlopen(f"{base}/?token={token}", timeout=60) as page:
             assert page.status == 200 and "<html" in page.read().decode().lower()
-        deadline = time.monotonic() + 180
-        while True:  # the learner compiles in the background; the page polls this until it is ready
-            request = urllib.request.Request(f"{base}/api/status", headers={"X-Token": token})
-            with urllib.request.urlopen(request, timeout=60) as response:
-                status = json.loads(response.read())
-            assert status["error"] is None, status["error"]
-            if status["ready"] or time.monotonic() > deadline:
-                break
-            time.sleep(0.2)
-        assert status["ready"]
+        wait_ready(base, token)  # the learner compiles in the background; the page polls until it is ready
     finally:
         process.kill()
         process.wait(timeout=30)
