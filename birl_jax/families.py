@@ -47,6 +47,7 @@ class Commands(NamedTuple):
     replay: Callable[..., int]
     rerun: Callable[..., int] | None = None
     diagnose: Callable[..., int] | None = None
+    teach: Callable[..., int] | None = None
 
 
 class Family(NamedTuple):
@@ -76,17 +77,17 @@ class Family(NamedTuple):
 
 
 def _particle_commands() -> Commands:
-    from birl_jax.cli import learning, results, sessions
+    from birl_jax.cli import learning, results, sessions, teach
 
     return Commands(learning.run_particle, learning.sweep_particle, results.summary_particle, results.plot_particle,
-                    sessions.replay_particle, results.rerun_particle, results.diagnose_particle)
+                    sessions.replay_particle, results.rerun_particle, results.diagnose_particle, teach.teach_particle)
 
 
 def _signals_commands() -> Commands:
-    from birl_jax.cli import signals
+    from birl_jax.cli import signals, teach
 
     return Commands(signals.run_signals, signals.sweep_signals, signals.summary_signals, signals.plot_signals_sweep,
-                    signals.replay_signals)
+                    signals.replay_signals, teach=teach.teach_signals)
 
 
 def _is_world_spec(spec: str) -> bool:

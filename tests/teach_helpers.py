@@ -81,3 +81,13 @@ def log_steps(path) -> list[dict]:
     with open(path, encoding="utf-8") as f:
         lines = [json.loads(line) for line in f if line.strip()]
     return lines[1:]
+
+
+def person_signal(world, goal: int, state: dict, noise: float = 0.25, seed: int = 0) -> list[float]:
+    """What a person with a private code sends after the move in ``state`` (``/api/state``'s): near the pad's
+    upper-left ``(-0.6, 0.6)`` for a move their ``goal`` calls good (optimal), near its lower-right for a bad
+    one, with noise drawn from ``(seed, step)`` (the same signal for the same step, whoever sends it)."""
+    good = bool(world.optimal[goal, state["state"], state["action"]])
+    centre = np.array([-0.6, 0.6]) if good else np.array([0.6, -0.6])
+    x = centre + noise * np.random.default_rng([seed, state["step"]]).standard_normal(2)
+    return [round(float(v), 4) for v in x]

@@ -153,9 +153,10 @@ def replay_signals(args) -> int:
         return 0
     posterior = np.asarray(result["posterior"])
     top = np.argsort(-posterior)[:5]
-    print(f"birl-jax replay: {args.log}: {log.task}, {result['steps']} steps; tasks right {result['tasks_right']}, "
-          f"wrong {result['tasks_wrong']}; most probable hypotheses (goal state: posterior): "
-          + ", ".join(f"{int(h)}: {posterior[h]:.3f}" for h in top))
+    done = (f"tasks done (goals reached once identified) {result['tasks'] or 'none'}" if log.teach is not None
+            else f"tasks right {result['tasks_right']}, wrong {result['tasks_wrong']}")
+    print(f"birl-jax replay: {args.log}: {log.task}, {result['steps']} steps; {done}; most probable hypotheses "
+          "(goal state: posterior): " + ", ".join(f"{int(h)}: {posterior[h]:.3f}" for h in top))
     return 0
 
 

@@ -76,8 +76,8 @@ from birl_jax.signals.worlds import GAMMA, World
 
 __all__ = ["CONFIDENCE_RULES", "LABELS", "LIKELIHOODS", "TEMPERINGS", "SIGNAL_METRICS",
            "Likelihood", "Planner", "SessionState", "SignalsConfig", "SignalsLearner", "confidence_probs",
-           "make_likelihood", "make_planner", "make_signals_learner", "make_signals_replay", "make_signals_run",
-           "session_bytes"]
+           "init_session", "learn_given", "make_likelihood", "make_planner", "make_signals_learner",
+           "make_signals_replay", "make_signals_run", "session_bytes"]
 
 SIGNAL_METRICS = SIGNALS.metric_names  # what a run records per step ([steps + 1]; index 0 before any signal)
 
@@ -442,18 +442,20 @@ def _init(tables: _Tables, config: SignalsConfig, key) -> tuple[SessionState, ja
 
 
 class SignalsLearner(NamedTuple):
-    """The signals learner of one configuration, its likelihood and planner chosen once and bound into ``step``
-    and ``learn`` (``make_signals_learner``).
+    """The signals learner of one configuration, its likelihood and planner chosen once and bound into ``step``,
+    ``act`` and ``learn`` (``make_signals_learner``).
 
     ``step(carry, t) -> (carry, (metrics, (state, action, signal row), info))``: one interaction step, the
-    robot's action, the teacher's signal (``dispatch``) and the learner's update (``learn``), ``carry =
-    (SessionState, dispatch order [C, n_max], run key)``; ``learn(state, s, action, x [d], meaning, t, active,
-    keys) -> (state, metrics, info)``: steps 3 and 4 alone, for a signal given (a replayed log's).
+    robot's action (``act``), the teacher's signal (``dispatch``) and the learner's update (``learn``),
+    ``carry = (SessionState, dispatch order [C, n_max], run key)``; ``act(state, t, keys) -> (action, (scores
+    [H], probs [H], follow, confident))``: step 1 alone; ``learn(state, s, action, x [d], meaning, t, active, keys) ->
+    (state, metrics, info)``: steps 3 and 4 alone, for a signal given (a replayed log's, a person's).
     """
 
     tables: _Tables
     step: Callable
     learn: Callable
+    act: Callable
 
 
 def make_signals_learner(world: World, data: SignalSet, config: SignalsConfig, dtype=jnp.float32) -> SignalsLearner:
@@ -462,7 +464,24 @@ def make_signals_learner(world: World, data: SignalSet, config: SignalsConfig, d
     likelihood = make_likelihood(config)
     planner = make_planner(config, likelihood)
     learn = functools.partial(_learn, tables, config, likelihood, make_labelling(config))
-    return SignalsLearner(tables, functools.partial(_step, tables, config, planner, learn), learn)
+    return SignalsLearner(tables, functools.partial(_step, tables, config, planner, learn), learn,
+                          functools.partial(_act, tables, config, planner))
+
+
+def init_session(learner: SignalsLearner, config: SignalsConfig, run_key) -> tuple[SessionState, jax.Array]:
+    """A run's session before any step, and its dispatch order ``[C, n_max]``, from the run's key."""
+    return _init(learner.tables, config, jax.random.fold_in(run_key, 2**31 - 1))
+
+
+def learn_given(learner: SignalsLearner, config: SignalsConfig, run_key, state: SessionState, t, s, action, x,
+                meaning) -> tuple[SessionState, dict, dict]:
+    """Step ``t`` of a session whose move (``action`` in ``s``) and signal ``x [d]`` are given (a log's, a
+    person's), with the keys the run's step ``t`` uses; ``meaning`` the signal's true meaning, -1 where nobody
+    knows it (then the metrics that compare with it, ``labels_right`` and ``decoder_accuracy``, mean nothing).
+    Returns ``learn``'s ``(state, metrics, info)``."""
+    keys = jax.random.split(jax.random.fold_in(run_key, t), 7)
+    return learner.learn(state._replace(state=s), s, action, x, meaning, t, t >= config.init_steps,
+                         (keys[5], keys[6]))
 
 
 def _dispatch(tables: _Tables, config: SignalsConfig, state: SessionState, order, s, action, key):
@@ -475,30 +494,35 @@ def _dispatch(tables: _Tables, config: SignalsConfig, state: SessionState, order
     return meaning, tables.class_table[meaning, position], state.draws.at[meaning].add(1)
 
 
-def _step(tables: _Tables, config: SignalsConfig, planner: Planner, learn: Callable, carry, t):
-    """One interaction step: the robot acts, the teacher sends a recorded signal, the learner learns it."""
-    state, order, run_key = carry
-    k_tie, k_greedy, k_random, k_explore, k_meaning, k_tie2, k_target = jax.random.split(
-        jax.random.fold_in(run_key, t), 7)
+def _act(tables: _Tables, config: SignalsConfig, planner: Planner, state: SessionState, t, keys):
+    """Step 1, the robot: its action ``[]`` in ``state.state`` before signal ``t``, and the beliefs it acted on
+    ``(scores [H], probs [H], follow [], confident [])``; ``keys``: the step's first four (tie, greedy, random, explore)."""
+    k_tie, k_greedy, k_random, k_explore = keys
     active = (config.calibration > 0) | (t >= config.init_steps)
     scores = _score(config, state, active)
     probs = confidence_probs(scores, config.confidence_rule)
     follow = _argmax_random(k_tie, scores)
     confident = probs[follow] > config.confidence
-
-    # 1. the robot acts
     s = state.state
-    optimal_here = tables.optimal[:, s, :]  # [H, A]
     q_here = None
     if planner.values is not None:
         q_here = planner.values(tables, state, scores, t, jax.random.fold_in(k_explore, 1))[s]
-    action = _choose_action(planner, (k_greedy, k_random, k_explore), optimal_here, follow, confident, active,
-                            q_here)
+    action = _choose_action(planner, (k_greedy, k_random, k_explore), tables.optimal[:, s, :], follow, confident,
+                            active, q_here)
+    return action, (scores, probs, follow, confident)
 
+
+def _step(tables: _Tables, config: SignalsConfig, planner: Planner, learn: Callable, carry, t):
+    """One interaction step: the robot acts, the teacher sends a recorded signal, the learner learns it."""
+    state, order, run_key = carry
+    keys = jax.random.split(jax.random.fold_in(run_key, t), 7)
+    active = (config.calibration > 0) | (t >= config.init_steps)
+    s = state.state
+    action, _ = _act(tables, config, planner, state, t, keys[:4])
     # 2. the teacher's meaning and a recorded signal of it; 3 and 4, the learner's
-    meaning, row, draws = _dispatch(tables, config, state, order, s, action, k_meaning)
+    meaning, row, draws = _dispatch(tables, config, state, order, s, action, keys[4])
     state, metrics, info = learn(state._replace(draws=draws), s, action, tables.signals[row], meaning, t, active,
-                                 (k_tie2, k_target))
+                                 (keys[5], keys[6]))
     return (state, order, run_key), (metrics, (s, action, row), info)
 
 
@@ -609,7 +633,7 @@ def make_signals_run(world: World, data: SignalSet, config: SignalsConfig, dtype
     def one_run(key_data, inputs=()):
         del inputs
         run_key = jax.random.wrap_key_data(key_data)
-        state, order = _init(learner.tables, config, jax.random.fold_in(run_key, 2**31 - 1))
+        state, order = init_session(learner, config, run_key)
         (state, _, _), (metrics, log, info) = jax.lax.scan(learner.step, (state, order, run_key),
                                                            jnp.arange(config.steps - pad))
         start = {"tasks_right": 0, "tasks_wrong": 0, "decoder_accuracy": jnp.nan, "labels_right": jnp.nan,
@@ -635,13 +659,10 @@ def make_signals_replay(world: World, data: SignalSet, config: SignalsConfig, dt
 
     def replay(key_data, states, actions, logged_signals, meanings):
         run_key = jax.random.wrap_key_data(key_data)
-        state, _ = _init(learner.tables, config, jax.random.fold_in(run_key, 2**31 - 1))
+        state, _ = init_session(learner, config, run_key)
 
         def one(state, inputs):
-            t, s, action, x, meaning = inputs
-            keys = jax.random.split(jax.random.fold_in(run_key, t), 7)
-            state, metrics, info = learner.learn(state._replace(state=s), s, action, x, meaning, t,
-                                                 t >= config.init_steps, (keys[5], keys[6]))
+            state, metrics, info = learn_given(learner, config, run_key, state, *inputs)
             return state, (metrics, info)
 
         steps = jnp.arange(states.shape[0])

@@ -37,7 +37,8 @@ from birl_jax.replay import hypothesis_marginal
 from birl_jax.session import FORMAT, Session, SessionLogError, read_session
 from birl_jax.tasks import Task, make_task
 
-__all__ = ["AnswerError", "StaleAnswer", "TeachOptions", "TeachSession", "teach_vocabulary"]
+__all__ = ["AnswerError", "LoggedSession", "StaleAnswer", "TeachOptions", "TeachSession", "drop_partial_last_line",
+           "teach_vocabulary"]
 
 _SAYS = {"A": "names the action", "CORRECT": "'correct'", "WRONG": "'wrong'", "NONE": "silent"}
 PROFILE_NAMES = tuple(f"{k}: {_SAYS[RESPONSES[after_correct]]} / {_SAYS[RESPONSES[after_wrong]]}"
@@ -69,7 +70,130 @@ def teach_vocabulary(task: Task, words) -> Vocabulary:
     return Vocabulary.from_pairs(known + [(w, None) for w in words], task.action_names)
 
 
-class TeachSession:
+class LoggedSession:
+    """What every teaching session shares: its log (written and fsynced before the learner learns a step, never
+    replaced under it), its lock (one step at a time, from any thread), and ``prepare`` run once (compile,
+    replay a resumed log) while the interfaces already wait on ``wait_ready``.
+
+    A subclass sets ``_resumed`` (None for a new session), implements ``_prepare()``, ``_state_locked()`` and
+    ``summary()``, and records its steps with ``_record``.
+    """
+
+    page = "teach.html"  # the web page of this kind of session (a file of birl_jax.teach)
+
+    def __init__(self, log_path: str):
+        self.log_path = os.path.abspath(log_path)
+        self._resumed: Any = None
+        self._lock = threading.Lock()
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self.is_done = False
+        self.reason = ""
+        self.step = 0
+        self.latencies: list[float] = []  # seconds per recorded step (the learner's update and its next move)
+        self._log_id: tuple[int, int] | None = None  # the log file's (device, inode) once written or read
+
+    def _create_log(self, header: dict) -> None:
+        """Write the new log's header (refused if the file exists: a session log is never overwritten)."""
+        os.makedirs(os.path.dirname(self.log_path), exist_ok=True)
+        with open(self.log_path, "x", encoding="utf-8") as out:
+            out.write(_json_line(header))
+            out.flush()
+            os.fsync(out.fileno())
+        self._log_id = _file_identity(self.log_path)
+
+    def _adopt_log(self) -> None:
+        """Take the existing log (a resumed session's) as this session's: its file is the one appended to."""
+        self._log_id = _file_identity(self.log_path)
+
+    def discard(self) -> bool:
+        """Remove the log of a session that never began (new, no step recorded: its header only), so that a failed
+        start leaves nothing to block a retry; whether it was removed."""
+        if self._resumed is not None or self.step or not os.path.exists(self.log_path):
+            return False
+        with open(self.log_path, encoding="utf-8") as f:
+            if len(f.read().splitlines()) > 1:
+                return False
+        os.remove(self.log_path)
+        return True
+
+    def prepare(self) -> None:
+        """Compile, replay a resumed log, and choose the first move (call once, from any thread)."""
+        try:
+            self._prepare()
+        except BaseException as err:  # the UI reports it (a web page would otherwise wait for ever)
+            self._error = err
+            raise
+        finally:
+            self._ready.set()
+
+    def wait_ready(self, timeout: float | None = None) -> bool:
+        """Block until ``prepare`` has finished; re-raise its error."""
+        ready = self._ready.wait(timeout)
+        if self._error is not None:
+            raise RuntimeError(f"the learner failed to start: {self._error}") from self._error
+        return ready
+
+    @property
+    def ready(self) -> bool:
+        return self._ready.is_set() and self._error is None
+
+    @property
+    def error(self) -> str | None:
+        """What stopped ``prepare``, if it failed."""
+        return None if self._error is None else str(self._error)
+
+    def _record(self, step: int | None, build) -> dict[str, Any]:
+        """One step, under the lock: refused after the end or when ``step`` is not the current one
+        (``StaleAnswer``, nothing recorded); else ``build() -> (record, learn)`` (of the step now current), the
+        record appended to the log and fsynced, then ``learn()``, which moves the session on. Returns the new
+        ``state()``."""
+        with self._lock:
+            if self.is_done:
+                raise StaleAnswer(f"the session has ended ({self.reason}); nothing was recorded")
+            if step is not None and step != self.step:
+                shown = str(step) if abs(step) < 10**12 else f"{str(step)[:12]}... ({len(str(step))} digits)"
+                raise StaleAnswer(f"step {shown} is not the current step ({self.step}): it was answered already; "
+                                  "nothing was recorded")
+            start = time.perf_counter()
+            record, learn = build()
+            lost = self._log_lost()
+            if lost:  # never start a new, headerless file: the session ends, its steps so far are in the old one
+                self.is_done, self.reason = True, lost
+                raise StaleAnswer(f"the session has ended ({lost}); nothing was recorded")
+            with open(self.log_path, "a", encoding="utf-8") as out:  # logged before the learner updates
+                out.write(_json_line(record))
+                out.flush()
+                os.fsync(out.fileno())
+            learn()
+            self.latencies.append(time.perf_counter() - start)
+            return self._state_locked()
+
+    def _log_lost(self) -> str | None:
+        """Why the log can no longer take a step (moved away, deleted or replaced since it was written), or None."""
+        now = _file_identity(self.log_path)
+        if now is None:
+            return f"the log {self.log_path} disappeared"
+        if self._log_id is not None and now != self._log_id:
+            return f"the log {self.log_path} was replaced by another file"
+        return None
+
+    def done(self, reason: str = "the teacher said they were done") -> dict[str, Any]:
+        """End the session: ``{"log": path, "summary": {...}}`` (later steps are refused)."""
+        self.wait_ready()
+        with self._lock:
+            if not self.is_done:
+                self.is_done, self.reason = True, reason
+            return {"log": self.log_path, "summary": self.summary()}
+
+    def state(self) -> dict[str, Any]:
+        """The ``GET /api/state`` object (waits for ``prepare``)."""
+        self.wait_ready()
+        with self._lock:
+            return self._state_locked()
+
+
+class TeachSession(LoggedSession):
     """One teaching session: the learner, the current query and the log.
 
     Construct with ``TeachSession.start(options, log_path)`` (a new log) or
@@ -79,20 +203,12 @@ class TeachSession:
     """
 
     def __init__(self, options: TeachOptions, log_path: str, session: Session | None = None):
+        super().__init__(log_path)
         self.options = options
         self.task = make_task(options.task)
         # a resumed session speaks its log's vocabulary in the header's order, as replay does
         self.vocabulary = teach_vocabulary(self.task, options.words) if session is None else session.vocabulary
-        self.log_path = os.path.abspath(log_path)
         self._resumed = session
-        self._lock = threading.Lock()
-        self._ready = threading.Event()
-        self._error: BaseException | None = None
-        self.is_done = False
-        self.reason = ""
-        self.step = 0
-        self.latencies: list[float] = []  # seconds per answered step (learner update and the next query)
-        self._log_id: tuple[int, int] | None = None  # the log file's (device, inode) once written or read
         self.config = options.learner_config(self.vocabulary)
         self.learner = make_learner(self.task, self.config)
         root = jax.random.key(options.seed)
@@ -116,20 +232,14 @@ class TeachSession:
             "eta": None,
             "teach": options.header_record(),
         }
-        parent = os.path.dirname(session.log_path)
-        os.makedirs(parent, exist_ok=True)
-        with open(session.log_path, "x", encoding="utf-8") as out:
-            out.write(_json_line(header))
-            out.flush()
-            os.fsync(out.fileno())
-        session._log_id = _file_identity(session.log_path)
+        session._create_log(header)
         return session
 
     @classmethod
     def resume(cls, log_path: str, given: dict[str, Any] | None = None) -> TeachSession:
         """A session continued from its log. ``given``: the flags given on the command line (name -> value),
         each checked against the header; one that differs is refused, naming it."""
-        _drop_partial_last_line(log_path)
+        drop_partial_last_line(log_path)
         session = read_session(log_path)
         options = options_of_log(log_path, session)
         given = dict(given or {})
@@ -153,19 +263,8 @@ class TeachSession:
             raise ValueError(f"--resume {log_path}: the log holds {session.num_steps} steps, more than its "
                              f"max_steps {options.max_steps}")
         resumed = cls(options, log_path, session)
-        resumed._log_id = _file_identity(resumed.log_path)
+        resumed._adopt_log()
         return resumed
-
-    def discard(self) -> bool:
-        """Remove the log of a session that never began (new, no step answered: its header only), so that a failed
-        start leaves nothing to block a retry; whether it was removed."""
-        if self._resumed is not None or self.step or not os.path.exists(self.log_path):
-            return False
-        with open(self.log_path, encoding="utf-8") as f:
-            if len(f.read().splitlines()) > 1:
-                return False
-        os.remove(self.log_path)
-        return True
 
     def _build_programs(self) -> None:
         learner, task = self.learner, self.task
@@ -193,39 +292,16 @@ class TeachSession:
 
     # --- the learner ----------------------------------------------------------------------------------------
 
-    def prepare(self) -> None:
-        """Compile, replay a resumed log, and choose the first query (call once, from any thread)."""
-        try:
-            self._state = self._init(self._init_key)
-            # compile the step now (its result discarded), so that the first answer does not wait for it
-            jax.block_until_ready(self._step(self._init_key, self._state, jnp.int32(0), jnp.int32(0), jnp.int32(0)))
-            if self._resumed is not None:
-                s = self._resumed
-                for t in range(s.num_steps):
-                    self._learn(t, int(s.states[t]), int(s.actions[t]), int(s.utterances[t]))
-                self.step = s.num_steps
-            self._next_query()
-        except BaseException as err:  # the UI reports it (a web page would otherwise wait for ever)
-            self._error = err
-            raise
-        finally:
-            self._ready.set()
-
-    def wait_ready(self, timeout: float | None = None) -> bool:
-        """Block until ``prepare`` has finished; re-raise its error."""
-        ready = self._ready.wait(timeout)
-        if self._error is not None:
-            raise RuntimeError(f"the learner failed to start: {self._error}") from self._error
-        return ready
-
-    @property
-    def ready(self) -> bool:
-        return self._ready.is_set() and self._error is None
-
-    @property
-    def error(self) -> str | None:
-        """What stopped ``prepare``, if it failed."""
-        return None if self._error is None else str(self._error)
+    def _prepare(self) -> None:
+        self._state = self._init(self._init_key)
+        # compile the step now (its result discarded), so that the first answer does not wait for it
+        jax.block_until_ready(self._step(self._init_key, self._state, jnp.int32(0), jnp.int32(0), jnp.int32(0)))
+        if self._resumed is not None:
+            s = self._resumed
+            for t in range(s.num_steps):
+                self._learn(t, int(s.states[t]), int(s.actions[t]), int(s.utterances[t]))
+            self.step = s.num_steps
+        self._next_query()
 
     def _learn(self, t: int, x: int, a: int, g: int) -> None:
         self._state, _ = self._step(jax.random.fold_in(self._steps_key, t), self._state, jnp.int32(x),
@@ -253,53 +329,19 @@ class TeachSession:
                               f"{', '.join(repr(u) for u in self.vocabulary.utterances)} ('' is silence)")
         if step is not None and (not isinstance(step, int) or isinstance(step, bool)):
             raise AnswerError(f"step must be an integer, got {step!r}")
-        with self._lock:
-            if self.is_done:
-                raise StaleAnswer(f"the session has ended ({self.reason}); nothing was recorded")
-            if step is not None and step != self.step:
-                shown = str(step) if abs(step) < 10**12 else f"{str(step)[:12]}... ({len(str(step))} digits)"
-                raise StaleAnswer(f"step {shown} is not the current step ({self.step}): it was answered already; "
-                                  "nothing was recorded")
-            start = time.perf_counter()
+
+        def build():
             x, a = self.query
-            g = self.vocabulary.utterances.index(utterance)
             record = {"state": x, "action": self.task.action_names[a], "utterance": utterance}
-            lost = self._log_lost()
-            if lost:  # never start a new, headerless file: the session ends, its steps so far are in the old one
-                self.is_done, self.reason = True, lost
-                raise StaleAnswer(f"the session has ended ({lost}); nothing was recorded")
-            with open(self.log_path, "a", encoding="utf-8") as out:  # logged before the learner updates
-                out.write(_json_line(record))
-                out.flush()
-                os.fsync(out.fileno())
-            self._learn(self.step, x, a, g)
-            self.step += 1
-            self._next_query()
-            self.latencies.append(time.perf_counter() - start)
-            return self._state_locked()
 
-    def _log_lost(self) -> str | None:
-        """Why the log can no longer take a step (moved away, deleted or replaced since it was written), or None."""
-        now = _file_identity(self.log_path)
-        if now is None:
-            return f"the log {self.log_path} disappeared"
-        if self._log_id is not None and now != self._log_id:
-            return f"the log {self.log_path} was replaced by another file"
-        return None
+            def learn():
+                self._learn(self.step, x, a, self.vocabulary.utterances.index(utterance))
+                self.step += 1
+                self._next_query()
 
-    def done(self, reason: str = "the teacher said they were done") -> dict[str, Any]:
-        """End the session: ``{"log": path, "summary": {...}}`` (later answers are refused)."""
-        self.wait_ready()
-        with self._lock:
-            if not self.is_done:
-                self.is_done, self.reason = True, reason
-            return {"log": self.log_path, "summary": self.summary()}
+            return record, learn
 
-    def state(self) -> dict[str, Any]:
-        """The ``GET /api/state`` object (waits for ``prepare``)."""
-        self.wait_ready()
-        with self._lock:
-            return self._state_locked()
+        return self._record(step, build)
 
     def _state_locked(self) -> dict[str, Any]:
         x, a = self.query
@@ -386,7 +428,7 @@ def _flag_text(value) -> str:
     return ",".join(value) if isinstance(value, (list, tuple)) else str(value)
 
 
-def _drop_partial_last_line(path) -> None:
+def drop_partial_last_line(path) -> None:
     """A session killed while writing a step leaves a last line without its newline and cut short: that step
     was never learned from (the log is written first), so it is dropped. A whole last line that only lacks its
     newline (a file edited by hand) gets it back instead."""

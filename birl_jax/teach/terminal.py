@@ -4,6 +4,9 @@ One answer a line: an utterance of the vocabulary, an empty line for silence, ``
 to finish (the end of input and Ctrl-C finish too, with exit status 0), ``:help`` for the
 allowed answers. It works over ssh and in a pipe (``birl-jax teach --ui terminal <
 answers.txt``); on a terminal the screen is cleared between steps.
+
+A signals session (``run_signals_terminal``) reads one signal a line instead, its numbers separated by spaces
+or commas (``0.3 -1.2``); with an LSL source it shows each step as the stream's samples arrive.
 """
 
 from __future__ import annotations
@@ -12,8 +15,9 @@ import sys
 from typing import Any, TextIO
 
 from birl_jax.teach.engine import PROFILE_NAMES, AnswerError, StaleAnswer, TeachSession
+from birl_jax.teach.signals import SignalError, SignalsTeachSession
 
-__all__ = ["print_summary", "render", "run_terminal"]
+__all__ = ["print_summary", "render", "render_signals", "run_signals_terminal", "run_terminal"]
 
 ARROWS = {"up": "^", "down": "v", "left": "<", "right": ">", "stay": "o", "collect": "+", "release": "-"}
 DONE, HELP = ":done", ":help"
@@ -132,8 +136,84 @@ def run_terminal(session: TeachSession, stdin: TextIO | None = None, stdout: Tex
     return 0
 
 
+def render_signals(state: dict[str, Any]) -> str:
+    """The screen of one signals step: the grid (R where the robot is now, its move's arrow beside it, ``*`` the
+    identified goal, 0-9 the tenths of each cell's goal probability), the move, the beliefs."""
+    move = state["actions"][state["action"]]
+    lines = [f"signal {state['step'] + 1}: the robot did {move}: state {state['state']} -> {state['next_state']}"]
+    n = state["grid"]
+    if n:
+        arrows = {"N": "^", "S": "v", "E": ">", "W": "<", "noop": "o"}
+        for row in range(n):
+            cells = []
+            for col in range(n):
+                s = row + n * col  # the world's column-major states
+                mark = str(min(9, int(state["posterior"][s] * 10)))
+                if s == state["identified"]:
+                    mark = "*"
+                cells.append(f"R{arrows.get(move, '?')}" if s == state["next_state"] else f" {mark}")
+            lines.append(" ".join(cells))
+    identified = "none yet" if state["identified"] is None else f"goal {state['identified']}"
+    lines.append(f"identified: {identified}; most probable goal {state['best']} (confidence "
+                 f"{state['confidence']:.3f}); tasks done: {', '.join(map(str, state['tasks'])) or 'none'}")
+    return "\n".join(lines)
+
+
+def run_signals_terminal(session: SignalsTeachSession, feed=None, stdin: TextIO | None = None,
+                         stdout: TextIO | None = None) -> int:
+    """A signals session in the terminal: a signal a line (``feed``: an LSL stream's reader instead); returns the
+    exit status (0 when it ends by ``:done``, the end of input or Ctrl-C)."""
+    stdin, stdout = stdin or sys.stdin, stdout or sys.stdout
+
+    def say(text: str = "") -> None:
+        stdout.write(text + "\n")
+        stdout.flush()
+
+    say(f"birl-jax teach: logging to {session.log_path}; compiling the learner...")
+    session.prepare()
+    if session.step:
+        say(f"resumed: {session.step} signals replayed from the log")
+    try:
+        if feed is not None:
+            feed.run(session, lambda text: say(render_signals(session.state()) + "\n" + text))
+        else:
+            _read_signals(session, stdin, say)
+    except KeyboardInterrupt:  # every recorded signal is in the log already
+        say("")
+    print_summary(session.done(), say)
+    return 0
+
+
+def _read_signals(session: SignalsTeachSession, stdin: TextIO, say) -> None:
+    state = session.state()
+    while not state["done"]:
+        say(render_signals(state))
+        say(f"a signal: {session.dim} numbers (spaces or commas between them); {DONE} to finish")
+        line = stdin.readline()
+        if not line or line.strip() == DONE:
+            return
+        if line.strip() == HELP:
+            continue
+        try:
+            values = [float(v) for v in line.replace(",", " ").split()]
+            state = session.signal(values, state["step"])
+        except ValueError as err:  # not numbers, or a SignalError (nothing recorded)
+            say(f"not recorded: {err if isinstance(err, SignalError) else 'numbers only, e.g. 0.3 -1.2'}")
+        except StaleAnswer as err:
+            say(f"not recorded: {err}")
+            state = {**state, "done": session.is_done}
+
+
 def print_summary(ended: dict[str, Any], say) -> None:
     summary = ended["summary"]
+    if "goal" in summary:  # a signals session's
+        say(f"session over after {summary['steps']} signals ({summary['reason']})")
+        say(f"  most probable goal: {summary['goal']} (confidence {summary['confidence']:.3f}); identified: "
+            f"{'none' if summary['identified'] is None else summary['identified']}; tasks done: {', '.join(map(str, summary['tasks'])) or 'none'}")
+        if summary["median_step_seconds"] is not None:
+            say(f"  median step latency: {summary['median_step_seconds'] * 1000:.1f} ms")
+        say(f"the log: {ended['log']} (birl-jax replay {ended['log']} --json)")
+        return
     say(f"session over after {summary['steps']} steps ({summary['reason']})")
     say(f"  task: {summary['task']} (probability {summary['task_probability']:.3f})")
     say(f"  profile: {PROFILE_NAMES[summary['profile'] - 1]} (weight {summary['profile_weight']:.3f})")

@@ -10,6 +10,11 @@ without it). The API (a contract: scripts drive it too):
   current, or the session over), 413 (a body over 4096 bytes); a client gone mid-body: nothing recorded;
 - ``POST /api/done`` -> ``{"log": path, "summary": {...}}``; the server stops ``STOP_DELAY_S`` later.
 
+A session of the signals learner (``teach.signals``) has ``POST /api/signal`` instead of ``/api/answer``:
+``{"signal": [d numbers], "step": N}`` -> the new state; 400 (not ``d`` finite numbers, a body that is not
+that object), 409 (``step`` no longer current, the session over, or its signals come from an LSL stream),
+413 (a body over ``signal_body_bytes(d)``); nothing is recorded on an error.
+
 One session per server; every tab sees it. The engine's lock orders the answers; the
 blocking calls run in Starlette's thread pool, so the server stays responsive.
 """
@@ -31,9 +36,10 @@ from starlette.requests import ClientDisconnect, Request
 from starlette.responses import HTMLResponse, JSONResponse, Response
 from starlette.routing import Route
 
-from birl_jax.teach.engine import PROFILE_NAMES, AnswerError, StaleAnswer, TeachSession
+from birl_jax.teach.engine import PROFILE_NAMES, AnswerError, LoggedSession, StaleAnswer, TeachSession
+from birl_jax.teach.signals import SignalError, SignalsTeachSession
 
-__all__ = ["is_loopback", "make_app", "new_token", "serve"]
+__all__ = ["is_loopback", "make_app", "new_token", "serve", "signal_body_bytes"]
 
 STOP_DELAY_S = 1.5  # the server stops this long after ``POST /api/done``
 MAX_BODY_BYTES = 4096  # an answer is a few dozen bytes
@@ -44,8 +50,14 @@ def new_token() -> str:
     return secrets.token_urlsafe(24)
 
 
-def _page() -> str:
-    return resources.files("birl_jax.teach").joinpath("teach.html").read_text(encoding="utf-8")
+def _page(name: str) -> str:
+    return resources.files("birl_jax.teach").joinpath(name).read_text(encoding="utf-8")
+
+
+def signal_body_bytes(dim: int) -> int:
+    """The largest body ``POST /api/signal`` reads for ``dim``-number signals (a number's JSON is at most 24
+    characters, and its separator)."""
+    return MAX_BODY_BYTES + 26 * dim
 
 
 def _forbidden() -> Response:
@@ -77,15 +89,15 @@ def _shown(value) -> str:
     return text if len(text) <= SHOWN_CHARS else f"{text[:SHOWN_CHARS]}... ({len(text)} characters)"
 
 
-async def _body(request: Request) -> bytes | None:
-    """The request's body, or None once it passes ``MAX_BODY_BYTES`` (read no further)."""
+async def _body(request: Request, limit: int = MAX_BODY_BYTES) -> bytes | None:
+    """The request's body, or None once it passes ``limit`` bytes (read no further)."""
     declared = request.headers.get("content-length", "")
-    if declared.isdigit() and int(declared) > MAX_BODY_BYTES:
+    if declared.isdigit() and int(declared) > limit:
         return None
     body = b""
     async for chunk in request.stream():
         body += chunk
-        if len(body) > MAX_BODY_BYTES:
+        if len(body) > limit:
             return None
     return body
 
@@ -121,9 +133,38 @@ async def _answer(session: TeachSession, request: Request) -> Response:
         return _error(str(err), 409, step=session.step)
 
 
-def make_app(session: TeachSession, token: str, on_done=None) -> Starlette:
-    """The ASGI app of one session. ``on_done(result)`` is called after ``POST /api/done`` answers."""
-    page = _page().replace("__PROFILE_NAMES__", json.dumps(list(PROFILE_NAMES)))
+async def _signal(session: SignalsTeachSession, request: Request) -> Response:
+    """``POST /api/signal``: ``{"signal": [d numbers], "step": N}`` recorded, then learned from (see the module
+    docstring for the errors)."""
+    usage = f'{{"signal": [{session.dim} numbers], "step": N}}'
+    if session.source.kind != "live":
+        return _error(f"this session's signals come from the LSL stream {session.source.stream!r}; "
+                      "POST /api/signal is for --signals live:d=N sessions", 409, step=session.step)
+    limit = signal_body_bytes(session.dim)
+    try:
+        raw = await _body(request, limit)
+    except ClientDisconnect:
+        return Response(status_code=400)
+    if raw is None:
+        return _error(f"the body is larger than {limit} bytes; a signal is {usage}", 413)
+    try:
+        body = json.loads(raw)
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        return _error(f"the body must be JSON: {usage}", 400)
+    if not isinstance(body, dict) or "signal" not in body:
+        return _error(f"the body must be {usage}", 400)
+    try:
+        return JSONResponse(await run_in_threadpool(session.signal, body["signal"], body.get("step")))
+    except SignalError as err:
+        return _error(str(err), 400)
+    except StaleAnswer as err:
+        return _error(str(err), 409, step=session.step)
+
+
+def make_app(session: LoggedSession, token: str, on_done=None) -> Starlette:
+    """The ASGI app of one session (a ``TeachSession``'s answers or a ``SignalsTeachSession``'s signals).
+    ``on_done(result)`` is called after ``POST /api/done`` answers."""
+    page = _page(session.page).replace("__PROFILE_NAMES__", json.dumps(list(PROFILE_NAMES)))
     guarded = _guarded(token)
 
     async def index(request: Request) -> Response:
@@ -132,7 +173,7 @@ def make_app(session: TeachSession, token: str, on_done=None) -> Starlette:
     async def status(request: Request) -> Response:
         ready = session.ready
         return JSONResponse({"ready": ready, "step": session.step if ready else None, "done": session.is_done,
-                             "error": session.error})
+                             "error": session.error, "paused": getattr(session, "paused", None)})
 
     async def state(request: Request) -> Response:
         try:
@@ -152,8 +193,9 @@ def make_app(session: TeachSession, token: str, on_done=None) -> Starlette:
     async def on_405(request: Request, exc) -> Response:
         return JSONResponse({"error": f"{request.method} is not allowed on {request.url.path}"}, status_code=405)
 
+    post, handler = ("/api/signal", _signal) if isinstance(session, SignalsTeachSession) else ("/api/answer", _answer)
     routes = [Route("/", guarded(index)), Route("/api/status", guarded(status)), Route("/api/state", guarded(state)),
-              Route("/api/answer", guarded(lambda request: _answer(session, request)), methods=["POST"]),
+              Route(post, guarded(lambda request: handler(session, request)), methods=["POST"]),
               Route("/api/done", guarded(done), methods=["POST"])]
     return Starlette(routes=routes, exception_handlers={404: guarded(on_404), 405: guarded(on_405)})
 
@@ -170,12 +212,13 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def serve(session: TeachSession, host: str = "127.0.0.1", port: int = 8765, token: str | None = None,
-          announce=print) -> dict | None:
+def serve(session: LoggedSession, host: str = "127.0.0.1", port: int = 8765, token: str | None = None,
+          announce=print, then=None) -> dict | None:
     """Serve the session until ``POST /api/done`` (or Ctrl-C); returns the done result (None if interrupted).
 
-    The learner compiles in a background thread while the page is already served. ``port=0`` picks a free
-    port; the URL printed (``announce``) carries the token.
+    The learner compiles in a background thread while the page is already served, which then runs ``then()``
+    if given (an LSL stream's reader). ``port=0`` picks a free port; the URL printed (``announce``) carries the
+    token.
     """
     import uvicorn
 
@@ -213,7 +256,7 @@ def serve(session: TeachSession, host: str = "127.0.0.1", port: int = 8765, toke
                      "it on a network you trust, or keep the default 127.0.0.1 and forward the port over SSH")
         announce(f"birl-jax teach: open http://{shown_host}:{actual}/?token={token}")
         announce(f"birl-jax teach: logging to {session.log_path}; compiling the learner...")
-        threading.Thread(target=_prepare_quietly, args=(session, announce), daemon=True).start()
+        threading.Thread(target=_prepare_quietly, args=(session, announce, then), daemon=True).start()
         try:
             server.run(sockets=[sock])
         finally:
@@ -245,10 +288,12 @@ def _stopping_on_signals(server):
         signal.raise_signal(signum)
 
 
-def _prepare_quietly(session: TeachSession, announce) -> None:
+def _prepare_quietly(session: LoggedSession, announce, then=None) -> None:
     try:
         session.prepare()
     except BaseException as err:  # noqa: BLE001 (the page shows it through /api/state)
         announce(f"birl-jax teach: the learner failed to start: {err}")
-    else:
-        announce(f"birl-jax teach: ready (step {session.step})")
+        return
+    announce(f"birl-jax teach: ready (step {session.step})")
+    if then is not None:
+        then()
