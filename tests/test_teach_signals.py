@@ -14,6 +14,8 @@ import threading
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from teach_helpers import call, log_steps, person_signal, start_server, wait_ready
 
 from birl_jax.configs import SignalsConfig
@@ -259,8 +261,16 @@ def test_a_person_teaches_through_the_page_s_pad(tmp_path):
                 page.mouse.click(box["x"] + (x + 1) / 2 * box["width"], box["y"] + (1 - y) / 2 * box["height"])
                 page.wait_for_selector(f'body[data-step="{step + 1}"]', timeout=60_000)
             assert first_found(state) == GOAL, state["posterior"]
-            assert page.locator("#identified").count() == (state["identified"] is not None)  # outlined if walking
-            assert page.locator("#robot").count() == 1 and "Tasks done" in page.inner_text("#tasks")
+            for step in range(state["step"], state["step"] + 100):  # on until it believes in the goal again
+                state = page.evaluate("() => current")
+                if max(state["posterior"]) > 0.6:
+                    break
+                x, y = np.clip(person_signal(WORLD, GOAL, state), -0.98, 0.98)
+                page.mouse.click(box["x"] + (x + 1) / 2 * box["width"], box["y"] + (1 - y) / 2 * box["height"])
+                page.wait_for_selector(f'body[data-step="{step + 1}"]', timeout=60_000)
+            assert int(np.argmax(state["posterior"])) == GOAL and len(state["tasks"]) >= 1
+            assert page.locator("#identified").count() == (state["identified"] is not None)  # outlined once sure
+            assert page.locator("#robot").count() == 1
             assert page.locator("#pad circle").count() == state["step"]
             page.screenshot(path=str(tmp_path / "page.png"), full_page=True)
             if os.environ.get("BIRL_JAX_FIGURES"):  # the docs' figure: BIRL_JAX_FIGURES=docs/figures pytest -k pad
@@ -336,10 +346,10 @@ def test_an_lsl_subject_teaches_and_the_marker_stream_carries_one_marker_a_move(
     runner.start()
     while runner.is_alive() and not found(session.state()) and session.step < 500:
         runner.join(0.1)
-    state = session.state()
-    session.done()
+    session.done()  # the feed stops at its next step; the state and the log are then final
     runner.join(10)
     stop.set()
+    state = session.state()
     assert first_found(state) == GOAL, (state["step"], messages)
     logged = log_steps(session.log_path)
     assert len(logged) == state["step"]
@@ -347,3 +357,18 @@ def test_an_lsl_subject_teaches_and_the_marker_stream_carries_one_marker_a_move(
     assert [m["step"] for m in moves[:len(logged)]] == list(range(len(logged)))
     assert [(m["state"], m["action"]) for m in moves[:len(logged)]] == [(s["state"], s["action"]) for s in logged]
     assert len(moves) <= len(logged) + 1  # at most the move awaiting a signal beyond them
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.sampled_from(["feedback", "guidance"]), st.integers(0, 2**32 - 1))
+def test_meaning_labels_are_meaning_probs_argmax(frame, seed):
+    """``frames.meaning_labels`` (NumPy, for the page) against ``meaning_probs`` row by row."""
+    from birl_jax.signals.frames import meaning_labels, meaning_probs
+
+    rng = np.random.default_rng(seed)
+    rows, actions = rng.random((6, 5)) < 0.4, rng.integers(0, 5, 6)
+    expected = []
+    for row, action in zip(rows, actions):
+        probs = np.asarray(meaning_probs(frame, row[None], int(action), 0.0))[0]
+        expected.append(int(probs.argmax()) if np.ptp(probs) > 0 else -1)
+    assert meaning_labels(frame, rows, actions).tolist() == expected

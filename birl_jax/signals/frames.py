@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from birl_jax.configs import FRAMES
 
-__all__ = ["FRAMES", "MEANING_NAMES", "meaning_probs", "num_meanings"]
+__all__ = ["FRAMES", "MEANING_NAMES", "meaning_labels", "meaning_probs", "num_meanings"]
 
 MEANING_NAMES = {"feedback": ("correct", "incorrect"), "guidance": ("up (N)", "down (S)", "right (E)", "left (W)")}
 
@@ -44,3 +45,14 @@ def meaning_probs(frame: str, optimal_here: jax.Array, action, alpha) -> jax.Arr
         raise ValueError(f"frame must be one of {', '.join(FRAMES)}, got {frame!r}")
     count = probs.shape[-1]
     return (1.0 - alpha) * probs + alpha * (1.0 - probs) / (count - 1)
+
+
+def meaning_labels(frame: str, optimal_rows: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """``[T]`` int: the most probable meaning of each move under one hypothesis (NumPy, for display), from
+    ``optimal_rows [T, A]`` (its optimal actions in each move's state) and ``actions [T]``: ``meaning_probs``'s
+    argmax, -1 where its meanings are all equally likely (guidance at the goal)."""
+    optimal_rows = np.asarray(optimal_rows, bool)
+    if frame == "feedback":
+        return np.where(optimal_rows[np.arange(len(actions)), actions], 0, 1)
+    moves = optimal_rows[:, :4]
+    return np.where(moves.any(axis=1) & ~moves.all(axis=1), moves.argmax(axis=1), -1)

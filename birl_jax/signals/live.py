@@ -28,7 +28,7 @@ import numpy as np
 
 from birl_jax.configs import SignalsConfig
 from birl_jax.signals.datasets import SignalSet
-from birl_jax.signals.frames import meaning_probs, num_meanings
+from birl_jax.signals.frames import meaning_labels, num_meanings
 from birl_jax.signals.session import init_session, learn_given, make_signals_learner
 from birl_jax.signals.worlds import World
 
@@ -161,12 +161,6 @@ def goal_posterior(world: World, posterior) -> np.ndarray:
 
 def move_labels(world: World, config: SignalsConfig, hypothesis: int, states, actions) -> np.ndarray:
     """``[T]`` int: the meaning hypothesis ``hypothesis`` gives each move (``states [T]``, ``actions [T]``), its
-    most probable under the frame; -1 where the frame's meanings are all equally likely (guidance at the goal)."""
+    most probable under the frame (``frames.meaning_labels``; -1: none, as guidance at the goal)."""
     states, actions = np.asarray(states, np.int64), np.asarray(actions, np.int64)
-    if states.size == 0:
-        return np.zeros(0, np.int64)
-    optimal = np.asarray(world.optimal[hypothesis])[states]  # [T, A]
-    probs = np.stack([np.asarray(meaning_probs(config.frame, row[None], a, 0.0))[0]
-                      for row, a in zip(optimal, actions)])
-    labels = probs.argmax(axis=1)
-    return np.where(np.ptp(probs, axis=1) > 0, labels, -1)
+    return meaning_labels(config.frame, np.asarray(world.optimal[hypothesis])[states], actions)

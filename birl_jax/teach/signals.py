@@ -173,6 +173,14 @@ class SignalsTeachSession(LoggedSession):
 
         return self._record(step, build)
 
+    def _labelling(self) -> int:
+        """The hypothesis whose labels the decoder's view shows: the most probable; while several tie for it (the
+        log-likelihoods just reset after a task), the last task's."""
+        posterior = np.asarray(self._move.posterior)
+        if self.tasks and np.sum(posterior == posterior.max()) > 1:
+            return int(np.flatnonzero(np.asarray(self.world.goals) == self.tasks[-1])[0])
+        return int(self._move.best)
+
     def _identified(self) -> int | None:
         return int(self.world.goals[int(self._move.best)]) if bool(self._move.confident) else None
 
@@ -189,7 +197,8 @@ class SignalsTeachSession(LoggedSession):
             "grid": _grid_size(world), "max_steps": self.max_steps, "frame": self.config.frame,
             "meanings": list(MEANING_NAMES[self.config.frame]),
             "received": received[:, :2].tolist(),
-            "labels": move_labels(world, self.config, int(move.best), states, actions).tolist(),
+            "labels": move_labels(world, self.config, self._labelling(), states, actions).tolist(),
+            "labelled_by": int(world.goals[self._labelling()]),
             "source": self.source.kind, "stream": self.source.stream, "paused": self.paused,
             "done": self.is_done, "reason": self.reason, "log": self.log_path,
         }
