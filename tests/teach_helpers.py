@@ -91,3 +91,12 @@ def person_signal(world, goal: int, state: dict, noise: float = 0.25, seed: int 
     centre = np.array([-0.6, 0.6]) if good else np.array([0.6, -0.6])
     x = centre + noise * np.random.default_rng([seed, state["step"]]).standard_normal(2)
     return [round(float(v), 4) for v in x]
+
+
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync"]  # headless, offline, as root in CI
+
+
+def launch_chromium(playwright, executable: str):
+    """Headless Chromium at ``executable`` (Debian's), with nothing that reaches the network."""
+    return playwright.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)

@@ -20,6 +20,7 @@ from teach_helpers import (
     SMALL,
     WRONG_WORD,
     call,
+    launch_chromium,
     log_steps,
     optimal_mask,
     profile3_answer,
@@ -386,9 +387,7 @@ def test_the_page_in_headless_chromium(tmp_path, mask):
     process, base, token = start_server([*SMALL, "--log", str(log)], tmp_path)
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=[
-                "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
-                "--disable-component-update", "--disable-sync"])
+            browser = launch_chromium(p, CHROMIUM)
             page = browser.new_page(viewport={"width": 1280, "height": 900})
             assert page.goto(f"{base}/").status == 403  # no token
             assert page.goto(f"{base}/?token={token}").status == 200

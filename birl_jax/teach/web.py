@@ -51,7 +51,14 @@ def new_token() -> str:
 
 
 def _page(name: str) -> str:
-    return resources.files("birl_jax.teach").joinpath(name).read_text(encoding="utf-8")
+    """The page ``name`` of ``birl_jax.teach``, with the style and script both pages share in place."""
+    files = resources.files("birl_jax.teach")
+    shared = {marker: files.joinpath(part).read_text(encoding="utf-8")
+              for marker, part in (("/*__COMMON_CSS__*/", "common.css"), ("__COMMON_JS__", "common.js"))}
+    page = files.joinpath(name).read_text(encoding="utf-8")
+    for marker, text in shared.items():
+        page = page.replace(marker, text)
+    return page
 
 
 def signal_body_bytes(dim: int) -> int:
