@@ -29,6 +29,7 @@ ends in ``block_until_ready``; times are medians of ``repeats`` calls.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import statistics
 import time
 from collections.abc import Callable, Sequence
@@ -235,3 +236,70 @@ def summary_rows(profile: dict[int, dict[str, float]]) -> list[str]:
     rows.append("| pieces_sum / whole step | " + " | ".join(f"{profile[c]['pieces_sum'] / profile[c][WHOLE]:.2f}"
                                                            for c in counts) + " |")
     return rows
+
+
+# --- the signals learner ------------------------------------------------------------------------------------------
+
+SIGNALS_ACT = "act (the planner's move)"
+SIGNALS_LEARN = "learn (likelihood, decoders, confidence)"
+SIGNALS_TEACHER = "teacher (the signal's draw) and the rest"
+SIGNALS_WHOLE = "whole step (in the run's scan)"
+SIGNALS_PIECES = (SIGNALS_ACT, SIGNALS_LEARN, SIGNALS_TEACHER, SIGNALS_WHOLE)
+SIGNALS_STRETCH = 20  # steps timed per call (a signals step takes well under a millisecond)
+
+
+def signals_whole_runs(world, data, config, runs: int, repeats: int = 1) -> tuple[float, float]:
+    """``(compile seconds, seed-steps per second)`` of a signals sweep's program (``signals_runner``) over
+    ``runs`` runs of ``config.steps`` steps."""
+    from birl_jax.signals.sweep import signals_runner
+
+    runner = signals_runner(world, data, config)
+    inputs, _ = program_inputs(runner, 0, np.arange(runs))
+    compile_s, seconds = median_seconds(runner.program, *inputs, repeats=repeats)
+    return compile_s, inputs[0].shape[0] * config.steps / seconds
+
+
+def profile_signals_step(world, data, config, filled: Sequence[int], repeats: int = 5) -> dict[int, dict[str, float]]:
+    """``{filled: {piece: ms per step}}``: one run's step after ``filled`` steps, by piece (``SIGNALS_PIECES``).
+
+    Each piece runs ``SIGNALS_STRETCH`` times in a ``lax.scan`` over the step index (so nothing is hoisted, and the
+    dispatch of one call is shared by the stretch), from the state the run reached after ``filled`` steps:
+    ``act`` the robot's move, ``learn`` a signal learned (the signal set's first), ``whole`` the run's step
+    (move, the teacher's draw, learn); the teacher's piece is the whole step less the other two.
+    """
+    from birl_jax.signals.session import init_session, make_signals_learner
+
+    learner = make_signals_learner(world, data, config)
+    key = run_key(0, 0)
+    carry = (*init_session(learner, config, key), key)
+    advance = jax.jit(lambda carry, ts: jax.lax.scan(learner.step, carry, ts)[0])
+    stretches = {name: jax.jit(lambda carry, ts, piece=piece: jax.lax.scan(piece, carry, ts)[1])
+                 for name, piece in _signals_pieces(learner, jnp.asarray(data.signals[0])).items()}
+    profile, done = {}, 0
+    for count in sorted({min(count, config.steps - config.calibration - SIGNALS_STRETCH) for count in filled}):
+        carry = advance(carry, jnp.arange(done, count))
+        done, ts = count, jnp.arange(count, count + SIGNALS_STRETCH)
+        times = {}
+        for name, stretch in stretches.items():
+            jax.block_until_ready(stretch(carry, ts))  # compiled once: every count's stretch has one shape
+            times[name] = 1000 * median_time(functools.partial(stretch, carry, ts), repeats) / SIGNALS_STRETCH
+        times[SIGNALS_TEACHER] = max(times[SIGNALS_WHOLE] - times[SIGNALS_ACT] - times[SIGNALS_LEARN], 0.0)
+        profile[count] = {name: times[name] for name in SIGNALS_PIECES}
+    return profile
+
+
+def _signals_pieces(learner, signal: jax.Array) -> dict[str, Callable]:
+    """The step's pieces as scan bodies over ``(state, order, run key)`` and the step index."""
+    def act(carry, t):
+        state, _, key = carry
+        action, _ = learner.act(state, t, jax.random.split(jax.random.fold_in(key, t), 7)[:4])
+        return carry, action
+
+    def learn(carry, t):
+        state, order, key = carry
+        keys = jax.random.split(jax.random.fold_in(key, t), 7)
+        state, metrics, _ = learner.learn(state, state.state, jnp.int32(0), signal, jnp.int32(0), t, True,
+                                          (keys[5], keys[6]))
+        return (state, order, key), metrics["confident"]
+
+    return {SIGNALS_ACT: act, SIGNALS_LEARN: learn, SIGNALS_WHOLE: learner.step}

@@ -66,3 +66,30 @@ def test_median_seconds_compiles_a_jitted_program_itself():
     compile_s, seconds = median_seconds(program, x, repeats=2)
     assert program.lowered == 1 and compile_s > 0 and seconds > 0
     assert median_seconds(lambda y: y + 1.0, x, repeats=2)[1] > 0
+
+
+def test_bench_of_the_signals_family(capsys):
+    """``bench --family signals``: a signals sweep's program timed, and its step piece by piece."""
+    from birl_jax.bench import SIGNALS_PIECES, SIGNALS_TEACHER, SIGNALS_WHOLE
+
+    assert main(["bench", "--family", "signals", "--task", "gridworld:3", "--runs", "1", "--steps", "40",
+                 "--repeats", "1", "--filled", "12", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["family"] == "signals" and result["task"] == "gridworld:3"
+    assert result["signals"] == "synthetic:d=2,quality=0.9-1.0"  # the family's default where --signals is not given
+    for key in ("seed_steps_per_s", "compile_s"):
+        assert isinstance(result[key], float) and result[key] > 0, key
+    assert sorted(result["pieces_by_history"]) == ["12"] and list(result["pieces"]) == list(SIGNALS_PIECES)
+    pieces = result["pieces"]
+    assert all(math.isfinite(ms) and ms >= 0 for ms in pieces.values()) and pieces[SIGNALS_WHOLE] > 0
+    others = sum(ms for name, ms in pieces.items() if name not in (SIGNALS_TEACHER, SIGNALS_WHOLE))
+    assert pieces[SIGNALS_TEACHER] == pytest.approx(max(pieces[SIGNALS_WHOLE] - others, 0.0))
+
+
+def test_bench_family_is_checked(capsys):
+    assert main(["bench", "--family", "nope"]) == 2
+    assert "--family: 'nope' is not allowed; allowed: particle, signals" in capsys.readouterr().err
+    assert main(["bench", "--family", "signals", "--task", "chain"]) == 2
+    assert "--family signals: --task chain is the particle learner's task" in capsys.readouterr().err
+    assert main(["bench", "--task", "gridworld:3", "--n-reward", "30"]) == 2
+    assert "--n-reward: an option of the particle learner" in capsys.readouterr().err

@@ -145,11 +145,6 @@ def test_signal_sources_parse():
 
 # --- the command: HTTP, errors, SIGKILL and resume -------------------------------------------------------------------
 
-def _cli(*args, cwd, stdin: str | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "birl_jax.cli", "teach", *args], cwd=cwd, input=stdin,
-                          capture_output=True, text=True, timeout=300)
-
-
 @pytest.mark.parametrize("flags, message", [
     (["--task", "gridworld:5"], "--signals: teaching on a world task needs the signals' source"),
     (["--task", "gridworld:5", "--signals", "synthetic:d=2,quality=0.9-1.0"], "not a signal source"),
@@ -221,13 +216,20 @@ def test_resume_refuses_a_differing_flag(tmp_path, capsys):
 
 
 def test_the_terminal_reads_one_signal_a_line(tmp_path):
-    log = tmp_path / "s.jsonl"
-    result = _cli(*SESSION, "--ui", "terminal", "--log", str(log), cwd=tmp_path,
-                  stdin="0.5 -0.5\nnot numbers\n0.1, 0.2, 0.3\n-0.4,0.6\n:done\n")
-    assert result.returncode == 0, result.stderr
-    assert "not recorded: numbers only" in result.stdout and "not recorded: signal must be a list of 2" in result.stdout
-    assert [step["signal"] for step in log_steps(log)] == [[0.5, -0.5], [-0.4000000059604645, 0.6000000238418579]]
-    assert "session over after 2 signals" in result.stdout
+    import io
+
+    from birl_jax.teach.terminal import run_signals_terminal
+
+    config = SignalsConfig(signals="live:d=2", frame="feedback", steps=300)
+    session = SignalsTeachSession.start(WORLD, parse_source("live:d=2"), config, 0, str(tmp_path / "s.jsonl"))
+    out = io.StringIO()
+    lines = io.StringIO("0.5 -0.5\nnot numbers\n0.1, 0.2, 0.3\n-0.4,0.6\n:done\n")
+    assert run_signals_terminal(session, stdin=lines, stdout=out) == 0
+    shown = out.getvalue()
+    assert "not recorded: numbers only" in shown and "not recorded: signal must be a list of 2" in shown
+    assert [step["signal"] for step in log_steps(session.log_path)] == [[0.5, -0.5],
+                                                                        [-0.4000000059604645, 0.6000000238418579]]
+    assert "session over after 2 signals" in shown and "R" in shown  # the grid, the robot drawn
 
 
 # --- the page, in a real browser -------------------------------------------------------------------------------------

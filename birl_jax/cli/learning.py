@@ -285,6 +285,10 @@ def _cmd_bench(args) -> int:
         else sorted({10, steps // 2, steps})
     if filled[0] < 1:
         raise UsageError(f"--filled: each count must be an integer >= 1, got {filled[0]}")
+    if _bench_family(args, options) == "signals":
+        from birl_jax.cli.signals import bench_signals
+
+        return bench_signals(args, options, steps, runs, repeats, filled)
     config = run_config(options, steps)
     use_cpu_devices(args.cpu_devices)
     task = task_from(options)
@@ -375,17 +379,43 @@ def _add_signal_options(command: Command) -> None:
     command.add_fields(SignalsConfig)
 
 
+BENCH_FAMILIES = ("particle", "signals")
+SIGNALS_BENCH_DEFAULTS = {"task": "gridworld:5", "signals": "synthetic:d=2,quality=0.9-1.0"}  # bench --family signals
+
+
+def _bench_family(args, options: dict) -> str:
+    """The family ``bench`` times: ``--family``, else the ``--task``'s; ``--family signals`` alone times the
+    signals learner on ``SIGNALS_BENCH_DEFAULTS`` (its task and signals where not given)."""
+    family = options.get("family")
+    if family is not None and family not in BENCH_FAMILIES:
+        raise UsageError(f"--family: {family!r} is not allowed; allowed: {', '.join(BENCH_FAMILIES)}")
+    if family == "signals":
+        for name, value in SIGNALS_BENCH_DEFAULTS.items():
+            if getattr(args, name) is None:
+                options[name] = value
+    found = _family_of_flags(args, options).kind
+    if family is not None and found != family:
+        raise UsageError(f"--family {family}: --task {options['task']} is the {found} learner's task")
+    return found
+
+
 def _register_bench(sub) -> None:
     bench = Command(sub, "bench", "the engine's jit micro-benchmarks: whole runs, value iteration, the step",
                     _cmd_bench)
-    add_task_options(bench)
+    add_task_options(bench, sizes=False)
     bench.add("--runs", type=int, default=2, help="runs of the whole-run timing")
     bench.add("--steps", type=int, default=300, help="steps per run (at least 10)")
     bench.add("--repeats", type=int, default=3, help="timed calls per measurement")
     bench.add("--filled", default_text="10, steps / 2 and steps",
               help="comma-separated history lengths at which the step is profiled stage by stage")
+    bench.add("--family", in_file=False, default_text="the --task's",
+              help="whose learner to time: particle, or signals (on gridworld:5 with synthetic 0.9-1.0 signals "
+                   "unless --task and --signals say otherwise)")
     bench.flag("--json", help="print one JSON object")
+    bench.group(PARTICLE_GROUP)
+    add_size_options(bench)
     add_learning_options(bench)
+    _add_signal_options(bench)
 
 
 def register(sub) -> None:

@@ -277,3 +277,40 @@ def plot_signals_sweep(args, metrics: dict, conditions: list[dict]) -> int:
         plot_signals(metrics, conditions, args.out, title=f"{args.dir}: {runs} runs (mean ± std)")
     print(f"wrote {args.out}")
     return 0
+
+
+def bench_signals(args, options: dict, steps: int, runs: int, repeats: int, filled: list[int]) -> int:
+    """``birl-jax bench --family signals``: a signals sweep's program (compile, steady state) and its step by
+    piece, beside the particle learner's bench."""
+    import platform
+
+    import jax
+
+    from birl_jax.bench import profile_signals_step, signals_whole_runs
+
+    use_cpu_devices(args.cpu_devices)
+    world, data, config = _setup(options, steps, None)
+    with working(f"bench: compiling and timing {runs} whole signals runs of {steps} steps on {world.spec}"):
+        compile_s, rate = signals_whole_runs(world, data, config, runs)
+    with working(f"bench: the step's pieces at {', '.join(map(str, filled))} filled steps, {repeats} repeats"):
+        profile = profile_signals_step(world, data, config, filled, repeats)
+    last = max(profile)
+    result = {"family": "signals", "task": world.spec, "signals": data.spec, "planner": config.planner,
+              "compile_s": compile_s, "seed_steps_per_s": rate, "pieces": profile[last],
+              "pieces_by_history": {str(count): pieces for count, pieces in profile.items()},
+              "device": str(jax.devices()[0]), "devices": jax.device_count(), "jax": jax.__version__,
+              "machine": platform.machine()}
+    if args.json:
+        print(json.dumps(result, allow_nan=False))
+        return 0
+    print(f"birl-jax bench: the signals learner on {world.spec} ({world.num_hypotheses} hypotheses), {data.spec} "
+          f"({data.dim}-number signals), {config.planner} planner, {runs} runs x {steps} steps, on "
+          f"{jax.device_count()} x {jax.devices()[0]} (jax {jax.__version__})")
+    print(f"whole runs: compile {compile_s:.1f} s, steady state {rate:.1f} seed-steps/s")
+    names = list(profile[last])
+    print("the step piece by piece (one run; ms per step inside a scan of the step; see birl_jax.bench): "
+          + "; ".join(f"{name.split(' ')[0]} = {name}" for name in names))
+    print(f"  {'filled':>6s}  " + "  ".join(f"{name.split(' ')[0]:>8s}" for name in names))
+    for count, pieces in profile.items():
+        print(f"  {count:6d}  " + "  ".join(f"{pieces[name]:8.3f}" for name in names))
+    return 0
