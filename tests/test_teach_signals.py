@@ -322,17 +322,20 @@ def test_an_lsl_subject_teaches_and_the_marker_stream_carries_one_marker_a_move(
     name = f"birl-jax-test-eeg-{os.getpid()}"
     outlet = pylsl.StreamOutlet(pylsl.StreamInfo(name, "EEG", signals.shape[1], pylsl.IRREGULAR_RATE, "float32",
                                                  name))
-    feed = lsl.LslFeed(name, None, "machine", timeout=10)
+    feed = lsl.LslFeed(name, None, "machine", timeout=10, pause_after=0.5)
     assert feed.dim == signals.shape[1]
     source = parse_source(f"lsl:{name}")._replace(dim=feed.dim)
     config = SignalsConfig(signals=source.spec, frame="feedback", steps=500)
     session = SignalsTeachSession.start(WORLD, source, config, 0, str(tmp_path / "s.jsonl"))
-    moves, stop = [], threading.Event()
+    moves, stop, answering = [], threading.Event(), threading.Event()
+    answering.set()
     inlet = pylsl.StreamInlet(pylsl.resolve_byprop("name", lsl.MARKER_STREAM, 1, 10)[0])
     inlet.open_stream(10)
 
     def subject():  # answers each move with the next recording of what its goal makes of it
         while not stop.is_set():
+            if not answering.wait(0.1):
+                continue
             marker, _ = inlet.pull_sample(timeout=0.2)
             if marker is not None:
                 moves.append(json.loads(marker[0]))
@@ -344,8 +347,17 @@ def test_an_lsl_subject_teaches_and_the_marker_stream_carries_one_marker_a_move(
     messages: list[str] = []
     runner = threading.Thread(target=feed.run, args=(session, messages.append), daemon=True)
     runner.start()
-    while runner.is_alive() and not found(session.state()) and session.step < 500:
+    while runner.is_alive() and not found(session.state()) and session.step < 400:
         runner.join(0.1)
+    answering.clear()  # the subject stops sending: the session pauses, says so, and loses nothing
+    while runner.is_alive() and session.paused is None:
+        runner.join(0.1)
+    paused_at = session.step
+    answering.set()
+    while runner.is_alive() and session.step < paused_at + 5:
+        runner.join(0.1)
+    assert session.paused is None and any("paused: no sample" in m for m in messages)
+    assert any("the stream is back" in m for m in messages)
     session.done()  # the feed stops at its next step; the state and the log are then final
     runner.join(10)
     stop.set()

@@ -69,13 +69,15 @@ def _pylsl():
 class LslFeed:
     """The stream ``name`` resolved (within ``timeout`` seconds) and opened, and the marker stream published.
 
-    ``dim``: the channel count the session expects (a resumed log's), None to take the stream's.
+    ``dim``: the channel count the session expects (a resumed log's), None to take the stream's;
+    ``pause_after``: the seconds without a sample after which the session says it is paused.
     """
 
-    def __init__(self, name: str, dim: int | None = None, scope: str = "machine", timeout: float = 10.0):
+    def __init__(self, name: str, dim: int | None = None, scope: str = "machine", timeout: float = 10.0,
+                 pause_after: float = PAUSE_AFTER_S):
         self.config_file = configure(scope)
         pylsl = _pylsl()
-        self.name, self.scope = name, scope
+        self.name, self.scope, self.pause_after = name, scope, pause_after
         found = pylsl.resolve_byprop("name", name, 1, timeout)
         if not found:
             where = "on this machine (--lsl-scope machine)" if scope == "machine" else f"in scope {scope}"
@@ -119,7 +121,7 @@ class LslFeed:
         self._markers.push_sample([json.dumps(marker)])
 
     def _next_sample(self, session: SignalsTeachSession, announce) -> list[float] | None:
-        """The stream's next sample, waiting (paused after ``PAUSE_AFTER_S``) until one comes or the session ends."""
+        """The stream's next sample, waiting (paused after ``pause_after`` s) until one comes or the session ends."""
         waited = 0.0
         while not session.is_done:
             sample, _ = self._inlet.pull_sample(timeout=POLL_S)
@@ -129,7 +131,7 @@ class LslFeed:
                     announce(f"birl-jax teach: lsl:{self.name}: the stream is back; going on")
                 return sample
             waited += POLL_S
-            if waited >= PAUSE_AFTER_S and not session.paused:
+            if waited >= self.pause_after and not session.paused:
                 session.paused = (f"no sample from the LSL stream {self.name!r} for {waited:.0f} s; the session "
                                   "waits for it (nothing is lost)")
                 announce(f"birl-jax teach: paused: {session.paused}")
