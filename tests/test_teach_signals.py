@@ -97,6 +97,22 @@ def test_the_log_holds_each_signal_without_truth_and_replays_to_the_session_s_po
     assert replayed["identified"] == state["identified"] and replayed["tasks"] == state["tasks"]
 
 
+def test_the_person_changes_their_mind_and_the_robot_follows(tmp_path):
+    """After a first task, the person means another goal with the same code: the learner, its decoder kept,
+    finds the new goal."""
+    session = new_session(tmp_path / "s.jsonl")  # the module's session shape: its programs compiled once
+    state = teach(session, 150, until=lambda state: bool(state["tasks"]))
+    assert state["tasks"] == [GOAL]
+    other = 2  # row 2, column 0
+    for _ in range(300 - state["step"]):
+        state = session.signal(person_signal(WORLD, other, state), state["step"])
+        if other in state["tasks"]:
+            break
+    assert other in state["tasks"], state["tasks"]
+    after = state["tasks"][1:]  # the goal changed: at most a task or two on the old one before the new
+    assert after[-1] == other and after.count(GOAL) <= 2
+
+
 def test_a_bad_signal_or_a_stale_step_records_nothing(tmp_path):
     session = new_session(tmp_path / "s.jsonl", max_steps=3)
     before = open(session.log_path).read()
