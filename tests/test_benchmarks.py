@@ -79,3 +79,22 @@ def test_readme_blocks_finds_every_command_and_skips_only_the_ones_that_wait():
     assert sum("birl-jax teach" in c for c in skipped) == 2
     assert todo[-1][0].startswith("python - <<'EOF'") and "run_batch" in todo[-1][0]
     assert any("--out runs/sweep" in c for c, why in todo if why is None)
+
+
+def test_learning_200_counts_the_runs_solved_at_the_last_step(tmp_path):
+    """``benchmarks/learning_200.py``'s count: a run is solved when its last policy loss is below 0.01."""
+    import importlib.util
+    import json
+
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location("learning_200", ROOT / "benchmarks" / "learning_200.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    loss = np.ones((2, 3, 5))
+    loss[0, :2, -1] = 0.005  # two of the first condition's runs end solved ...
+    loss[1, 0, 2] = 0.0  # ... one of the second's was solved mid-run only
+    np.savez(tmp_path / "metrics.npz", policy_loss=loss)
+    (tmp_path / "conditions.json").write_text(json.dumps([{"profile": 3, "strategy": "active"},
+                                                          {"profile": 3, "strategy": "random"}]))
+    assert module.solved_counts(str(tmp_path)) == {"3-active": 2, "3-random": 0}

@@ -26,6 +26,7 @@ import jax
 import numpy as np
 
 from birl_jax.configs import SignalsConfig
+from birl_jax.experiment import run_key
 from birl_jax.signals.datasets import MAX_ABS_SIGNAL
 from birl_jax.signals.frames import MEANING_NAMES
 from birl_jax.signals.live import SignalSource, goal_posterior, make_live, move_labels, parse_source
@@ -64,7 +65,7 @@ class SignalsTeachSession(LoggedSession):
         self.tasks: list[int] = []  # the goals reached once identified, in order
         self._moves: list[tuple[int, int]] = []  # (state, action) of each recorded signal
         self._signals: list[np.ndarray] = []
-        self._key = np.asarray(jax.random.key_data(jax.random.fold_in(jax.random.key(seed), 0)))  # run_key(seed, 0)
+        self._key = np.asarray(jax.random.key_data(run_key(seed, 0)))  # run 0's, as replay_log reads it
 
     @property
     def dim(self) -> int:
