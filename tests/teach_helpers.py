@@ -100,3 +100,13 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-
 def launch_chromium(playwright, executable: str):
     """Headless Chromium at ``executable`` (Debian's), with nothing that reaches the network."""
     return playwright.chromium.launch(executable_path=executable, args=CHROMIUM_ARGS)
+
+
+def open_teach_page(playwright, executable: str, base: str, token: str, viewport: dict):
+    """Headless Chromium on a teach server's page, checked refused without the token (403) and served with it:
+    ``(browser, page)``."""
+    browser = launch_chromium(playwright, executable)
+    page = browser.new_page(viewport=viewport)
+    assert page.goto(f"{base}/").status == 403  # no token
+    assert page.goto(f"{base}/?token={token}").status == 200
+    return browser, page

@@ -20,8 +20,8 @@ from teach_helpers import (
     SMALL,
     WRONG_WORD,
     call,
-    launch_chromium,
     log_steps,
+    open_teach_page,
     optimal_mask,
     profile3_answer,
     start_server,
@@ -387,10 +387,7 @@ def test_the_page_in_headless_chromium(tmp_path, mask):
     process, base, token = start_server([*SMALL, "--log", str(log)], tmp_path)
     try:
         with sync_playwright() as p:
-            browser = launch_chromium(p, CHROMIUM)
-            page = browser.new_page(viewport={"width": 1280, "height": 900})
-            assert page.goto(f"{base}/").status == 403  # no token
-            assert page.goto(f"{base}/?token={token}").status == 200
+            browser, page = open_teach_page(p, CHROMIUM, base, token, {"width": 1280, "height": 900})
             page.wait_for_function("document.getElementById('status').textContent === 'your turn'", timeout=240_000)
             first = page.evaluate("() => current.beliefs.profiles")
             for step in range(20):

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from teach_helpers import call, launch_chromium, log_steps, person_signal, start_server, wait_ready
+from teach_helpers import call, log_steps, open_teach_page, person_signal, start_server, wait_ready
 
 from birl_jax.configs import SignalsConfig
 from birl_jax.signals.live import SourceError, goal_posterior, move_labels, parse_source
@@ -263,10 +263,7 @@ def test_a_person_teaches_through_the_page_s_pad(tmp_path):
     process, base, token = start_server([*SESSION, "--log", str(log)], tmp_path)
     try:
         with sync_playwright() as p:
-            browser = launch_chromium(p, CHROMIUM)
-            page = browser.new_page(viewport={"width": 1500, "height": 720})
-            assert page.goto(f"{base}/").status == 403
-            assert page.goto(f"{base}/?token={token}").status == 200
+            browser, page = open_teach_page(p, CHROMIUM, base, token, {"width": 1500, "height": 720})
             page.wait_for_selector('body[data-step="0"]', timeout=240_000)
             box = page.locator("#pad").bounding_box()
             for step in range(300):

@@ -11,6 +11,7 @@ import sys
 from birl_jax.cli.options import (
     Command,
     UsageError,
+    given_options,
     positive_int,
     refuse_other_groups,
     resolve,
@@ -201,14 +202,12 @@ def _signals_setup(args, options: dict):
         raise UsageError("--signals: teaching on a world task needs the signals' source: live:d=N (the page's pad: "
                          "live:d=2, HTTP, the terminal) or lsl:NAME (an LSL stream)")
     source = parse_source(options["signals"])
-    given = {"teacher_alpha", "calibration", "calibration_correct"} & {dest for dest in vars(args)
-                                                                       if getattr(args, dest) is not None}
+    given = {"teacher_alpha", "calibration", "calibration_correct"} & given_options(args)
     if given:
         flag = sorted(given)[0].replace("_", "-")
         raise UsageError(f"--{flag}: an option of the simulated teacher or its calibration; a person teaches "
                          "here (self-calibrating): drop it")
-    config = config_from(SignalsConfig, {k: v for k, v in options.items() if k != "signals"},
-                         signals=options["signals"], steps=options["max_steps"] or SIGNALS_MAX_STEPS, batch_runs=1)
+    config = config_from(SignalsConfig, options, steps=options["max_steps"] or SIGNALS_MAX_STEPS, batch_runs=1)
     try:
         world = parse_task(options["task"])
     except WorldError as err:

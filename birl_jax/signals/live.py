@@ -33,7 +33,8 @@ from birl_jax.signals.session import init_session, learn_given, make_signals_lea
 from birl_jax.signals.worlds import World
 
 __all__ = ["MAX_DIM", "SOURCES", "Live", "Move", "Outcome", "SignalSource", "SourceError", "goal_posterior",
-           "make_live", "move_labels", "parse_source", "placeholder_signals", "replay_live"]
+           "make_live", "move_labels", "parse_source", "placeholder_signals", "replay_live",
+           "tasks_done"]
 
 SOURCES = ("live", "lsl")
 MAX_DIM = 4096  # features a live signal may have (an EEG epoch's features: a few hundred)
@@ -82,6 +83,7 @@ def parse_source(spec: str) -> SignalSource:
 class Move(NamedTuple):
     """The robot's move before a signal, and what it believed when it chose it."""
 
+    state: jax.Array  # [] int32 where the robot acts from
     action: jax.Array  # [] int32
     posterior: jax.Array  # [H] the hypotheses' probabilities (the softmax of their scores)
     best: jax.Array  # [] int32 the hypothesis it follows
@@ -126,7 +128,7 @@ def make_live(world: World, dim: int, config: SignalsConfig) -> Live:
     def act(state, t, key_data):
         keys = jax.random.split(jax.random.fold_in(jax.random.wrap_key_data(key_data), t), 7)
         action, (scores, probs, best, confident) = learner.act(state, t, keys[:4])
-        return Move(action, jax.nn.softmax(scores), best, probs[best], confident)
+        return Move(state.state, action, jax.nn.softmax(scores), best, probs[best], confident)
 
     def learn(state, s, action, x, t, key_data):
         run_key = jax.random.wrap_key_data(key_data)
@@ -151,6 +153,11 @@ def replay_live(live: Live, key_data, states, actions, signals):
         state, outcome = live.learn(state, s, action, x, t, key_data)
         outcomes.append(jax.device_get(outcome))
     return state, outcomes
+
+
+def tasks_done(world: World, outcomes) -> list[int]:
+    """The goals reached once identified, in order, of host ``Outcome``s."""
+    return [int(world.goals[int(o.best)]) for o in outcomes if bool(o.reached)]
 
 
 def goal_posterior(world: World, posterior) -> np.ndarray:

@@ -288,7 +288,7 @@ def _replay_taught(log: SignalsLog) -> dict[str, Any]:
     import jax
 
     from birl_jax.experiment import run_key
-    from birl_jax.signals.live import goal_posterior, make_live, replay_live
+    from birl_jax.signals.live import goal_posterior, make_live, replay_live, tasks_done
 
     live = make_live(log.world, log.teach["dim"], log.config)
     key_data = jax.random.key_data(run_key(log.seed, log.run))
@@ -304,4 +304,4 @@ def _replay_taught(log: SignalsLog) -> dict[str, Any]:
             "log_lik": scores.tolist(), "confidence": float(move.confidence),
             "identified": int(goals[move.best]) if bool(move.confident) else None,
             "goal_posterior": goal_posterior(log.world, posterior).tolist(),
-            "tasks": [int(goals[o.best]) for o in outcomes if bool(o.reached)]}
+            "tasks": tasks_done(log.world, outcomes)}

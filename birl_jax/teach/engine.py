@@ -89,6 +89,7 @@ class LoggedSession:
         self._error: BaseException | None = None
         self.is_done = False
         self.reason = ""
+        self.paused: str | None = None  # why no step can come now (a signals session's LSL stream gone)
         self.step = 0
         self.latencies: list[float] = []  # seconds per recorded step (the learner's update and its next move)
         self._log_id: tuple[int, int] | None = None  # the log file's (device, inode) once written or read

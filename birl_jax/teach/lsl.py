@@ -93,8 +93,10 @@ class LslFeed:
         self._markers = pylsl.StreamOutlet(markers)
         self._first = True
 
-    def run(self, session: SignalsTeachSession, announce: Callable[[str], None] = print) -> None:
-        """Feed ``session`` until it ends: a marker per move, then the stream's next sample as its signal."""
+    def run(self, session: SignalsTeachSession, announce: Callable[[str], None] = print,
+            on_step: Callable[[dict], None] | None = None) -> None:
+        """Feed ``session`` until it ends: a marker per move, then the stream's next sample as its signal
+        (``on_step(state)`` after each one learned: the terminal draws it)."""
         while not session.is_done:
             state = session.state()
             if state["done"]:
@@ -105,12 +107,15 @@ class LslFeed:
             if sample is None:
                 break
             try:
-                session.signal(list(sample), state["step"])
+                state = session.signal(list(sample), state["step"])
             except SignalError as err:  # a sample the session refuses (a NaN channel): the next one is taken
                 announce(f"birl-jax teach: lsl:{self.name}: sample for step {state['step']} refused: {err}")
             except StaleAnswer:
                 if session.is_done:
                     break
+            else:
+                if on_step is not None:
+                    on_step(state)
 
     def _publish(self, state: dict) -> None:
         if self._first:  # the acquisition system's marker inlet may still be connecting
@@ -136,6 +141,3 @@ class LslFeed:
                                   "waits for it (nothing is lost)")
                 announce(f"birl-jax teach: paused: {session.paused}")
         return None
-
-    def close(self) -> None:
-        self._inlet.close_stream()

@@ -29,7 +29,15 @@ from birl_jax.configs import SignalsConfig
 from birl_jax.experiment import run_key
 from birl_jax.signals.datasets import MAX_ABS_SIGNAL
 from birl_jax.signals.frames import MEANING_NAMES
-from birl_jax.signals.live import SignalSource, goal_posterior, make_live, move_labels, parse_source
+from birl_jax.signals.live import (
+    SignalSource,
+    goal_posterior,
+    make_live,
+    move_labels,
+    parse_source,
+    replay_live,
+    tasks_done,
+)
 from birl_jax.signals.log import SignalsLog, SignalsLogError, read_log, taught_header, taught_step
 from birl_jax.signals.worlds import World
 from birl_jax.teach.engine import LoggedSession, drop_partial_last_line
@@ -61,7 +69,6 @@ class SignalsTeachSession(LoggedSession):
                              "is resolved)")
         self.world, self.source, self.config, self.seed = world, source, config, seed
         self._resumed = resumed
-        self.paused: str | None = None  # why no signal can come now (an LSL stream gone), shown by the page
         self.tasks: list[int] = []  # the goals reached once identified, in order
         self._moves: list[tuple[int, int]] = []  # (state, action) of each recorded signal
         self._signals: list[np.ndarray] = []
@@ -110,31 +117,29 @@ class SignalsTeachSession(LoggedSession):
 
     def _prepare(self) -> None:
         self._live = make_live(self.world, self.dim, self.config)
-        self._state = self._live.init(self._key)
+        log = self._resumed
+        logged = (log.states, log.actions, log.signals) if log is not None else ([], [], np.zeros((0, self.dim)))
+        self._state, outcomes = replay_live(self._live, self._key, *logged)  # a new session: init alone
         # compile the update now (its result discarded), so that the first signal does not wait for it
         jax.block_until_ready(self._live.learn(self._state, 0, 0, np.zeros(self.dim), 0, self._key))
-        if self._resumed is not None:
-            log = self._resumed
-            for s, action, x in zip(log.states, log.actions, log.signals):
-                self._learn(int(s), int(action), x)
+        self.tasks = tasks_done(self.world, outcomes)
+        self._moves = [(int(s), int(a)) for s, a in zip(logged[0], logged[1])]
+        self._signals = [np.asarray(x, np.float32) for x in logged[2]]
+        self.step = len(self._moves)
         self._next_move()
 
     def _learn(self, s: int, action: int, x: np.ndarray) -> None:
         self._state, outcome = self._live.learn(self._state, s, action, x, self.step, self._key)
-        outcome = jax.device_get(outcome)
-        if bool(outcome.reached):
-            self.tasks.append(int(self.world.goals[int(outcome.best)]))
+        self.tasks += tasks_done(self.world, [jax.device_get(outcome)])
         self._moves.append((s, action))
-        self._signals.append(np.asarray(x, np.float32))
+        self._signals.append(x)
         self.step += 1
 
     def _next_move(self) -> None:
         if self.step >= self.max_steps:
             self.is_done, self.reason = True, f"the learner's history is full ({self.max_steps} signals)"
-        move = jax.device_get(self._live.act(self._state, self.step, self._key))
-        self._move = move
-        self._from = int(self._state.state)
-        self._action = int(move.action)
+        self._move = jax.device_get(self._live.act(self._state, self.step, self._key))  # one transfer a move
+        self._from, self._action = int(self._move.state), int(self._move.action)
 
     # --- what the interfaces call -------------------------------------------------------------------------------
 
@@ -182,24 +187,27 @@ class SignalsTeachSession(LoggedSession):
             return int(np.flatnonzero(np.asarray(self.world.goals) == self.tasks[-1])[0])
         return int(self._move.best)
 
+    def _goal(self, hypothesis) -> int:
+        return int(self.world.goals[int(hypothesis)])
+
     def _identified(self) -> int | None:
-        return int(self.world.goals[int(self._move.best)]) if bool(self._move.confident) else None
+        return self._goal(self._move.best) if bool(self._move.confident) else None
 
     def _state_locked(self) -> dict[str, Any]:
-        move, world = self._move, self.world
+        move, world, labelling = self._move, self.world, self._labelling()
         shown = slice(max(0, self.step - SHOWN_SIGNALS), self.step)
-        states, actions = (np.asarray([m[i] for m in self._moves[shown]], np.int64) for i in (0, 1))
+        states, actions = np.asarray(self._moves[shown], np.int64).reshape(-1, 2).T
         received = np.asarray(self._signals[shown], np.float32).reshape(-1, self.dim)
         return {
             "step": self.step, "state": self._from, "action": self._action, "actions": list(world.action_names),
             "next_state": int(world.next_state[self._from, self._action]), "identified": self._identified(),
             "posterior": goal_posterior(world, move.posterior).tolist(), "tasks": list(self.tasks),
-            "dim": self.dim, "confidence": float(move.confidence), "best": int(world.goals[int(move.best)]),
+            "dim": self.dim, "confidence": float(move.confidence), "best": self._goal(move.best),
             "grid": _grid_size(world), "max_steps": self.max_steps, "frame": self.config.frame,
             "meanings": list(MEANING_NAMES[self.config.frame]),
             "received": received[:, :2].tolist(),
-            "labels": move_labels(world, self.config, self._labelling(), states, actions).tolist(),
-            "labelled_by": int(world.goals[self._labelling()]),
+            "labels": move_labels(world, self.config, labelling, states, actions).tolist(),
+            "labelled_by": self._goal(labelling),
             "source": self.source.kind, "stream": self.source.stream, "paused": self.paused,
             "done": self.is_done, "reason": self.reason, "log": self.log_path,
         }
@@ -207,7 +215,7 @@ class SignalsTeachSession(LoggedSession):
     def summary(self) -> dict[str, Any]:
         """What the learner believes now: its most probable goal and confidence, the tasks it did."""
         move = self._move
-        return {"steps": self.step, "goal": int(self.world.goals[int(move.best)]),
+        return {"steps": self.step, "goal": self._goal(move.best),
                 "confidence": float(move.confidence), "identified": self._identified(), "tasks": list(self.tasks),
                 "reason": self.reason,
                 "median_step_seconds": float(np.median(self.latencies)) if self.latencies else None}

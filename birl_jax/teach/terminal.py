@@ -175,7 +175,8 @@ def run_signals_terminal(session: SignalsTeachSession, feed=None, stdin: TextIO 
         say(f"resumed: {session.step} signals replayed from the log")
     try:
         if feed is not None:
-            feed.run(session, lambda text: say(render_signals(session.state()) + "\n" + text))
+            say(render_signals(session.state()))
+            feed.run(session, say, on_step=lambda state: say(render_signals(state)))
         else:
             _read_signals(session, stdin, say)
     except KeyboardInterrupt:  # every recorded signal is in the log already

@@ -180,7 +180,7 @@ def make_app(session: LoggedSession, token: str, on_done=None) -> Starlette:
     async def status(request: Request) -> Response:
         ready = session.ready
         return JSONResponse({"ready": ready, "step": session.step if ready else None, "done": session.is_done,
-                             "error": session.error, "paused": getattr(session, "paused", None)})
+                             "error": session.error, "paused": session.paused})
 
     async def state(request: Request) -> Response:
         try:
